@@ -1,0 +1,1 @@
+"""PPO over trials and the training loop."""

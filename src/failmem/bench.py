@@ -1,0 +1,43 @@
+"""Speed measurements behind ``failmem bench``."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from failmem.envs.registry import EnvConfig, check_env_name, make_env
+from failmem.errors import ConfigError
+
+
+def bench_env(env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000, seed: int = 0) -> dict:
+    """Env-steps per second of ``num_envs`` envs under random actions, episodes restarting as in a trial."""
+    check_env_name(env)
+    if steps < 1:
+        raise ConfigError(f"--steps must be positive (got {steps})")
+    cfg = EnvConfig(name=env)
+    if env == "gridworld":
+        from dataclasses import replace
+
+        cfg = EnvConfig(name=env, gridworld=replace(cfg.gridworld, cell_px=cell_px))
+    batch = make_env(cfg, num_envs)
+    rng = np.random.default_rng(seed)
+    batch.reset(rng.choice(batch.train_tasks, num_envs))
+    actions = rng.integers(0, batch.single_action_space.n, (steps, num_envs))
+    for a in actions[: min(50, steps)]:  # warm-up
+        batch.step(a)
+    start = time.perf_counter()
+    episodes = 0
+    for a in actions:
+        _, _, term, trunc, _ = batch.step(a)
+        episodes += int((term | trunc).sum())
+    elapsed = time.perf_counter() - start
+    return {
+        "env": env,
+        "obs_shape": list(batch.single_observation_space.shape),
+        "num_envs": num_envs,
+        "steps": steps,
+        "episodes_ended": episodes,
+        "seconds": elapsed,
+        "env_steps_per_s": steps * num_envs / elapsed,
+    }

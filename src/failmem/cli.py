@@ -1,0 +1,165 @@
+"""The ``failmem`` command: train, eval, bench.
+
+Each command is a typed function parsed by tyro (``failmem COMMAND --help`` lists its options). Bad input
+ends with one line on stderr that names the option and the allowed values, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from failmem.errors import ConfigError
+
+USAGE = """usage: failmem COMMAND [OPTIONS]
+
+commands:
+  train         train an agent with PPO over trials (default: the memory agent, CPU preset, gridworld)
+  eval          evaluate a trained run (failmem eval RUN_DIR) or a scripted agent (--agent oracle|random)
+  bench env     measure environment steps per second
+  bench train   measure the whole training loop (env, rollout, update)
+
+failmem COMMAND --help lists the options of a command."""
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=None if not sys.stdout.isatty() else 2))
+
+
+# -- eval --------------------------------------------------------------------------------------------
+SCRIPTED_AGENTS = ("oracle", "random")
+
+
+def eval_command(
+    run_dir: tyro.conf.Positional[Path | None] = None,
+    agent: str = "oracle",
+    env: str = "gridworld",
+    tasks: int = 500,
+    episodes: int = 5,
+    seed: int = 0,
+    context: str | None = None,
+    json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    device: str = "auto",
+) -> dict:
+    """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
+
+    Args:
+        run_dir: a training run directory; when given, its agent is evaluated and --agent/--env are ignored.
+        agent: scripted agent when no run_dir is given: oracle or random.
+        env: environment of a scripted agent.
+        tasks: number of held-out tasks.
+        episodes: test episodes per task (K).
+        seed: seed of the agent's randomness.
+        context: episode (context resets each test episode) or trial (spans them); default: the agent's rule.
+        json_out: print one JSON object instead of a table.
+        device: auto, cpu or cuda (trained runs).
+    """
+    from failmem.eval.report import print_table
+    from failmem.eval.runner import evaluate_run, evaluate_scripted
+
+    if run_dir is not None:
+        summary = evaluate_run(
+            run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed
+        )
+    else:
+        if agent not in SCRIPTED_AGENTS:
+            raise ConfigError(
+                f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})"
+            )
+        summary = evaluate_scripted(
+            agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode"
+        )
+    if json_out:
+        _print_json(summary)
+    else:
+        print_table(summary)
+    return summary
+
+
+# -- bench -------------------------------------------------------------------------------------------
+def bench_env_command(
+    env: str = "gridworld",
+    cell_px: int = 4,
+    num_envs: int = 64,
+    steps: int = 2000,
+    seed: int = 0,
+    json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+) -> dict:
+    """Environment steps per second with random actions (episodes end and restart as in training).
+
+    Args:
+        env: environment name.
+        cell_px: pixels per grid cell (gridworld): 4 gives 64x64x3, 1 gives 16x16x3.
+        num_envs: envs stepped together (B).
+        steps: batched steps to time.
+        seed: seed of the actions and tasks.
+        json_out: print one JSON object.
+    """
+    from failmem.bench import bench_env
+
+    result = bench_env(env, cell_px=cell_px, num_envs=num_envs, steps=steps, seed=seed)
+    if json_out:
+        _print_json(result)
+    else:
+        rate = result["env_steps_per_s"]
+        print(f"{result['env']} obs {result['obs_shape']} x {num_envs} envs: {rate:,.0f} env-steps/s")
+    return result
+
+
+@dataclass
+class _Command:
+    fn: object
+    description: str
+
+
+def _commands() -> dict[str, _Command]:
+    from failmem.algos.train import bench_train_command, train_command
+
+    return {
+        "train": _Command(train_command, "train"),
+        "eval": _Command(eval_command, "eval"),
+        "bench env": _Command(bench_env_command, "bench env"),
+        "bench train": _Command(bench_train_command, "bench train"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name == "bench":
+        if not rest or rest[0] not in ("env", "train"):
+            print("failmem: error: bench needs a target: env or train", file=sys.stderr)
+            return 2
+        name, rest = f"bench {rest[0]}", rest[1:]
+    commands = _commands()
+    if name not in commands:
+        print(
+            f"failmem: error: unknown command {name!r}; choose from train, eval, bench env, bench train",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        commands[name].fn(
+            rest, prog=f"failmem {name}"
+        ) if name == "train" or name == "bench train" else tyro.cli(
+            commands[name].fn, args=rest, prog=f"failmem {name}"
+        )
+    except ConfigError as err:
+        print(f"failmem {name}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"failmem {name}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""The task protocol: what the trial engine, the memory bank and the evaluation need from an environment.
+
+A *task* is one sampled MDP, named by an integer id. Every implementation holds two disjoint sets of ids:
+``train_tasks`` and ``test_tasks``. An implementation is *batched*: ``num_envs`` copies step together, each
+on its own task, and every array it returns has the batch as its first axis.
+
+Episodes restart on the same task by themselves (same-step autoreset): when ``step`` reports that an
+episode ended in slot ``b``, the observation it returns for ``b`` is already the first observation of the
+next episode of that slot's task. A trial is therefore nothing more than ``T`` calls to ``step`` after one
+``reset``.
+
+The memory bank stores a compact ``state`` per step, not the observation, and renders observations back
+with ``render_states`` when it is read. An environment whose observation is its only state (any gymnasium
+env behind :class:`failmem.envs.adapter.GymTaskAdapter`) uses the observation itself as the state.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from gymnasium import spaces
+
+#: Keys of the ``info`` dict that every :class:`TaskEnv` returns from ``step`` (arrays of length num_envs).
+INFO_IS_SUCCESS = "is_success"  # bool: this transition ended the episode with a success
+INFO_HIT = "hit"  # int: index of the object touched by this transition, -1 if none
+INFO_STATE = "state"  # compact state of the *returned* observation (what the bank stores)
+
+
+@runtime_checkable
+class TaskEnv(Protocol):
+    """A batch of ``num_envs`` environments, each running episodes of one task.
+
+    Attributes:
+        num_envs: batch size B.
+        single_observation_space: ``Box`` of uint8 images, shape (H, W, C).
+        single_action_space: ``Discrete``.
+        state_space: ``Box`` of one step's compact state (what the memory bank stores).
+        train_tasks: int64 ids of the training tasks.
+        test_tasks: int64 ids of the held-out tasks, disjoint from ``train_tasks``.
+        num_objects: how many objects an episode can end on (for the error modes), or None if the env
+            reports no hit label.
+        max_episode_steps: an episode is truncated (a timeout, which counts as a failure) after this many
+            steps.
+    """
+
+    num_envs: int
+    single_observation_space: spaces.Box
+    single_action_space: spaces.Discrete
+    state_space: spaces.Box
+    train_tasks: np.ndarray
+    test_tasks: np.ndarray
+    num_objects: int | None
+    max_episode_steps: int
+
+    def reset(self, task_ids: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+        """Put slot b on task ``task_ids[b]`` and start its first episode, for every b where ``mask``.
+
+        Args:
+            task_ids: int [B].
+            mask: bool [B], or None for every slot.
+
+        Returns:
+            obs uint8 [B, H, W, C] (slots outside the mask unchanged) and info with ``state`` [B, ...].
+        """
+        ...
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Advance every slot by one step.
+
+        Args:
+            actions: int [B].
+
+        Returns:
+            obs uint8 [B, H, W, C] (the next episode's first observation where an episode ended),
+            reward float32 [B], terminated bool [B] (success or failure), truncated bool [B] (timeout),
+            info with at least ``is_success`` bool [B], ``hit`` int [B] and ``state`` [B, ...].
+            Arrays may be buffers the env overwrites on the next call: copy what you keep.
+        """
+        ...
+
+    def render_states(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Observations of stored states.
+
+        Args:
+            task_ids: int [M].
+            states: [M, *state_shape].
+
+        Returns:
+            uint8 [M, H, W, C].
+        """
+        ...
+
+
+def check_task_env(env: Any) -> None:
+    """Raise a ``TypeError`` naming what is missing if ``env`` does not implement :class:`TaskEnv`."""
+    missing = [
+        name
+        for name in (
+            "num_envs",
+            "single_observation_space",
+            "single_action_space",
+            "state_space",
+            "train_tasks",
+            "test_tasks",
+            "num_objects",
+            "max_episode_steps",
+            "reset",
+            "step",
+            "render_states",
+        )
+        if not hasattr(env, name)
+    ]
+    if missing:
+        raise TypeError(f"{type(env).__name__} does not implement the TaskEnv protocol: missing {missing}")
+    if not isinstance(env.single_action_space, spaces.Discrete):
+        raise TypeError(f"{type(env).__name__}: the action space must be Discrete")
+    if np.intersect1d(env.train_tasks, env.test_tasks).size:
+        raise ValueError(f"{type(env).__name__}: train and test task ids overlap")

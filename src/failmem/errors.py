@@ -1,0 +1,6 @@
+"""Errors that name the user's mistake."""
+
+
+class ConfigError(ValueError):
+    """A bad option or input: the message names the option and the allowed values; the CLI prints it as one
+    line and exits with status 2."""

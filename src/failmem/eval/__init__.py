@@ -1,0 +1,1 @@
+"""The evaluation protocol, its metrics and plots, and the scripted reference agents."""

@@ -1,0 +1,74 @@
+"""Success by episode, returns, and the four error modes of the paper's Figure 3, with 95% intervals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+ERROR_MODES = ("Success", "EndDiff", "EndSame", "NoHit")
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(x: np.ndarray, z: float = Z95) -> tuple[float, float]:
+    """Normal interval of a mean (x along axis 0)."""
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return (float(x.mean()) if len(x) else 0.0,) * 2
+    half = z * x.std(ddof=1) / math.sqrt(len(x))
+    return (float(x.mean() - half), float(x.mean() + half))
+
+
+def error_modes(success: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """Classify each task's K test episodes (the caption of the paper's Figure 3).
+
+    Args:
+        success: bool [n, K], episode k of task i succeeded.
+        hit: int [n, K], object the episode ended on, -1 if none.
+
+    Returns:
+        object array [n] of mode names: ``Success`` if any episode succeeded; otherwise ``NoHit`` if no
+        episode hit an object, ``EndSame`` if every episode ended on the same object, else ``EndDiff``.
+    """
+    success, hit = np.asarray(success, bool), np.asarray(hit)
+    modes = np.full(len(success), "EndDiff", dtype=object)
+    no_hit = (hit < 0).all(1)
+    same = (hit >= 0).all(1) & (hit == hit[:, :1]).all(1)
+    modes[same] = "EndSame"
+    modes[no_hit] = "NoHit"
+    modes[success.any(1)] = "Success"
+    return modes
+
+
+def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit: np.ndarray) -> dict:
+    """The evaluation report: every figure with its 95% interval.
+
+    Args:
+        success: bool [n, K]; returns, lengths: [n, K]; hit: int [n, K].
+    """
+    n, k = success.shape
+    modes = error_modes(success, hit)
+    counts = {m: int((modes == m).sum()) for m in ERROR_MODES}
+    return {
+        "n_tasks": n,
+        "episodes": k,
+        "success_by_episode": [float(success[:, j].mean()) for j in range(k)],
+        "success_by_episode_ci95": [wilson_interval(float(success[:, j].sum()), n) for j in range(k)],
+        "return_by_episode": [float(returns[:, j].mean()) for j in range(k)],
+        "return_by_episode_ci95": [mean_interval(returns[:, j]) for j in range(k)],
+        "length_by_episode": [float(lengths[:, j].mean()) for j in range(k)],
+        "length_by_episode_ci95": [mean_interval(lengths[:, j]) for j in range(k)],
+        "error_modes": {m: counts[m] / n for m in ERROR_MODES},
+        "error_modes_ci95": {m: wilson_interval(counts[m], n) for m in ERROR_MODES},
+    }

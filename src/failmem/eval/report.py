@@ -1,0 +1,33 @@
+"""Printing an evaluation summary."""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.table import Table
+
+from failmem.eval.metrics import ERROR_MODES
+
+
+def print_table(summary: dict, title: str | None = None, console: Console | None = None) -> None:
+    """Success, return and length by test episode, then the error modes, each with its 95% interval."""
+    console = console or Console()
+    table = Table(title=title or f"evaluation on {summary['n_tasks']} held-out tasks")
+    for col in ("episode", "success", "95% CI", "return", "length"):
+        table.add_column(col, justify="right")
+    for k in range(summary["episodes"]):
+        lo, hi = summary["success_by_episode_ci95"][k]
+        table.add_row(
+            str(k + 1),
+            f"{summary['success_by_episode'][k]:.3f}",
+            f"[{lo:.3f}, {hi:.3f}]",
+            f"{summary['return_by_episode'][k]:+.2f}",
+            f"{summary['length_by_episode'][k]:.1f}",
+        )
+    console.print(table)
+    modes = Table(title="error modes (fraction of tasks)")
+    for col in ("mode", "fraction", "95% CI"):
+        modes.add_column(col, justify="right")
+    for m in ERROR_MODES:
+        lo, hi = summary["error_modes_ci95"][m]
+        modes.add_row(m, f"{summary['error_modes'][m]:.3f}", f"[{lo:.3f}, {hi:.3f}]")
+    console.print(modes)

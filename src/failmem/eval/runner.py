@@ -1,0 +1,62 @@
+"""Evaluating scripted agents and trained runs with the protocol."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from failmem.envs.registry import EnvConfig, check_env_name, make_env
+from failmem.errors import ConfigError
+from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.eval.scripted import GridworldOracle, RandomAgent
+from failmem.memory.bank import MemoryBank
+
+#: Memory bank of the scripted oracle in the protocol: the paper's N = 8 failures of L = 6 steps.
+ORACLE_BANK = {"capacity": 8, "length": 6}
+
+
+def evaluate_scripted(
+    agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode"
+) -> dict:
+    """The protocol's summary for the ``oracle`` or ``random`` agent on ``env``."""
+    check_env_name(env)
+    env_cfg = EnvConfig(name=env)
+    probe = make_env(env_cfg, 1)
+    if agent == "oracle":
+        if env != "gridworld":
+            raise ConfigError(f"--agent oracle supports --env gridworld (got {env!r})")
+        g = env_cfg.gridworld
+        shared_tasks = probe.tasks
+
+        def make(n):
+            return GridworldOracle(n, g.size, g.num_blocks)
+
+        def env_factory(n):
+            from failmem.envs.gridworld import GridworldBatch
+
+            return GridworldBatch(g, n, shared_tasks)
+    else:
+
+        def make(n):
+            return RandomAgent(n, probe.single_action_space.n, seed)
+
+        def env_factory(n):
+            return make_env(env_cfg, n)
+
+    cfg = EvalConfig(tasks=tasks, episodes=episodes, context=context)
+    result = evaluate(
+        env_factory, make, cfg, lambda: [MemoryBank.for_env(probe, **ORACLE_BANK)], probe.test_tasks
+    )
+    summary = result.summary()
+    summary.update(agent=agent, env=env, context=context, seed=seed)
+    return summary
+
+
+def evaluate_run(
+    run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0
+) -> dict:
+    """The protocol's summary for the trained agent in ``run_dir`` (its latest checkpoint)."""
+    from failmem.algos.train import evaluate_checkpoint
+
+    return evaluate_checkpoint(
+        Path(run_dir), tasks=tasks, episodes=episodes, context=context, device=device, seed=seed
+    )

@@ -1,0 +1,122 @@
+"""Scripted agents: ``random`` and the gridworld ``oracle``.
+
+The oracle reads the privileged state (its own cell, the blocks' cells) from the env's info, but learns
+which blocks are traps only from what the protocol gives it: the failed episodes in its memory bank (the
+last step of each shows the move onto the trap), or, when the context spans episodes, its own record of the
+earlier episodes of the trial. It walks a shortest path, around the other blocks, to the nearest block it
+has not failed on. With X blocks and a uniform goal its success by episode is the best possible,
+min(k / X, 1) for episode k.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS
+from failmem.envs.gridworld import MOVES
+from failmem.memory.bank import MemoryRead
+
+UNREACHABLE = np.int32(1 << 20)
+
+
+class RandomAgent:
+    """Uniform random actions."""
+
+    def __init__(self, num_envs: int, num_actions: int, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+        self.num_envs, self.num_actions = num_envs, num_actions
+
+    def start(self, task_ids, memory):
+        pass
+
+    def restart(self, mask, memory, keep_context):
+        pass
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        return self.rng.integers(0, self.num_actions, self.num_envs), {}
+
+
+def distance_fields(blocks: np.ndarray, size: int) -> np.ndarray:
+    """Path lengths to each block, walking only on free cells.
+
+    Args:
+        blocks: int [B, X, 2] block cells.
+
+    Returns:
+        int32 [B, X, W, W]: steps from each cell to block x without touching another block
+        (UNREACHABLE where no such path exists, and on the other blocks' cells).
+    """
+    b, x = blocks.shape[:2]
+    occupied = np.zeros((b, size, size), bool)
+    occupied[np.arange(b)[:, None], blocks[..., 0], blocks[..., 1]] = True
+    dist = np.full((b, x, size, size), UNREACHABLE, np.int32)
+    bi, xi = np.meshgrid(np.arange(b), np.arange(x), indexing="ij")
+    dist[bi, xi, blocks[..., 0], blocks[..., 1]] = 0
+    passable = ~occupied[:, None]  # a path runs over free cells and ends on its target
+    while True:
+        nb = np.full_like(dist, UNREACHABLE)
+        nb[..., 1:, :] = np.minimum(nb[..., 1:, :], dist[..., :-1, :])
+        nb[..., :-1, :] = np.minimum(nb[..., :-1, :], dist[..., 1:, :])
+        nb[..., :, 1:] = np.minimum(nb[..., :, 1:], dist[..., :, :-1])
+        nb[..., :, :-1] = np.minimum(nb[..., :, :-1], dist[..., :, 1:])
+        new = np.where(passable, np.minimum(dist, nb + 1), dist)
+        if np.array_equal(new, dist):
+            return dist
+        dist = new
+
+
+class GridworldOracle:
+    """Shortest path to the nearest block not yet failed on (see the module docstring)."""
+
+    def __init__(self, num_envs: int, size: int, num_blocks: int):
+        self.num_envs, self.size, self.num_blocks = num_envs, size, num_blocks
+        self.failed_cells = np.full((num_envs, 0, 2), -1, np.int64)  # cells the bank says were traps
+        self.record = np.zeros((num_envs, num_blocks), bool)  # traps seen in this context
+        self._forget = np.zeros(num_envs, bool)  # slots whose context was just wiped
+        self._fields = None
+        self._fields_of = None
+
+    @staticmethod
+    def _trap_cells(memory: list[MemoryRead], b: int) -> np.ndarray:
+        """[b, N, 2] cell entered by the last step of every stored failed episode (-1 for empty slots)."""
+        cells = [np.full((b, 0, 2), -1, np.int64)]
+        for read in memory:
+            last = read.states[-1].astype(np.int64) + MOVES[read.actions[-1]]  # [b, N, 2]
+            failed = read.slot_mask & (read.rewards[-1] < 0)
+            cells.append(np.where(failed[..., None], last, -1))
+        return np.concatenate(cells, axis=1)
+
+    def start(self, task_ids, memory):
+        self.failed_cells = self._trap_cells(memory, self.num_envs)
+        self.record[:] = False
+
+    def restart(self, mask, memory, keep_context):
+        if keep_context:
+            return
+        cells = self._trap_cells(memory, int(np.sum(mask)))
+        if cells.shape[1] > self.failed_cells.shape[1]:
+            pad = np.full((self.num_envs, cells.shape[1] - self.failed_cells.shape[1], 2), -1, np.int64)
+            self.failed_cells = np.concatenate([self.failed_cells, pad], axis=1)
+        self.failed_cells[mask] = -1
+        self.failed_cells[mask, : cells.shape[1]] = cells
+        self.record[mask] = False
+        self._forget |= mask  # the hit that ended the episode is no longer remembered
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        pos, blocks = info["agent_pos"].astype(np.int64), info["block_pos"].astype(np.int64)
+        b = self.num_envs
+        # Own record: the transition that produced this observation hit a trap.
+        trap = (info[INFO_HIT] >= 0) & ~info[INFO_IS_SUCCESS] & ~self._forget
+        self._forget[:] = False
+        self.record[np.arange(b)[trap], info[INFO_HIT][trap]] = True
+        failed = self.record | (self.failed_cells[:, :, None, :] == blocks[:, None]).all(-1).any(1)
+        if self._fields_of is None or not np.array_equal(self._fields_of, blocks):
+            self._fields, self._fields_of = distance_fields(blocks, self.size), blocks.copy()
+        rows = np.arange(b)
+        here = self._fields[rows, :, pos[:, 0], pos[:, 1]]  # [B, X]
+        here = np.where(failed, here + UNREACHABLE, here)  # untried blocks first
+        target = here.argmin(1)
+        field = self._fields[rows, target]  # [B, W, W]
+        nxt = np.clip(pos[:, None, :] + MOVES[None], 0, self.size - 1)  # [B, 4, 2]
+        cost = field[rows[:, None], nxt[..., 0], nxt[..., 1]]
+        return cost.argmin(1), {}

@@ -1,0 +1,295 @@
+"""The per-task memory bank (paper section 2).
+
+For every task the bank keeps up to ``capacity`` (N) past episodes, each cut to its last ``length`` (L)
+steps, across trials. Which episodes enter is the *admission rule*:
+
+- ``failures`` (the paper's Memory agent): only failed episodes;
+- ``successes``: only successful ones (the second bank of Memory S&F);
+- ``all``: both in one bank (Memory S&F Mix).
+
+When a task's bank is full, ``evict_oldest`` drops the oldest episode (FIFO, the default) and ``clear``
+empties it first (the success bank of Memory S&F, paper 3.4).
+
+A stored step is ``(state, action, reward)``: the compact state of the observation the agent acted on
+(rendered back to an observation on read), the action it took and the reward that action earned, so the
+last step of a failed episode shows the move onto the trap and its -1. Task banks are created lazily, the
+first time a task admits an episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from failmem.errors import ConfigError
+
+Admit = Literal["failures", "successes", "all"]
+WhenFull = Literal["evict_oldest", "clear"]
+ADMIT_RULES = ("failures", "successes", "all")
+WHEN_FULL_RULES = ("evict_oldest", "clear")
+
+
+@dataclass
+class MemoryRead:
+    """A padded snapshot of the banks of B tasks, oldest episode first, steps right-aligned.
+
+    Step ``L-1`` of a slot is the last step of its episode; a shorter episode is padded at the front.
+
+    Attributes:
+        states: [L, B, N, *state_shape] compact states.
+        actions: int64 [L, B, N].
+        rewards: float32 [L, B, N].
+        step_mask: bool [L, B, N], True on stored steps.
+        slot_mask: bool [B, N], True on stored episodes.
+        obs: uint8 [L, B, N, H, W, C] rendered observations, or None if not rendered.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    step_mask: np.ndarray
+    slot_mask: np.ndarray
+    obs: np.ndarray | None = None
+
+    @property
+    def num_slots(self) -> int:
+        return self.slot_mask.shape[1]
+
+    def index(self, b: np.ndarray | slice) -> MemoryRead:
+        """The snapshot of a subset of the B tasks (axis 1 of step arrays, axis 0 of slot_mask)."""
+        return MemoryRead(
+            self.states[:, b],
+            self.actions[:, b],
+            self.rewards[:, b],
+            self.step_mask[:, b],
+            self.slot_mask[b],
+            None if self.obs is None else self.obs[:, b],
+        )
+
+
+class _TaskBank:
+    """The stored episodes of one task: a ring of N slots of L steps."""
+
+    __slots__ = ("states", "actions", "rewards", "lengths", "count", "head")
+
+    def __init__(self, n: int, length: int, state_shape: tuple, state_dtype: np.dtype):
+        self.states = np.zeros((n, length, *state_shape), state_dtype)
+        self.actions = np.zeros((n, length), np.int16)
+        self.rewards = np.zeros((n, length), np.float32)
+        self.lengths = np.zeros(n, np.int16)
+        self.count = 0  # stored episodes
+        self.head = 0  # slot the next episode is written to
+
+    def order(self) -> np.ndarray:
+        """Slot indices from the oldest stored episode to the newest."""
+        n = len(self.lengths)
+        return (self.head - self.count + np.arange(self.count)) % n
+
+    def nbytes(self) -> int:
+        return self.states.nbytes + self.actions.nbytes + self.rewards.nbytes + self.lengths.nbytes
+
+
+class MemoryBank:
+    """Memory banks for every task, keyed by task id.
+
+    Args:
+        capacity: N, episodes kept per task.
+        length: L, the last L steps of each episode are kept (L >= the episode limit keeps whole episodes).
+        state_shape, state_dtype: one step's compact state (the env's ``state_space``).
+        admit: which episodes enter (``failures``, ``successes`` or ``all``).
+        when_full: ``evict_oldest`` (FIFO) or ``clear``.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        length: int,
+        state_shape: tuple[int, ...],
+        state_dtype: np.dtype | type,
+        admit: Admit = "failures",
+        when_full: WhenFull = "evict_oldest",
+    ):
+        if capacity < 1:
+            raise ConfigError(f"--memory.capacity must be positive (got {capacity})")
+        if length < 1:
+            raise ConfigError(f"--memory.length must be positive (got {length})")
+        if admit not in ADMIT_RULES:
+            raise ConfigError(f"--memory.admit must be one of {', '.join(ADMIT_RULES)} (got {admit!r})")
+        if when_full not in WHEN_FULL_RULES:
+            raise ConfigError(
+                f"--memory.when-full must be one of {', '.join(WHEN_FULL_RULES)} (got {when_full!r})"
+            )
+        self.capacity, self.length = capacity, length
+        self.state_shape, self.state_dtype = tuple(state_shape), np.dtype(state_dtype)
+        self.admit, self.when_full = admit, when_full
+        self._banks: dict[int, _TaskBank] = {}
+
+    # -- writing --------------------------------------------------------------------------------------
+    def admits(self, success: bool) -> bool:
+        return self.admit == "all" or (self.admit == "successes") == bool(success)
+
+    def add(
+        self, task_id: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, success: bool
+    ) -> bool:
+        """Offer one finished episode to the task's bank; returns whether it was admitted.
+
+        Args:
+            states: [l, *state_shape] the episode's states in order (any l >= 1; only the last L are kept).
+            actions: int [l].
+            rewards: float [l].
+            success: the episode's label f(episode).
+        """
+        if not self.admits(success):
+            return False
+        n_steps = len(actions)
+        if n_steps < 1 or len(states) != n_steps or len(rewards) != n_steps:
+            raise ValueError(
+                "an episode needs matching states, actions and rewards "
+                f"(got {len(states)}, {n_steps}, {len(rewards)})"
+            )
+        bank = self._banks.get(int(task_id))
+        if bank is None:
+            bank = self._banks[int(task_id)] = _TaskBank(
+                self.capacity, self.length, self.state_shape, self.state_dtype
+            )
+        if bank.count == self.capacity and self.when_full == "clear":
+            bank.count = 0
+        keep = min(n_steps, self.length)
+        slot = bank.head
+        bank.states[slot] = 0
+        bank.actions[slot] = 0
+        bank.rewards[slot] = 0
+        bank.states[slot, self.length - keep :] = states[n_steps - keep :]
+        bank.actions[slot, self.length - keep :] = actions[n_steps - keep :]
+        bank.rewards[slot, self.length - keep :] = rewards[n_steps - keep :]
+        bank.lengths[slot] = keep
+        bank.head = (slot + 1) % self.capacity
+        bank.count = min(bank.count + 1, self.capacity)
+        return True
+
+    def clear(self, task_id: int | None = None) -> None:
+        """Empty one task's bank, or every bank."""
+        if task_id is None:
+            self._banks.clear()
+        else:
+            self._banks.pop(int(task_id), None)
+
+    # -- reading --------------------------------------------------------------------------------------
+    def count(self, task_id: int) -> int:
+        bank = self._banks.get(int(task_id))
+        return 0 if bank is None else bank.count
+
+    def read(
+        self, task_ids: np.ndarray, render: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    ) -> MemoryRead:
+        """Padded snapshot of the banks of tasks [B] (see :class:`MemoryRead`).
+
+        Args:
+            task_ids: int [B].
+            render: optional ``env.render_states(task_ids [M], states [M, ...]) -> uint8 [M, H, W, C]``;
+                when given, ``obs`` is filled for the stored steps (zeros elsewhere).
+        """
+        task_ids = np.asarray(task_ids, np.int64)
+        b, n, length = len(task_ids), self.capacity, self.length
+        states = np.zeros((b, n, length, *self.state_shape), self.state_dtype)
+        actions = np.zeros((b, n, length), np.int64)
+        rewards = np.zeros((b, n, length), np.float32)
+        step_mask = np.zeros((b, n, length), bool)
+        slot_mask = np.zeros((b, n), bool)
+        for i, task in enumerate(task_ids):
+            bank = self._banks.get(int(task))
+            if bank is None or bank.count == 0:
+                continue
+            order = bank.order()
+            c = len(order)
+            states[i, :c] = bank.states[order]
+            actions[i, :c] = bank.actions[order]
+            rewards[i, :c] = bank.rewards[order]
+            step_mask[i, :c] = np.arange(length)[None, :] >= length - bank.lengths[order][:, None]
+            slot_mask[i, :c] = True
+        obs = None
+        if render is not None:
+            flat_task = np.broadcast_to(task_ids[:, None, None], (b, n, length))[step_mask]
+            frames = render(flat_task, states[step_mask]) if step_mask.any() else None
+            shape = (
+                frames.shape[1:] if frames is not None else render(task_ids[:1], states[:1, 0, 0]).shape[1:]
+            )
+            full = np.zeros((b, n, length, *shape), np.uint8)
+            if frames is not None:
+                full[step_mask] = frames
+            obs = full.transpose(2, 0, 1, *range(3, 3 + len(shape)))
+        tm = (2, 0, 1)  # to time-major [L, B, N, ...]
+        return MemoryRead(
+            states.transpose(*tm, *range(3, states.ndim)),
+            actions.transpose(tm),
+            rewards.transpose(tm),
+            step_mask.transpose(tm),
+            slot_mask,
+            obs,
+        )
+
+    # -- bookkeeping ----------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        """Number of tasks with a bank."""
+        return len(self._banks)
+
+    def num_episodes(self) -> int:
+        return sum(bank.count for bank in self._banks.values())
+
+    def nbytes(self) -> int:
+        """Bytes held by the stored arrays (not counting Python object overhead)."""
+        return sum(bank.nbytes() for bank in self._banks.values())
+
+    def state_dict(self) -> dict:
+        tasks = np.array(sorted(self._banks), np.int64)
+        banks = [self._banks[int(t)] for t in tasks]
+        stack = (lambda name: np.stack([getattr(bk, name) for bk in banks])) if banks else None
+        return {
+            "config": {
+                "capacity": self.capacity,
+                "length": self.length,
+                "state_shape": self.state_shape,
+                "state_dtype": self.state_dtype.str,
+                "admit": self.admit,
+                "when_full": self.when_full,
+            },
+            "tasks": tasks,
+            "states": stack("states") if banks else None,
+            "actions": stack("actions") if banks else None,
+            "rewards": stack("rewards") if banks else None,
+            "lengths": stack("lengths") if banks else None,
+            "count": np.array([bk.count for bk in banks], np.int64),
+            "head": np.array([bk.head for bk in banks], np.int64),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        cfg = state["config"]
+        mine = {
+            "capacity": self.capacity,
+            "length": self.length,
+            "state_shape": self.state_shape,
+            "state_dtype": self.state_dtype.str,
+            "admit": self.admit,
+            "when_full": self.when_full,
+        }
+        if {k: (tuple(v) if k == "state_shape" else v) for k, v in cfg.items()} != mine:
+            raise ValueError(f"memory bank settings differ from the checkpoint's: {cfg} vs {mine}")
+        self._banks = {}
+        for i, task in enumerate(state["tasks"]):
+            bank = _TaskBank(self.capacity, self.length, self.state_shape, self.state_dtype)
+            bank.states[:] = state["states"][i]
+            bank.actions[:] = state["actions"][i]
+            bank.rewards[:] = state["rewards"][i]
+            bank.lengths[:] = state["lengths"][i]
+            bank.count, bank.head = int(state["count"][i]), int(state["head"][i])
+            self._banks[int(task)] = bank
+
+    @classmethod
+    def for_env(
+        cls, env, capacity: int, length: int, admit: Admit = "failures", when_full: WhenFull = "evict_oldest"
+    ) -> MemoryBank:
+        """A bank whose steps hold ``env.state_space`` states."""
+        return cls(capacity, length, env.state_space.shape, env.state_space.dtype, admit, when_full)

@@ -1,0 +1,1 @@
+"""Observation encoders, SNAIL, the memory reader and the policies."""

@@ -1,0 +1,177 @@
+"""The trial engine: B trials of T steps in parallel, each on one task, recorded time-major.
+
+A trial is a fixed budget of T steps on one task; when an episode ends inside it, the environment restarts
+the same task (same-step autoreset) and the trial goes on. The engine records what the agent saw and did;
+what happens to the record (a PPO update, the memory bank) is the caller's business.
+
+Episode outcomes: an episode that ends by the env is a SUCCESS, a TRAP (a failure that hit an object) or a
+TIMEOUT (a failure by the env's time limit); the episode still running when the trial's budget runs out is
+CUT, which is not a failure unless the caller says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from failmem.agent import NO_ACTION, Agent
+from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, TaskEnv
+from failmem.memory.bank import MemoryBank, MemoryRead
+
+
+class Outcome(IntEnum):
+    """How an episode ended."""
+
+    NONE = -1  # no episode ended at this step
+    SUCCESS = 0
+    TRAP = 1
+    TIMEOUT = 2
+    CUT = 3  # still running at the end of the trial
+
+
+@dataclass
+class TrialBatch:
+    """The record of B trials of T steps; every array is time-major [T, B, ...].
+
+    Step t holds the observation o_t the agent acted on, its compact state, the action a_t, the reward r_t
+    it earned, whether o_t starts an episode, the index of o_t's episode within the trial, and, where the
+    episode ended with that step, its outcome (CUT marks the last step of an episode the trial cut off).
+
+    Attributes:
+        task_ids: int64 [B].
+        obs: uint8 [T, B, H, W, C].
+        states: [T, B, *state_shape].
+        actions: int64 [T, B].
+        prev_actions: int64 [T, B] (NO_ACTION at t = 0).
+        prev_rewards: float32 [T, B].
+        rewards: float32 [T, B].
+        episode_start: bool [T, B].
+        episode_index: int16 [T, B].
+        outcome: int8 [T, B] (an :class:`Outcome`).
+        hit: int64 [T, B], object hit by the step, -1 if none.
+        extras: what the agent returned per step, each [T, B, ...].
+        memory: the bank snapshots the agent started the trials with.
+    """
+
+    task_ids: np.ndarray
+    obs: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    prev_actions: np.ndarray
+    prev_rewards: np.ndarray
+    rewards: np.ndarray
+    episode_start: np.ndarray
+    episode_index: np.ndarray
+    outcome: np.ndarray
+    hit: np.ndarray
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    memory: list[MemoryRead] = field(default_factory=list)
+
+    @property
+    def num_steps(self) -> int:
+        return self.actions.shape[0]
+
+    @property
+    def num_trials(self) -> int:
+        return self.actions.shape[1]
+
+    def episodes(self):
+        """Yield (trial b, first step, last step, outcome) for every episode, in order."""
+        ends = np.argwhere(self.outcome.T != Outcome.NONE)  # [k, 2] (b, t), sorted by b then t
+        first = np.zeros(self.num_trials, np.int64)
+        for b, t in ends:
+            yield int(b), int(first[b]), int(t), Outcome(int(self.outcome[t, b]))
+            first[b] = t + 1
+
+    def success_rate(self) -> float:
+        """Fraction of ended (not cut) episodes that succeeded."""
+        ended = (self.outcome != Outcome.NONE) & (self.outcome != Outcome.CUT)
+        return float((self.outcome[ended] == Outcome.SUCCESS).mean()) if ended.any() else 0.0
+
+    def trial_return(self) -> float:
+        """Mean over trials of the trial's sum of rewards."""
+        return float(self.rewards.sum(0).mean())
+
+
+def outcome_of(terminated: np.ndarray, truncated: np.ndarray, success: np.ndarray) -> np.ndarray:
+    """int8 [B] outcome of each slot's step from the env's flags."""
+    out = np.full(terminated.shape, Outcome.NONE, np.int8)
+    out[terminated] = Outcome.TRAP
+    out[terminated & success] = Outcome.SUCCESS
+    out[truncated & ~terminated] = Outcome.TIMEOUT
+    return out
+
+
+def run_trials(
+    env: TaskEnv, agent: Agent, task_ids: np.ndarray, num_steps: int, memory: list[MemoryRead]
+) -> TrialBatch:
+    """Run one trial of ``num_steps`` steps in every slot of ``env``; slot b runs task ``task_ids[b]``.
+
+    The agent starts with the given bank snapshots (one per bank it reads) and keeps its context for the
+    whole trial.
+    """
+    b = env.num_envs
+    task_ids = np.asarray(task_ids, np.int64)
+    obs, info = env.reset(task_ids)
+    agent.start(task_ids, memory)
+    t_max = num_steps
+    rec = TrialBatch(
+        task_ids=task_ids.copy(),
+        obs=np.empty((t_max, *obs.shape), obs.dtype),
+        states=np.empty((t_max, b, *env.state_space.shape), env.state_space.dtype),
+        actions=np.empty((t_max, b), np.int64),
+        prev_actions=np.empty((t_max, b), np.int64),
+        prev_rewards=np.empty((t_max, b), np.float32),
+        rewards=np.empty((t_max, b), np.float32),
+        episode_start=np.empty((t_max, b), bool),
+        episode_index=np.empty((t_max, b), np.int16),
+        outcome=np.empty((t_max, b), np.int8),
+        hit=np.empty((t_max, b), np.int64),
+        memory=memory,
+    )
+    prev_action = np.full(b, NO_ACTION, np.int64)
+    prev_reward = np.zeros(b, np.float32)
+    episode_start = np.ones(b, bool)
+    episode_index = np.zeros(b, np.int16)
+    for t in range(t_max):
+        rec.obs[t] = obs
+        rec.states[t] = info[INFO_STATE]
+        actions, extras = agent.act(obs, prev_action, prev_reward, episode_start, info)
+        for key, value in extras.items():
+            if key not in rec.extras:
+                rec.extras[key] = np.empty((t_max, *np.shape(value)), np.asarray(value).dtype)
+            rec.extras[key][t] = value
+        obs, reward, terminated, truncated, info = env.step(actions)
+        rec.actions[t], rec.rewards[t] = actions, reward
+        rec.prev_actions[t], rec.prev_rewards[t] = prev_action, prev_reward
+        rec.episode_start[t], rec.episode_index[t] = episode_start, episode_index
+        rec.outcome[t] = outcome_of(terminated, truncated, info[INFO_IS_SUCCESS])
+        rec.hit[t] = info[INFO_HIT]
+        episode_start = terminated | truncated
+        episode_index = episode_index + episode_start
+        prev_action, prev_reward = np.asarray(actions, np.int64), reward.astype(np.float32)
+    running = rec.outcome[-1] == Outcome.NONE
+    rec.outcome[-1, running] = Outcome.CUT
+    return rec
+
+
+def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = False) -> int:
+    """Offer every episode of the trials to the bank (at the end of a trial); returns how many entered.
+
+    An episode cut by the trial's end is offered as a failure only if ``cut_is_failure``.
+    """
+    admitted = 0
+    for b, first, last, outcome in batch.episodes():
+        if outcome == Outcome.CUT and not cut_is_failure:
+            continue
+        steps = slice(first, last + 1)
+        admitted += bank.add(
+            batch.task_ids[b],
+            batch.states[steps, b],
+            batch.actions[steps, b],
+            batch.rewards[steps, b],
+            success=outcome == Outcome.SUCCESS,
+        )
+    return admitted

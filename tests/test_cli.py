@@ -1,0 +1,80 @@
+"""Every command end to end, as a user types it."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from failmem.cli import main
+
+
+def run(*args, check=True):
+    proc = subprocess.run(
+        [sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600
+    )
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_eval_oracle_json_reproduces_the_optimal_curve():
+    out = json.loads(run("eval", "--agent", "oracle", "--env", "gridworld", "--json").stdout)
+    assert out["n_tasks"] == 500 and len(out["success_by_episode"]) == 5
+    assert set(out["error_modes"]) == {"Success", "EndDiff", "EndSame", "NoHit"}
+    assert out["error_modes"]["Success"] == 1.0
+    for k, p in enumerate([1 / 3, 2 / 3, 1, 1, 1]):
+        lo, hi = out["success_by_episode_ci95"][k]
+        assert lo <= p <= hi
+    assert len(out["return_by_episode"]) == 5
+
+
+def test_eval_random_table(capsys):
+    assert main(["eval", "--agent", "random", "--tasks", "20", "--episodes", "2", "--seed", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "error modes" in text and "held-out tasks" in text
+
+
+def test_bench_env_json():
+    out = json.loads(
+        run(
+            "bench",
+            "env",
+            "--env",
+            "gridworld",
+            "--cell-px",
+            "1",
+            "--num-envs",
+            "8",
+            "--steps",
+            "50",
+            "--json",
+        ).stdout
+    )
+    assert out["obs_shape"] == [16, 16, 3] and out["env_steps_per_s"] > 0
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["eval", "--agent", "nope"], "--agent must be one of oracle, random"),
+        (["eval", "--env", "atari"], "--env must be one of"),
+        (["eval", "--tasks", "501"], "--tasks must be between 1 and 500"),
+        (["eval", "--episodes", "0"], "--episodes must be positive"),
+        (["eval", "--context", "forever"], "--context must be one of episode, trial"),
+        (["bench", "env", "--num-envs", "0"], "--num-envs must be positive"),
+        (["bench", "env", "--cell-px", "0"], "--env.gridworld.cell-px must be positive"),
+        (["bench"], "bench needs a target"),
+        (["fly"], "unknown command"),
+    ],
+)
+def test_bad_input_gets_one_line(args, needle):
+    proc = run(*args, check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_help():
+    assert "commands:" in run("--help").stdout
+    assert "--episodes" in run("eval", "--help").stdout

@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+
+from failmem.errors import ConfigError
+from failmem.memory import MemoryBank
+
+
+def episode(n, tag):
+    """n steps whose states, actions and rewards all encode (tag, step)."""
+    states = np.stack([np.full(n, tag), np.arange(n)], 1).astype(np.int16)
+    return states, np.arange(n) % 4, np.full(n, float(tag), np.float32)
+
+
+def test_capacity_and_fifo_order():
+    bank = MemoryBank(capacity=3, length=4, state_shape=(2,), state_dtype=np.int16)
+    for tag in range(5):
+        assert bank.add(7, *episode(4, tag), success=False)
+    read = bank.read([7])
+    assert read.slot_mask.tolist() == [[True, True, True]]
+    # The two oldest were evicted; the rest come oldest first.
+    assert read.states[0, 0, :, 0].tolist() == [2, 3, 4]
+    assert bank.count(7) == 3 and bank.num_episodes() == 3
+
+
+def test_last_l_steps_right_aligned_with_masks():
+    bank = MemoryBank(capacity=2, length=6, state_shape=(2,), state_dtype=np.int16)
+    bank.add(1, *episode(10, 1), success=False)  # longer than L: keep the last 6 steps
+    bank.add(1, *episode(3, 2), success=False)  # shorter: padded at the front
+    read = bank.read([1])
+    assert read.states.shape == (6, 1, 2, 2)  # [L, B, N, state]
+    assert read.states[:, 0, 0, 1].tolist() == [4, 5, 6, 7, 8, 9]
+    assert read.step_mask[:, 0, 0].all()
+    assert read.step_mask[:, 0, 1].tolist() == [False, False, False, True, True, True]
+    assert read.states[3:, 0, 1, 1].tolist() == [0, 1, 2]
+    assert (read.states[:3, 0, 1] == 0).all() and (read.rewards[:3, 0, 1] == 0).all()
+
+
+def test_length_80_keeps_whole_episodes():
+    bank = MemoryBank(capacity=8, length=80, state_shape=(2,), state_dtype=np.int16)
+    bank.add(0, *episode(80, 3), success=False)
+    read = bank.read([0])
+    assert read.step_mask[:, 0, 0].sum() == 80 and read.states[:, 0, 0, 1].tolist() == list(range(80))
+
+
+def test_admission_rules():
+    failures = MemoryBank(4, 3, (2,), np.int16, admit="failures")
+    successes = MemoryBank(4, 3, (2,), np.int16, admit="successes")
+    both = MemoryBank(4, 3, (2,), np.int16, admit="all")
+    for success in (False, True, False):
+        for bank in (failures, successes, both):
+            bank.add(0, *episode(3, int(success)), success=success)
+    assert failures.count(0) == 2 and (failures.read([0]).rewards[-1, 0, :2] == 0).all()
+    assert successes.count(0) == 1 and successes.read([0]).rewards[-1, 0, 0] == 1
+    assert both.count(0) == 3
+
+
+def test_clear_when_full():
+    bank = MemoryBank(2, 3, (2,), np.int16, admit="successes", when_full="clear")
+    for tag in range(3):
+        bank.add(0, *episode(3, tag), success=True)
+    # Full after two; the third clears it first.
+    assert bank.count(0) == 1 and bank.read([0]).states[0, 0, 0, 0] == 2
+
+
+def test_banks_are_per_task_and_lazy():
+    bank = MemoryBank(8, 6, (2,), np.int16)
+    assert len(bank) == 0 and bank.nbytes() == 0
+    bank.add(5, *episode(6, 1), success=False)
+    bank.add(9, *episode(6, 2), success=True)  # a success is not admitted: no bank for task 9
+    read = bank.read([9, 5, 100])
+    assert len(bank) == 1
+    assert read.slot_mask.tolist() == [[False] * 8, [True] + [False] * 7, [False] * 8]
+    assert not read.step_mask[:, [0, 2]].any()
+
+
+def test_read_renders_observations():
+    bank = MemoryBank(2, 3, (2,), np.int16)
+    bank.add(4, *episode(2, 1), success=False)
+
+    def render(task_ids, states):
+        out = np.zeros((len(states), 2, 2, 1), np.uint8)
+        out[:, 0, 0, 0] = task_ids
+        out[:, 1, 1, 0] = states[:, 1] + 10
+        return out
+
+    read = bank.read([4, 8], render)
+    assert read.obs.shape == (3, 2, 2, 2, 2, 1)  # [L, B, N, H, W, C]
+    assert read.obs[1:, 0, 0, 0, 0, 0].tolist() == [4, 4] and read.obs[1:, 0, 0, 1, 1, 0].tolist() == [10, 11]
+    assert (read.obs[0] == 0).all() and (read.obs[:, 1] == 0).all()
+
+
+def test_state_dict_round_trip():
+    bank = MemoryBank(3, 4, (2,), np.int16)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        bank.add(
+            int(rng.integers(0, 5)),
+            *episode(int(rng.integers(1, 9)), int(rng.integers(0, 99))),
+            success=False,
+        )
+    copy = MemoryBank(3, 4, (2,), np.int16)
+    copy.load_state_dict(bank.state_dict())
+    a, b = bank.read(np.arange(6)), copy.read(np.arange(6))
+    for name in ("states", "actions", "rewards", "step_mask", "slot_mask"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # Later writes continue the same FIFO.
+    for bk in (bank, copy):
+        bk.add(2, *episode(4, 123), success=False)
+    np.testing.assert_array_equal(bank.read([2]).states, copy.read([2]).states)
+    with pytest.raises(ValueError, match="differ"):
+        MemoryBank(4, 4, (2,), np.int16).load_state_dict(bank.state_dict())
+
+
+def test_bad_settings_name_the_option():
+    with pytest.raises(ConfigError, match="--memory.admit"):
+        MemoryBank(8, 6, (2,), np.int16, admit="some")
+    with pytest.raises(ConfigError, match="--memory.capacity"):
+        MemoryBank(0, 6, (2,), np.int16)
+
+
+def test_paper_scale_fits_in_ram():
+    """40,000 tasks x 8 episodes x 6 steps: the bank stores agent cells, not 23 GB of pixels."""
+    bank = MemoryBank(8, 6, (2,), np.int16)
+    for task in range(40_000):
+        for tag in range(8):
+            bank.add(task, *episode(6, tag), success=False)
+    assert bank.num_episodes() == 320_000
+    assert bank.nbytes() < 50e6

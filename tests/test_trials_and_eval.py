@@ -1,0 +1,151 @@
+import math
+
+import numpy as np
+import pytest
+
+from failmem.envs.gridworld import GridworldBatch
+from failmem.eval.metrics import error_modes, summarize, wilson_interval
+from failmem.eval.protocol import EvalConfig, evaluate, evaluate_batch
+from failmem.eval.scripted import GridworldOracle, RandomAgent, distance_fields
+from failmem.memory import MemoryBank
+from failmem.trials import Outcome, run_trials, write_trials
+
+
+class Scripted:
+    """Replays a fixed action table [T, B]; records what it was shown."""
+
+    def __init__(self, actions):
+        self.actions, self.t, self.seen = actions, 0, []
+
+    def start(self, task_ids, memory):
+        self.t = 0
+
+    def restart(self, mask, memory, keep_context):
+        pass
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        self.seen.append((prev_action.copy(), prev_reward.copy(), episode_start.copy()))
+        a = self.actions[self.t]
+        self.t += 1
+        return a, {"t": np.full(len(a), self.t)}
+
+
+def test_trial_records_episodes_inside_a_trial(small_cfg, small_tasks):
+    env = GridworldBatch(small_cfg, 2, small_tasks)
+    env.reset(np.array([0, 1]))
+    # Slot 0: hand-made layout, goal to the right, trap to the left.
+    lay = small_tasks.layouts
+    lay_backup = (lay.agent[0].copy(), lay.blocks[0].copy(), lay.goal[0].copy())
+    lay.agent[0], lay.blocks[0], lay.goal[0] = [5, 5], [[5, 7], [5, 3], [0, 0]], 0
+    try:
+        acts = np.array([[1, 1], [1, 0], [0, 1], [0, 0], [0, 2], [2, 2]])  # slot 0: goal in 2, trap in 2, cut
+        agent = Scripted(acts)
+        batch = run_trials(env, agent, np.array([0, 1]), num_steps=6, memory=[])
+    finally:
+        lay.agent[0], lay.blocks[0], lay.goal[0] = lay_backup
+    assert batch.obs.shape == (6, 2, 64, 64, 3) and batch.actions.shape == (6, 2)
+    assert batch.rewards[:, 0].tolist() == [0, 5, 0, -1, 0, 0]
+    assert batch.episode_start[:, 0].tolist() == [True, False, True, False, True, False]
+    assert batch.episode_index[:, 0].tolist() == [0, 0, 1, 1, 2, 2]
+    assert batch.outcome[:, 0].tolist() == [-1, Outcome.SUCCESS, -1, Outcome.TRAP, -1, Outcome.CUT]
+    assert batch.hit[:, 0].tolist() == [-1, 0, -1, 1, -1, -1]
+    assert batch.states[2, 0].tolist() == [5, 5]  # back at the start after the success
+    # The agent saw the previous action and reward, across the episode boundary.
+    prev_a = [s[0][0] for s in agent.seen]
+    prev_r = [s[1][0] for s in agent.seen]
+    assert prev_a == [-1, 1, 1, 0, 0, 0] and prev_r == [0, 0, 5, 0, -1, 0]
+    assert batch.prev_actions[:, 0].tolist() == prev_a
+    assert batch.extras["t"][:, 0].tolist() == [1, 2, 3, 4, 5, 6]
+    assert list(batch.episodes())[:3] == [
+        (0, 0, 1, Outcome.SUCCESS),
+        (0, 2, 3, Outcome.TRAP),
+        (0, 4, 5, Outcome.CUT),
+    ]
+
+    bank = MemoryBank(8, 6, (2,), np.int16)
+    failures = sum(o in (Outcome.TRAP, Outcome.TIMEOUT) for *_, o in batch.episodes())
+    assert failures >= 1 and write_trials(bank, batch) == failures
+    read = bank.read([0])
+    assert read.slot_mask[0].sum() == 1
+    assert read.states[-2:, 0, 0].tolist() == [[5, 5], [5, 4]] and read.rewards[-1, 0, 0] == -1
+    cut = MemoryBank(8, 6, (2,), np.int16)
+    write_trials(cut, batch, cut_is_failure=True)
+    assert cut.count(0) == 2
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(50, 100)
+    assert abs(lo - 0.4038) < 1e-3 and abs(hi - 0.5962) < 1e-3
+    assert wilson_interval(0, 10)[0] == 0.0
+
+
+def test_error_modes_hand_built():
+    success = np.array(
+        [
+            [0, 0, 1, 0, 0],  # Success
+            [0, 0, 0, 0, 0],  # NoHit
+            [0, 0, 0, 0, 0],  # EndSame: trap 1 every time
+            [0, 0, 0, 0, 0],  # EndDiff: two traps
+            [0, 0, 0, 0, 0],  # EndDiff: a trap and timeouts
+        ],
+        bool,
+    )
+    hit = np.array([[1, 2, 0, 0, 0], [-1] * 5, [1] * 5, [1, 2, 1, 2, 1], [-1, 2, -1, -1, -1]])
+    assert error_modes(success, hit).tolist() == ["Success", "NoHit", "EndSame", "EndDiff", "EndDiff"]
+    s = summarize(success, np.zeros((5, 5)), np.ones((5, 5)), hit)
+    assert s["error_modes"] == {"Success": 0.2, "EndDiff": 0.4, "EndSame": 0.2, "NoHit": 0.2}
+    assert s["success_by_episode"] == [0, 0, 0.2, 0, 0]
+
+
+def test_distance_fields_route_around_blocks():
+    blocks = np.array([[[0, 2], [0, 1], [1, 2]]])
+    d = distance_fields(blocks, 4)
+    assert d[0, 0, 0, 2] == 0
+    assert d[0, 0, 0, 3] == 1
+    assert d[0, 0, 0, 0] > 4  # must go around blocks 1 and 2
+    assert d[0, 0, 0, 1] >= 1 << 20  # another block's cell
+
+
+def oracle_eval(tasks, cfg, n_tasks, context, banks):
+    def env_factory(n):
+        return GridworldBatch(cfg, n, tasks)
+
+    return evaluate(
+        env_factory,
+        lambda n: GridworldOracle(n, cfg.size, cfg.num_blocks),
+        EvalConfig(tasks=n_tasks, context=context),
+        banks,
+        tasks.test_tasks,
+    )
+
+
+@pytest.mark.parametrize("context", ["episode", "trial"])
+def test_oracle_reaches_the_optimal_curve(paper_tasks, context):
+    """On the 500 test tasks: success by episode [1/3, 2/3, 1, 1, 1] within the binomial 99% interval."""
+    from failmem.envs.gridworld import GridworldConfig
+
+    banks = (lambda: [MemoryBank(8, 6, (2,), np.int16)]) if context == "episode" else (lambda: [])
+    s = oracle_eval(paper_tasks, GridworldConfig(), 500, context, banks).summary()
+    z99 = 2.5758
+    for k, p in enumerate([1 / 3, 2 / 3, 1, 1, 1]):
+        tol = z99 * math.sqrt(p * (1 - p) / 500)
+        assert abs(s["success_by_episode"][k] - p) <= tol, (k, s["success_by_episode"])
+    assert s["error_modes"]["Success"] == 1.0
+
+
+def test_oracle_without_memory_repeats_its_trap(small_cfg, small_tasks):
+    """No bank and a wiped context: the oracle cannot learn, so it ends on the same block every episode."""
+    s = oracle_eval(small_tasks, small_cfg, 300, "episode", lambda: []).summary()
+    assert s["success_by_episode"][0] == s["success_by_episode"][4]
+    assert s["error_modes"]["EndSame"] == pytest.approx(1 - s["error_modes"]["Success"])
+
+
+def test_eval_starts_with_an_empty_bank_and_admits_failures_only(small_cfg, small_tasks):
+    env = GridworldBatch(small_cfg, 20, small_tasks)
+    bank = MemoryBank(8, 6, (2,), np.int16)
+    res = evaluate_batch(
+        env, RandomAgent(20, 4, seed=0), small_tasks.test_tasks[:20], [bank], episodes=3, context="episode"
+    )
+    failures = (~res.success).sum(1)
+    assert [bank.count(t) for t in small_tasks.test_tasks[:20]] == failures.tolist()
+    assert res.lengths.max() <= small_cfg.max_episode_steps and res.lengths.min() >= 1
