@@ -41,3 +41,37 @@ def bench_env(env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000,
         "seconds": elapsed,
         "env_steps_per_s": steps * num_envs / elapsed,
     }
+
+
+def bench_train(cfg, rollouts: int = 5) -> dict:
+    """Time ``rollouts`` iterations of the training loop (after one warm-up), in a scratch run.
+
+    Returns env-steps/s end to end and the shares of time spent in rollouts and in updates.
+    """
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    from failmem.algos.train import Trainer
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
+        trainer.iterate()  # warm-up: allocations, first-call overheads
+        rows = [trainer.iterate() for _ in range(rollouts)]
+    rollout_s = sum(r["rollout_s"] for r in rows)
+    update_s = sum(r["update_s"] for r in rows)
+    steps = cfg.ppo.num_trials * cfg.ppo.trial_steps * rollouts
+    import torch
+
+    return {
+        "preset": cfg.preset,
+        "agent": cfg.agent,
+        "rollouts": rollouts,
+        "env_steps": steps,
+        "seconds": rollout_s + update_s,
+        "env_steps_per_s": steps / (rollout_s + update_s),
+        "rollout_share": rollout_s / (rollout_s + update_s),
+        "update_share": update_s / (rollout_s + update_s),
+        "rollout_env_steps_per_s": steps / rollout_s,
+        "threads": torch.get_num_threads(),
+    }

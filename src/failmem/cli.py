@@ -14,7 +14,7 @@ from typing import Annotated
 
 import tyro
 
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, TrainingDiverged
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
 
@@ -155,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"failmem {name}: error: {err}", file=sys.stderr)
         return 2
+    except TrainingDiverged as err:
+        print(f"failmem {name}: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"failmem {name}: interrupted", file=sys.stderr)
         return 130

@@ -4,3 +4,7 @@
 class ConfigError(ValueError):
     """A bad option or input: the message names the option and the allowed values; the CLI prints it as one
     line and exits with status 2."""
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the message names the step and the checkpoint written."""

@@ -1,15 +1,443 @@
-"""Placeholder until the training loop lands (issue 3)."""
+"""The training loop: rollouts of B trials, the memory banks, PPO updates, checkpoints, logs, evaluation.
 
-from failmem.errors import ConfigError
+Data flows one way. Each rollout samples B training tasks, snapshots their memory banks, runs the trials
+(:func:`failmem.trials.run_trials`), offers the trials' episodes to the banks (the memory agent's bank
+keeps failures), and updates the policy with PPO on the trials and the snapshots they saw.
+
+A run directory holds::
+
+    config.json          the full config
+    progress.csv         one row per rollout (env steps, wall time, success, returns, losses, speed)
+    events.*             TensorBoard events (tb/)
+    checkpoints/latest.pt, checkpoints/step_*.pt   written atomically
+    eval.json, success_by_episode.png              the held-out evaluation at the end
+    eval_during.csv      evaluations during training (with --eval-every-steps)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+import failmem
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.ppo import PPO, RolloutTensors
+from failmem.config import TrainConfig, from_dict, preset, to_dict, validate
+from failmem.envs.registry import make_env
+from failmem.errors import ConfigError, TrainingDiverged
+from failmem.eval.metrics import ERROR_MODES
+from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.trials import run_trials, write_trials
+
+PROGRESS_FIELDS = [
+    "env_steps",
+    "rollouts",
+    "wall_s",
+    "train_success",
+    "trial_return",
+    "episodes_per_trial",
+    "bank_episodes",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "grad_norm",
+    "explained_variance",
+    "first_ratio_dev",
+    "lr",
+    "rollout_s",
+    "update_s",
+    "env_steps_per_s",
+]
 
 
-def train_command(argv, prog="failmem train"):
-    raise ConfigError("training is not implemented yet")
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for, but torch sees no CUDA device (use --device cpu or auto)")
+    return torch.device(name)
 
 
-def bench_train_command(argv, prog="failmem bench train"):
-    raise ConfigError("training is not implemented yet")
+def atomic_save(obj, path: Path) -> None:
+    """torch.save to a temporary file beside ``path``, fsync, then rename over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
-def evaluate_checkpoint(*args, **kwargs):
-    raise ConfigError("training is not implemented yet")
+def load_checkpoint(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def find_checkpoint(target: Path) -> Path:
+    """A run directory or a checkpoint file -> the checkpoint file; ConfigError if it is neither."""
+    target = Path(target)
+    if target.is_file():
+        return target
+    latest = target / "checkpoints" / "latest.pt"
+    if latest.is_file():
+        return latest
+    raise ConfigError(f"{target} is not a run directory with checkpoints/latest.pt, nor a checkpoint file")
+
+
+#: Fields that may differ between a run and its resumption.
+RESUMABLE_CHANGES = {"total_steps", "resume", "device", "threads", "run_dir", "log_every_s", "checkpoint_every_s"}
+
+
+def eval_context(cfg: TrainConfig) -> str:
+    return agent_spec(cfg.agent).eval_context if cfg.eval.context == "agent" else cfg.eval.context
+
+
+class Trainer:
+    """One training run (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, quiet: bool = False):
+        validate(cfg)
+        self.cfg, self.quiet = cfg, quiet
+        self.run_dir = cfg.resolved_run_dir()
+        self.device = resolve_device(cfg.device)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.spec = agent_spec(cfg.agent)
+        self.env = make_env(cfg.env, cfg.ppo.num_trials)
+        self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
+        self.net = make_policy(self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(self.device)
+        self.ppo = PPO(self.net, cfg.ppo)
+        self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
+        self.gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and minibatch order
+        self.env_steps, self.rollouts, self.wall_s = 0, 0, 0.0
+        self._last_kept = 0
+        self._last_eval = 0
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "version": failmem.__version__,
+            "config": to_dict(self.cfg),
+            "model": self.net.state_dict(),
+            "optimizer": self.ppo.optimizer.state_dict(),
+            "banks": [bank.state_dict() for bank in self.banks],
+            "sampler": self.sampler.bit_generator.state,
+            "generator": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "env_steps": self.env_steps,
+            "rollouts": self.rollouts,
+            "wall_s": self.wall_s,
+            "last_eval": self._last_eval,
+            "last_kept": self._last_kept,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["model"])
+        self.ppo.optimizer.load_state_dict(state["optimizer"])
+        for bank, bank_state in zip(self.banks, state["banks"]):
+            bank.load_state_dict(bank_state)
+        self.sampler.bit_generator.state = state["sampler"]
+        self.gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.env_steps, self.rollouts, self.wall_s = state["env_steps"], state["rollouts"], state["wall_s"]
+        self._last_eval, self._last_kept = state.get("last_eval", 0), state.get("last_kept", 0)
+
+    def save(self, name: str = "latest.pt") -> Path:
+        path = self.run_dir / "checkpoints" / name
+        atomic_save(self.state_dict(), path)
+        return path
+
+    # -- one iteration --------------------------------------------------------------------------------
+    def collect(self):
+        """One rollout of B trials on sampled training tasks; the banks are read before and written after."""
+        cfg = self.cfg
+        tasks = self.sampler.choice(self.env.train_tasks, cfg.ppo.num_trials)
+        memory = [bank.read(tasks, self.env.render_states) for bank in self.banks]
+        agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
+        batch = run_trials(self.env, agent, tasks, cfg.ppo.trial_steps, memory)
+        for bank in self.banks:
+            write_trials(bank, batch, cut_is_failure=cfg.memory.cut_is_failure)
+        return batch
+
+    def lr_now(self) -> float:
+        if not self.cfg.ppo.anneal_lr:
+            return self.cfg.ppo.lr
+        return self.cfg.ppo.lr * max(0.0, 1.0 - self.env_steps / self.cfg.total_steps)
+
+    def iterate(self) -> dict:
+        t0 = time.perf_counter()
+        batch = self.collect()
+        t1 = time.perf_counter()
+        data = RolloutTensors.from_batch(batch, self.cfg.ppo, self.device)
+        lr = self.lr_now()
+        self.ppo.set_lr(lr)
+        try:
+            stats = self.ppo.update(data, self.gen)
+        except FloatingPointError as err:
+            path = self.save(f"nan-step-{self.env_steps}.pt")
+            raise TrainingDiverged(
+                f"the loss became NaN at env step {self.env_steps} (rollout {self.rollouts + 1}); "
+                f"state saved to {path}; the last regular checkpoint is checkpoints/latest.pt"
+            ) from err
+        t2 = time.perf_counter()
+        steps = batch.num_steps * batch.num_trials
+        self.env_steps += steps
+        self.rollouts += 1
+        self.wall_s += t2 - t0
+        ended = (batch.outcome >= 0).sum() / batch.num_trials
+        row = {
+            "env_steps": self.env_steps,
+            "rollouts": self.rollouts,
+            "wall_s": round(self.wall_s, 3),
+            "train_success": batch.success_rate(),
+            "trial_return": batch.trial_return(),
+            "episodes_per_trial": float(ended),
+            "bank_episodes": sum(bank.num_episodes() for bank in self.banks),
+            "lr": lr,
+            "rollout_s": t1 - t0,
+            "update_s": t2 - t1,
+            "env_steps_per_s": steps / (t2 - t0),
+        }
+        row.update({k: stats[k] for k in PROGRESS_FIELDS if k in stats})
+        return row
+
+    # -- evaluation -----------------------------------------------------------------------------------
+    def evaluate(self, tasks: int, episodes: int, context: str | None = None) -> dict:
+        return evaluate_policy(self.cfg, self.net, tasks, episodes, context or eval_context(self.cfg), self.env.test_tasks)
+
+    # -- the run --------------------------------------------------------------------------------------
+    def prepare_run_dir(self) -> bool:
+        """Create or resume the run directory; returns True if a checkpoint was loaded."""
+        cfg = self.cfg
+        target = None
+        if cfg.resume not in ("auto", "never"):
+            target = find_checkpoint(Path(cfg.resume))
+        elif (self.run_dir / "checkpoints" / "latest.pt").is_file():
+            if cfg.resume == "never":
+                raise ConfigError(f"{self.run_dir} already holds a run; pick another --run-dir or use --resume auto")
+            target = self.run_dir / "checkpoints" / "latest.pt"
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if target is None:
+            (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
+            return False
+        state = load_checkpoint(target)
+        saved = from_dict(state["config"])
+        mine, theirs = to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})), to_dict(saved)
+        if mine != theirs:
+            diff = sorted(k for k in mine if mine[k] != theirs[k])
+            raise ConfigError(f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); resume it with the same options")
+        self.load_state_dict(state)
+        (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
+        return True
+
+    def run(self) -> dict:
+        """Train to ``total_steps``, then evaluate on the held-out tasks. Returns the evaluation summary."""
+        cfg = self.cfg
+        resumed = self.prepare_run_dir()
+        log = RunLog(self.run_dir, cfg, quiet=self.quiet, resumed=resumed, start_steps=self.env_steps)
+        last_ckpt = time.monotonic()
+        try:
+            while self.env_steps < cfg.total_steps:
+                row = self.iterate()
+                log.progress(row)
+                if cfg.eval_every_steps and self.env_steps - self._last_eval >= cfg.eval_every_steps:
+                    self._last_eval = self.env_steps
+                    log.eval_during(self.env_steps, self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes))
+                if cfg.keep_every_steps and self.env_steps - self._last_kept >= cfg.keep_every_steps:
+                    self._last_kept = self.env_steps
+                    self.save(f"step_{self.env_steps:010d}.pt")
+                if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
+                    self.save()
+                    last_ckpt = time.monotonic()
+            self.save()
+        finally:
+            log.close()
+        summary = self.evaluate(cfg.eval.tasks, cfg.eval.episodes)
+        summary.update(agent=cfg.agent, env=cfg.env.name, env_steps=self.env_steps, context=eval_context(cfg))
+        (self.run_dir / "eval.json").write_text(json.dumps(summary, indent=2))
+        from failmem.eval.plots import plot_success_by_episode, reference_curve
+
+        plot_success_by_episode({cfg.agent: summary}, reference_curve(cfg.env, summary["n_tasks"], summary["episodes"]), self.run_dir / "success_by_episode.png")
+        return summary
+
+
+def evaluate_policy(cfg: TrainConfig, net, tasks: int, episodes: int, context: str, test_tasks: np.ndarray, batch: int | None = None) -> dict:
+    """The protocol on the first ``tasks`` held-out tasks with the policy's most probable actions."""
+    spec = agent_spec(cfg.agent)
+    ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
+    probe = make_env(cfg.env, 1)
+    max_len = episodes * probe.max_episode_steps if context == "trial" else probe.max_episode_steps
+
+    def make_agent(n):
+        return NetAgent(net, n, max_len, deterministic=True)
+
+    was_training = net.training
+    try:
+        result = evaluate(
+            lambda n: make_env(cfg.env, n),
+            make_agent,
+            ecfg,
+            lambda: make_banks(spec, probe, cfg.memory.capacity, cfg.memory.length),
+            test_tasks,
+        )
+    finally:
+        net.train(was_training)
+    return result.summary()
+
+
+class RunLog:
+    """progress.csv, TensorBoard and the console (a rich progress bar on a terminal, plain lines otherwise)."""
+
+    def __init__(self, run_dir: Path, cfg: TrainConfig, quiet: bool, resumed: bool, start_steps: int):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.cfg, self.quiet = cfg, quiet
+        self.path = run_dir / "progress.csv"
+        if resumed and self.path.exists():
+            self._truncate_after(start_steps)
+        new = not self.path.exists()
+        self.file = open(self.path, "a", newline="")
+        self.csv = csv.DictWriter(self.file, PROGRESS_FIELDS, extrasaction="ignore")
+        if new:
+            self.csv.writeheader()
+        self.eval_path = run_dir / "eval_during.csv"
+        self.tb = SummaryWriter(str(run_dir / "tb"))
+        self.tty = sys.stdout.isatty() and not quiet
+        self.last_line = 0.0
+        self.bar = None
+        self.recent: list[float] = []
+        if self.tty:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"), TimeRemainingColumn())
+            self.bar.start()
+            self.task = self.bar.add_task("train", total=cfg.total_steps, completed=start_steps, info="")
+        elif not quiet:
+            print(f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env.name} ({cfg.preset} preset) in {run_dir} at env step {start_steps:,}", flush=True)
+
+    def _truncate_after(self, steps: int) -> None:
+        """Drop rows written after the checkpoint being resumed (a killed run may have logged past it)."""
+        with open(self.path, newline="") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= steps]
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, PROGRESS_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+
+    def progress(self, row: dict) -> None:
+        self.csv.writerow(row)
+        self.file.flush()
+        for key, value in row.items():
+            if key not in ("env_steps", "rollouts") and value is not None:
+                self.tb.add_scalar(f"train/{key}", value, row["env_steps"])
+        self.recent = (self.recent + [row["train_success"]])[-20:]
+        info = f"{row['env_steps_per_s']:,.0f} steps/s  success {np.mean(self.recent):.2f}  return {row['trial_return']:.1f}"
+        if self.bar is not None:
+            self.bar.update(self.task, completed=min(row["env_steps"], self.cfg.total_steps), info=info)
+        elif not self.quiet and time.monotonic() - self.last_line >= self.cfg.log_every_s:
+            self.last_line = time.monotonic()
+            print(f"step {row['env_steps']:>11,}  {info}  entropy {row.get('entropy', float('nan')):.3f}", flush=True)
+
+    def eval_during(self, steps: int, summary: dict) -> None:
+        new = not self.eval_path.exists()
+        fields = ["env_steps"] + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))] + list(ERROR_MODES)
+        with open(self.eval_path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(fields)
+            w.writerow([steps, *summary["success_by_episode"], *(summary["error_modes"][m] for m in ERROR_MODES)])
+        for k, s in enumerate(summary["success_by_episode"]):
+            self.tb.add_scalar(f"eval/success_ep{k + 1}", s, steps)
+        for m in ERROR_MODES:
+            self.tb.add_scalar(f"eval/{m}", summary["error_modes"][m], steps)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+        self.file.close()
+        self.tb.close()
+
+
+# -- commands ----------------------------------------------------------------------------------------
+def _preset_from_argv(argv: list[str]) -> str:
+    for i, arg in enumerate(argv):
+        if arg == "--preset" and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith("--preset="):
+            return arg.split("=", 1)[1]
+    return "cpu"
+
+
+def parse_train_config(argv: list[str], prog: str = "failmem train") -> TrainConfig:
+    """``--preset NAME`` picks the defaults; every other flag overrides a field."""
+    base = preset(_preset_from_argv(argv))
+    return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
+
+
+def train_command(argv: list[str], prog: str = "failmem train") -> dict:
+    from failmem.eval.report import print_table
+
+    cfg = parse_train_config(argv, prog)
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    print_table(summary, title=f"{cfg.agent} on {summary['n_tasks']} held-out tasks after {trainer.env_steps:,} env steps")
+    print(f"run directory: {trainer.run_dir}")
+    return summary
+
+
+def evaluate_checkpoint(run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0) -> dict:
+    """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint."""
+    path = find_checkpoint(run_dir)
+    state = load_checkpoint(path)
+    cfg = from_dict(state["config"])
+    dev = resolve_device(device)
+    env = make_env(cfg.env, 1)
+    spec = agent_spec(cfg.agent)
+    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(dev)
+    net.load_state_dict(state["model"])
+    ctx = context or eval_context(cfg)
+    if ctx not in ("episode", "trial"):
+        raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
+    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, env.test_tasks)
+    summary.update(agent=cfg.agent, env=cfg.env.name, env_steps=state["env_steps"], context=ctx, checkpoint=str(path))
+    return summary
+
+
+def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> dict:
+    """Time the whole training loop: ``failmem bench train [--preset P] [--rollouts N] [--json] [train options]``."""
+    from failmem.bench import bench_train
+
+    json_out = "--json" in argv
+    argv = [a for a in argv if a != "--json"]
+    rollouts = 5
+    if "--rollouts" in argv:
+        i = argv.index("--rollouts")
+        try:
+            rollouts = int(argv[i + 1])
+        except (IndexError, ValueError) as err:
+            raise ConfigError("--rollouts needs a positive integer") from err
+        argv = argv[:i] + argv[i + 2 :]
+        if rollouts < 1:
+            raise ConfigError(f"--rollouts must be positive (got {rollouts})")
+    cfg = parse_train_config(argv, prog)
+    result = bench_train(cfg, rollouts)
+    if json_out:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{cfg.agent} / {cfg.preset}: {result['env_steps_per_s']:,.0f} env-steps/s "
+            f"(rollout {result['rollout_share']:.0%}, update {result['update_share']:.0%} of the time)"
+        )
+    return result

@@ -14,6 +14,7 @@ and renders images on read.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -199,6 +200,17 @@ class GridworldTasks:
         return task_ids
 
 
+@functools.lru_cache(maxsize=4)
+def tasks_for(cfg: GridworldConfig) -> GridworldTasks:
+    """The task splits of a config, generated once per process (about 1 s for the paper's 40,500 tasks)."""
+    return GridworldTasks(cfg)
+
+
+def _split_fields(cfg: GridworldConfig) -> GridworldConfig:
+    """The fields that decide the layouts (not the rendering or the time limit)."""
+    return GridworldConfig(size=cfg.size, num_blocks=cfg.num_blocks, num_train_tasks=cfg.num_train_tasks, num_test_tasks=cfg.num_test_tasks, layout_seed=cfg.layout_seed)
+
+
 class GridworldBatch:
     """B gridworlds stepped together; implements :class:`failmem.envs.base.TaskEnv`."""
 
@@ -206,7 +218,8 @@ class GridworldBatch:
         if num_envs < 1:
             raise ConfigError(f"--num-envs must be positive (got {num_envs})")
         self.cfg = cfg
-        self.tasks = tasks if tasks is not None else GridworldTasks(cfg)
+        cfg.validate()
+        self.tasks = tasks if tasks is not None else tasks_for(_split_fields(cfg))
         self.num_envs = num_envs
         self.num_objects = cfg.num_blocks
         self.max_episode_steps = cfg.max_episode_steps

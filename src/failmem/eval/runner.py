@@ -14,12 +14,17 @@ from failmem.memory.bank import MemoryBank
 ORACLE_BANK = {"capacity": 8, "length": 6}
 
 
-def evaluate_scripted(
-    agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode"
-) -> dict:
-    """The protocol's summary for the ``oracle`` or ``random`` agent on ``env``."""
+def evaluate_scripted(agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode") -> dict:
+    """The protocol's summary for the ``oracle`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
-    env_cfg = EnvConfig(name=env)
+    return evaluate_scripted_cfg(agent, EnvConfig(name=env), tasks, episodes, seed, context)
+
+
+def evaluate_scripted_cfg(
+    agent: str, env_cfg: EnvConfig, tasks: int, episodes: int, seed: int = 0, context: str = "episode"
+) -> dict:
+    """The protocol's summary for a scripted agent on the environment ``env_cfg``."""
+    env = env_cfg.name
     probe = make_env(env_cfg, 1)
     if agent == "oracle":
         if env != "gridworld":

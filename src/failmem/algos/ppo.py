@@ -1,0 +1,188 @@
+"""PPO over trials.
+
+The objective is the sum of rewards in a trial, so GAE runs over the whole trial: an episode that ends
+inside it is *not* terminal for the value (the agent goes on collecting reward on the same task), and the
+trial's end is (nothing follows it). Minibatches are whole trials, so that SNAIL and the memory reader see
+exactly the context and the bank snapshot that the rollout saw, and the first epoch's probability ratio is
+1 up to float rounding (tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from failmem.models.policy import MemoryTensors, TrialPolicy
+from failmem.trials import TrialBatch
+
+
+@dataclass
+class PPOConfig:
+    """PPO over trials (paper Appendix A: gamma 0.999, entropy 0.004, Adam 2.5e-4, batch 12)."""
+
+    num_trials: int = 32
+    """B: trials run in parallel per rollout (one env each)."""
+    trial_steps: int = 80
+    """T: steps per trial."""
+    gamma: float = 0.999
+    """Discount of rewards within a trial."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    epochs: int = 4
+    """Passes over each rollout."""
+    minibatch_trials: int = 8
+    """Trials per minibatch (whole trials)."""
+    lr: float = 2.5e-4
+    """Adam learning rate."""
+    anneal_lr: bool = False
+    """Decay the learning rate linearly to 0 over --total-steps."""
+    adam_eps: float = 1e-5
+    """Adam epsilon."""
+    clip: float = 0.2
+    """Clip range of the probability ratio (and of the value change, with --ppo.clip-vloss)."""
+    clip_vloss: bool = True
+    """Clip the value loss around the rollout's values."""
+    vf_coef: float = 0.5
+    """Weight of the value loss."""
+    ent_coef: float = 0.004
+    """Weight of the entropy bonus."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clipping."""
+    norm_adv: bool = True
+    """Normalise advantages per minibatch."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this for the value and advantage targets (the policy sees raw rewards)."""
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimates over whole trials.
+
+    Args:
+        rewards: [T, B].
+        values: [T, B], V(s_t) from the rollout.
+
+    Returns:
+        advantages [T, B] and returns (advantages + values) [T, B], with the trial's end terminal
+        (V after step T-1 is 0) and no other terminal inside the trial.
+    """
+    t_max = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(t_max)):
+        next_value = values[t + 1] if t + 1 < t_max else torch.zeros_like(values[t])
+        delta = rewards[t] + gamma * next_value - values[t]
+        last = delta + gamma * lam * last
+        adv[t] = last
+    return adv, adv + values
+
+
+@dataclass
+class RolloutTensors:
+    """A :class:`TrialBatch` on the learner's device, with the PPO targets. Everything is [T, B, ...]."""
+
+    obs: torch.Tensor
+    prev_actions: torch.Tensor
+    prev_rewards: torch.Tensor
+    episode_start: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+    memory: list[MemoryTensors]
+
+    @classmethod
+    def from_batch(cls, batch: TrialBatch, cfg: PPOConfig, device) -> RolloutTensors:
+        t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
+        values = t(batch.extras["value"])
+        adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
+        return cls(
+            obs=t(batch.obs),
+            prev_actions=t(batch.prev_actions),
+            prev_rewards=t(batch.prev_rewards),
+            episode_start=t(batch.episode_start),
+            actions=t(batch.actions),
+            logprobs=t(batch.extras["logprob"]),
+            values=values,
+            advantages=adv,
+            returns=ret,
+            memory=[MemoryTensors.from_read(read, device) for read in batch.memory],
+        )
+
+
+class PPO:
+    """The PPO update of a :class:`TrialPolicy` from rollouts of whole trials."""
+
+    def __init__(self, net: TrialPolicy, cfg: PPOConfig):
+        self.net, self.cfg = net, cfg
+        self.optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+
+    def set_lr(self, lr: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def loss(self, data: RolloutTensors, idx: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """PPO loss on the trials idx (columns of the [T, B] arrays)."""
+        cfg = self.cfg
+        logits, values = self.net(
+            data.obs[:, idx], data.prev_actions[:, idx], data.prev_rewards[:, idx], data.episode_start[:, idx], [m.index(idx) for m in data.memory]
+        )
+        logp_all = F.log_softmax(logits, -1)
+        logp = logp_all.gather(-1, data.actions[:, idx].unsqueeze(-1)).squeeze(-1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        log_ratio = logp - data.logprobs[:, idx]
+        ratio = log_ratio.exp()
+        adv = data.advantages[:, idx]
+        if cfg.norm_adv:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+        ret, old_v = data.returns[:, idx], data.values[:, idx]
+        if cfg.clip_vloss:
+            clipped = old_v + (values - old_v).clamp(-cfg.clip, cfg.clip)
+            v_loss = 0.5 * torch.max((values - ret) ** 2, (clipped - ret) ** 2).mean()
+        else:
+            v_loss = 0.5 * ((values - ret) ** 2).mean()
+        loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+        with torch.no_grad():
+            stats = {
+                "policy_loss": pg_loss.item(),
+                "value_loss": v_loss.item(),
+                "entropy": entropy.item(),
+                "approx_kl": ((ratio - 1) - log_ratio).mean().item(),
+                "clipfrac": ((ratio - 1).abs() > cfg.clip).float().mean().item(),
+                "ratio_dev": (ratio - 1).abs().max().item(),
+            }
+        return loss, stats
+
+    def update(self, data: RolloutTensors, gen: torch.Generator) -> dict:
+        """``epochs`` passes of minibatches of whole trials. Returns mean stats, plus ``first_ratio_dev``:
+        max |ratio - 1| on the first minibatch (0 up to rounding when the rollout is replayed exactly)."""
+        cfg = self.cfg
+        b = data.actions.shape[1]
+        mb = min(cfg.minibatch_trials, b)
+        sums: dict[str, float] = {}
+        count, first_dev = 0, None
+        for _ in range(cfg.epochs):
+            order = torch.randperm(b, generator=gen)
+            for start in range(0, b, mb):
+                loss, stats = self.loss(data, order[start : start + mb].to(data.actions.device))
+                if not torch.isfinite(loss):
+                    raise FloatingPointError("the PPO loss is not finite")
+                if first_dev is None:
+                    first_dev = stats["ratio_dev"]
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                stats["grad_norm"] = float(nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm))
+                self.optimizer.step()
+                for k, v in stats.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+        out = {k: v / count for k, v in sums.items()}
+        out["first_ratio_dev"] = first_dev
+        var_y = data.returns.var()
+        out["explained_variance"] = float(1 - (data.returns - data.values).var() / var_y) if var_y > 0 else float("nan")
+        return out
+

@@ -1,0 +1,220 @@
+"""The training configuration and its named presets.
+
+``failmem train --preset NAME`` starts from a preset and every field can be overridden on the command line
+(``failmem train --help`` lists them). Presets:
+
+- ``cpu`` (the default): the gridworld at 16x16x3 pixels with a small CNN, sized to learn on a 2-core CPU
+  in an hour; ``docs/presets.md`` says what differs from the paper and why.
+- ``paper``: the paper's settings (64x64x3 pixels, IMPALA-CNN, 48 parallel trials, minibatches of 12
+  trials, Adam 2.5e-4, gamma 0.999, entropy 0.004, N = 8, L = 6).
+- ``smoke``: a tiny run that checks the whole pipeline in seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from failmem.envs.gridworld import GridworldConfig
+from failmem.envs.registry import EnvConfig
+from failmem.errors import ConfigError
+from failmem.eval.protocol import EvalConfig
+from failmem.models.policy import ModelConfig
+from failmem.algos.ppo import PPOConfig
+
+
+@dataclass
+class MemoryConfig:
+    """The memory banks (paper section 2): per task, the last L steps of up to N past episodes."""
+
+    capacity: int = 8
+    """N: episodes kept per task."""
+    length: int = 6
+    """L: steps kept per episode (80 keeps whole gridworld episodes)."""
+    cut_is_failure: bool = False
+    """Offer the episode cut off by the end of a trial to the failure bank too."""
+
+
+@dataclass
+class TrainConfig:
+    """One training run: an agent trained with PPO over trials on one environment."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The environment."""
+    agent: str = "memory"
+    """Agent: memory (the paper's method) or snail."""
+    preset: str = "cpu"
+    """The preset these defaults came from (cpu, paper or smoke)."""
+    total_steps: int = 6_000_000
+    """Env steps to train for (rounded up to whole rollouts)."""
+    seed: int = 0
+    """Seed of the weights, the task sampler and the action sampler."""
+    run_dir: Path | None = None
+    """Run directory; default runs/{env}-{agent}-{preset}-s{seed}."""
+    resume: str = "auto"
+    """auto: continue the run in --run-dir if it has a checkpoint; never: refuse to touch an existing run;
+    or a path to a run directory or checkpoint file to continue."""
+    device: str = "auto"
+    """auto (cuda if available), cpu or cuda."""
+    threads: int = 0
+    """torch CPU threads (0: all cores)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO over trials."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network sizes."""
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    """Memory banks."""
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(context="agent"))
+    """The evaluation at the end of training; context ``agent`` takes the agent's own rule."""
+    eval_every_steps: int = 0
+    """Also evaluate on --eval-during-tasks held-out tasks every this many env steps (0: never)."""
+    eval_during_tasks: int = 200
+    """Held-out tasks of the evaluations during training."""
+    checkpoint_every_s: float = 120.0
+    """Write checkpoints/latest.pt at most this often (and at the end)."""
+    keep_every_steps: int = 1_000_000
+    """Also keep a numbered checkpoint every this many env steps (0: never)."""
+    log_every_s: float = 30.0
+    """Plain log lines (when stdout is not a terminal) at most this often."""
+
+    def resolved_run_dir(self) -> Path:
+        return self.run_dir if self.run_dir is not None else Path("runs") / f"{self.env.name}-{self.agent}-{self.preset}-s{self.seed}"
+
+
+def cpu_preset() -> TrainConfig:
+    return TrainConfig(
+        env=EnvConfig(gridworld=GridworldConfig(cell_px=1, num_train_tasks=40_000)),
+        preset="cpu",
+        ppo=PPOConfig(num_trials=32, minibatch_trials=8, epochs=3, lr=5e-4),
+        model=ModelConfig(encoder="small", cnn_dim=128, hidden=128),
+    )
+
+
+def paper_preset() -> TrainConfig:
+    return TrainConfig(
+        env=EnvConfig(gridworld=GridworldConfig(cell_px=4)),
+        preset="paper",
+        total_steps=100_000_000,
+        ppo=PPOConfig(num_trials=48, minibatch_trials=12, epochs=4, lr=2.5e-4, ent_coef=0.004, gamma=0.999),
+        model=ModelConfig(encoder="impala", cnn_dim=256, hidden=256),
+        keep_every_steps=10_000_000,
+    )
+
+
+def smoke_preset() -> TrainConfig:
+    return TrainConfig(
+        env=EnvConfig(gridworld=GridworldConfig(cell_px=1, num_train_tasks=64, num_test_tasks=16, max_episode_steps=20)),
+        preset="smoke",
+        total_steps=2 * 4 * 20,
+        ppo=PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, epochs=2),
+        model=ModelConfig(cnn_dim=16, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, snail_pairs=1, heads=2, encoder_layers=1, decoder_layers=1, hidden=16),
+        eval=EvalConfig(tasks=16, episodes=3, context="agent"),
+        eval_during_tasks=8,
+        checkpoint_every_s=0.0,
+        keep_every_steps=80,
+        log_every_s=0.0,
+    )
+
+
+PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
+
+
+def preset(name: str) -> TrainConfig:
+    if name not in PRESETS:
+        raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
+    return PRESETS[name]()
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raise ConfigError naming the first option that is out of range."""
+    from failmem.algos.agents import agent_spec
+    from failmem.envs.registry import check_env_name
+    from failmem.models.encoders import ENCODERS
+
+    agent_spec(cfg.agent)
+    check_env_name(cfg.env.name)
+    if cfg.env.name == "gridworld":
+        cfg.env.gridworld.validate()
+    if cfg.preset not in PRESETS:
+        raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {cfg.preset!r})")
+    positive = {
+        "--total-steps": cfg.total_steps,
+        "--ppo.num-trials": cfg.ppo.num_trials,
+        "--ppo.trial-steps": cfg.ppo.trial_steps,
+        "--ppo.epochs": cfg.ppo.epochs,
+        "--ppo.minibatch-trials": cfg.ppo.minibatch_trials,
+        "--ppo.lr": cfg.ppo.lr,
+        "--memory.capacity": cfg.memory.capacity,
+        "--memory.length": cfg.memory.length,
+        "--model.cnn-dim": cfg.model.cnn_dim,
+        "--model.embed-dim": cfg.model.embed_dim,
+        "--model.tc-filters": cfg.model.tc_filters,
+        "--model.attn-key": cfg.model.attn_key,
+        "--model.attn-value": cfg.model.attn_value,
+        "--model.snail-pairs": cfg.model.snail_pairs,
+        "--model.heads": cfg.model.heads,
+        "--model.encoder-layers": cfg.model.encoder_layers,
+        "--model.decoder-layers": cfg.model.decoder_layers,
+        "--model.hidden": cfg.model.hidden,
+        "--eval.tasks": cfg.eval.tasks,
+        "--eval.episodes": cfg.eval.episodes,
+        "--eval.batch": cfg.eval.batch,
+        "--eval-during-tasks": cfg.eval_during_tasks,
+    }
+    for name, value in positive.items():
+        if not value > 0:
+            raise ConfigError(f"{name} must be positive (got {value})")
+    for name, value in {"--eval-every-steps": cfg.eval_every_steps, "--keep-every-steps": cfg.keep_every_steps, "--threads": cfg.threads}.items():
+        if value < 0:
+            raise ConfigError(f"{name} must be zero or positive (got {value})")
+    if not 0 <= cfg.ppo.gamma <= 1 or not 0 <= cfg.ppo.gae_lambda <= 1:
+        raise ConfigError(f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {cfg.ppo.gamma}, {cfg.ppo.gae_lambda})")
+    if cfg.model.encoder not in ENCODERS:
+        raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {cfg.model.encoder!r})")
+    if cfg.model.bf16 not in ("auto", "on", "off"):
+        raise ConfigError(f"--model.bf16 must be one of auto, on, off (got {cfg.model.bf16!r})")
+    if cfg.model.embed_dim % cfg.model.heads:
+        raise ConfigError(f"--model.embed-dim ({cfg.model.embed_dim}) must be a multiple of --model.heads ({cfg.model.heads})")
+    if cfg.device not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"--device must be one of auto, cpu, cuda (got {cfg.device!r})")
+    if cfg.eval.context not in ("episode", "trial", "agent"):
+        raise ConfigError(f"--eval.context must be one of agent, episode, trial (got {cfg.eval.context!r})")
+
+
+def to_dict(cfg) -> dict:
+    """A JSON-ready dict of a config (paths as strings)."""
+    out = dataclasses.asdict(cfg)
+
+    def fix(d):
+        for k, v in d.items():
+            if isinstance(v, Path):
+                d[k] = str(v)
+            elif isinstance(v, dict):
+                fix(v)
+
+    fix(out)
+    return out
+
+
+def from_dict(data: dict) -> TrainConfig:
+    """Rebuild a TrainConfig from :func:`to_dict`'s output."""
+
+    def build(cls, d):
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in d:
+                continue
+            value = d[f.name]
+            sub = {"env": EnvConfig, "gridworld": GridworldConfig, "ppo": PPOConfig, "model": ModelConfig, "memory": MemoryConfig, "eval": EvalConfig}.get(f.name)
+            if sub is not None and isinstance(value, dict):
+                value = build(sub, value)
+            elif f.name == "run_dir" and value is not None:
+                value = Path(value)
+            kwargs[f.name] = value
+        return cls(**kwargs)
+
+    return build(TrainConfig, data)
+
+
+__all__ = ["MemoryConfig", "PRESETS", "TrainConfig", "from_dict", "preset", "replace", "to_dict", "validate"]

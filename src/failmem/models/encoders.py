@@ -1,0 +1,140 @@
+"""Observation encoders (uint8 images -> feature vectors) and the step features Phi.
+
+Every encoder takes uint8 images [M, H, W, C] (channels last, as the envs return them) and gives float
+features [M, out_dim]. ``Encoder.chunk`` bounds how many frames go through the CNN at once, so a whole
+rollout or memory snapshot can be encoded without a large peak of activation memory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+ENCODERS = ("impala", "small")
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, channels: int):
+        super().__init__()
+        self.conv0 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+
+    def forward(self, x):
+        return x + self.conv1(F.relu(self.conv0(F.relu(x))))
+
+
+class ImpalaStage(nn.Module):
+    """A conv, a 3x3 max-pool of stride 2 and two residual blocks (Espeholt et al. 2018)."""
+
+    def __init__(self, in_ch: int, out_ch: int):
+        super().__init__()
+        self.conv = nn.Conv2d(in_ch, out_ch, 3, padding=1)
+        self.res0, self.res1 = ResidualBlock(out_ch), ResidualBlock(out_ch)
+
+    def forward(self, x):
+        x = F.max_pool2d(self.conv(x), 3, stride=2, padding=1)
+        return self.res1(self.res0(x))
+
+
+class Encoder(nn.Module):
+    """Base class: uint8 [M, H, W, C] -> float [M, out_dim], with optional bf16 autocast on CPU.
+
+    Args:
+        bf16: run the convolutions under bf16 autocast with channels_last memory (faster on CPUs with
+            AMX/AVX-512 BF16, see docs/performance.md); the output is cast back to float32.
+        chunk: at most this many frames per CNN call (0: no limit).
+    """
+
+    out_dim: int
+
+    def __init__(self, bf16: bool = False, chunk: int = 0):
+        super().__init__()
+        self.bf16, self.chunk = bf16, chunk
+
+    def cnn(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _encode(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.permute(0, 3, 1, 2).float().div_(255.0)
+        if self.bf16 and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return self.cnn(x).float()
+        return self.cnn(x)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.shape[0] == 0:
+            return obs.new_zeros((0, self.out_dim), dtype=torch.float32)
+        if self.chunk and obs.shape[0] > self.chunk:
+            return torch.cat([self._encode(part) for part in obs.split(self.chunk)])
+        return self._encode(obs)
+
+
+class ImpalaCNN(Encoder):
+    """The IMPALA-CNN of the paper: 3 stages of 16/32/32 channels, then FC to ``out_dim`` (256)."""
+
+    def __init__(self, obs_shape: tuple[int, int, int], channels=(16, 32, 32), out_dim: int = 256, **kw):
+        super().__init__(**kw)
+        h, w, c = obs_shape
+        stages, in_ch = [], c
+        for ch in channels:
+            stages.append(ImpalaStage(in_ch, ch))
+            in_ch = ch
+            h, w = math.ceil(h / 2), math.ceil(w / 2)
+        self.stages = nn.Sequential(*stages)
+        self.fc = nn.Linear(in_ch * h * w, out_dim)
+        self.out_dim = out_dim
+
+    def cnn(self, x):
+        return F.relu(self.fc(F.relu(self.stages(x)).flatten(1)))
+
+
+class SmallCNN(Encoder):
+    """A small CNN for low-resolution images (16x16): conv 3x3, conv 3x3 stride 2, FC."""
+
+    def __init__(self, obs_shape: tuple[int, int, int], channels=(16, 32), out_dim: int = 128, **kw):
+        super().__init__(**kw)
+        h, w, c = obs_shape
+        self.conv0 = nn.Conv2d(c, channels[0], 3, padding=1)
+        self.conv1 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
+        self.fc = nn.Linear(channels[1] * math.ceil(h / 2) * math.ceil(w / 2), out_dim)
+        self.out_dim = out_dim
+
+    def cnn(self, x):
+        x = F.relu(self.conv1(F.relu(self.conv0(x))))
+        return F.relu(self.fc(x.flatten(1)))
+
+
+def make_encoder(name: str, obs_shape: tuple[int, int, int], out_dim: int, bf16: bool, chunk: int) -> Encoder:
+    if name == "impala":
+        return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk)
+    if name == "small":
+        return SmallCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk)
+    from failmem.errors import ConfigError
+
+    raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {name!r})")
+
+
+class StepFeatures(nn.Module):
+    """Phi(observation features, action, reward) -> E: one linear layer and a ReLU.
+
+    The action is one-hot with one extra index for "no action" (the start of a context, NO_ACTION = -1);
+    the reward enters as its value and as its sign, so +5 and -1 are told apart at any scale.
+
+    Shapes: feats [..., F], action int [...], reward float [...] -> [..., E].
+    """
+
+    def __init__(self, feat_dim: int, num_actions: int, embed_dim: int, extra: int = 0):
+        super().__init__()
+        self.num_actions = num_actions
+        self.proj = nn.Linear(feat_dim + num_actions + 1 + 3 + extra, embed_dim)
+
+    def forward(self, feats, action, reward, *extra):
+        onehot = F.one_hot(torch.where(action < 0, self.num_actions, action), self.num_actions + 1).to(feats.dtype)
+        r = reward.to(feats.dtype).unsqueeze(-1)
+        parts = [feats, onehot, r, (r > 0).to(feats.dtype), (r < 0).to(feats.dtype)]
+        parts += [e.to(feats.dtype).unsqueeze(-1) for e in extra]
+        return F.relu(self.proj(torch.cat(parts, -1)))

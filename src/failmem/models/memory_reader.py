@@ -1,0 +1,94 @@
+"""The memory reader (paper sections 2.1 and 2.2).
+
+1. Each stored trajectory tau_n (its L step features) goes through a Transformer encoder, and a decoder
+   with one learned query g pools it into one vector: v_tau = Decoder(g, Encoder(Phi(tau))) in R^E.
+   This depends only on the bank, so it is computed once per trial (or test episode), not per step.
+2. The current observation's embedding v'_o attends over the N trajectory vectors (multi-head, padding
+   masked), and a GRU-style gate merges the read-out m_d with v'_o:
+
+       r = sigma(W_r m_d + U_r v'_o)      z = sigma(W_z m_d + U_z v'_o)
+       y = tanh(W_g m_d + U_g (r * v'_o))  m_o = (1 - z) * y + z * v'_o
+
+   m_o = 0 where the bank is empty.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class MemoryReader(nn.Module):
+    """Trajectory embedding and the gated attention read.
+
+    Args:
+        embed_dim: E.
+        length: L, the stored steps per trajectory (positions are counted from the episode's end).
+        heads: attention heads of every attention layer.
+        encoder_layers, decoder_layers: depth of the trajectory Transformer.
+    """
+
+    def __init__(self, embed_dim: int, length: int, heads: int = 4, encoder_layers: int = 2, decoder_layers: int = 2):
+        super().__init__()
+        e = embed_dim
+        self.embed_dim, self.length = e, length
+        self.position = nn.Parameter(torch.zeros(length, 1, e))  # right-aligned: row L-1 is the last step
+        nn.init.normal_(self.position, std=0.02)
+        self.encoder = nn.TransformerEncoder(
+            nn.TransformerEncoderLayer(e, heads, dim_feedforward=2 * e, dropout=0.0),
+            encoder_layers,
+            enable_nested_tensor=False,
+        )
+        self.decoder = nn.TransformerDecoder(nn.TransformerDecoderLayer(e, heads, dim_feedforward=2 * e, dropout=0.0), decoder_layers)
+        self.query = nn.Parameter(torch.randn(1, 1, e) * 0.02)  # g
+        self.attend = nn.MultiheadAttention(e, heads, dropout=0.0)
+        self.w_r, self.u_r = nn.Linear(e, e), nn.Linear(e, e, bias=False)
+        self.w_z, self.u_z = nn.Linear(e, e), nn.Linear(e, e, bias=False)
+        self.w_g, self.u_g = nn.Linear(e, e), nn.Linear(e, e, bias=False)
+
+    def embed(self, steps: torch.Tensor, step_mask: torch.Tensor) -> torch.Tensor:
+        """Trajectory vectors v_tau.
+
+        Args:
+            steps: [L, M, E] step features of M trajectories.
+            step_mask: bool [L, M], True on stored steps.
+
+        Returns:
+            [M, E]. Rows with no stored step are finite but meaningless (mask them in ``read``).
+        """
+        if steps.shape[1] == 0:
+            return steps.new_zeros((0, self.embed_dim))
+        # A trajectory with no step at all would make every attention row -inf: let it see its padding.
+        step_mask = step_mask | ~step_mask.any(0, keepdim=True)
+        pad = ~step_mask.T  # [M, L], True = ignore
+        x = steps + self.position[-steps.shape[0] :]
+        enc = self.encoder(x, src_key_padding_mask=pad)
+        g = self.query.expand(1, steps.shape[1], self.embed_dim)
+        return self.decoder(g, enc, memory_key_padding_mask=pad)[0]
+
+    def read(self, obs_embed: torch.Tensor, traj: torch.Tensor, slot_mask: torch.Tensor) -> torch.Tensor:
+        """m_o for every step.
+
+        Args:
+            obs_embed: v'_o, [T, B, E] (or [B, E] for one step).
+            traj: v_tau, [N, B, E].
+            slot_mask: bool [B, N], True on stored trajectories.
+
+        Returns:
+            m_o with the shape of obs_embed; exactly 0 for slots whose bank is empty.
+        """
+        single = obs_embed.dim() == 2
+        if single:
+            obs_embed = obs_embed.unsqueeze(0)
+        has_memory = slot_mask.any(1)  # [B]
+        if traj.shape[0] == 0 or not bool(has_memory.any()):
+            out = torch.zeros_like(obs_embed)
+            return out[0] if single else out
+        pad = ~(slot_mask | ~has_memory[:, None])  # an empty bank attends to its padding, then is zeroed
+        m_d, _ = self.attend(obs_embed, traj, traj, key_padding_mask=pad, need_weights=False)
+        v = obs_embed
+        r = torch.sigmoid(self.w_r(m_d) + self.u_r(v))
+        z = torch.sigmoid(self.w_z(m_d) + self.u_z(v))
+        y = torch.tanh(self.w_g(m_d) + self.u_g(r * v))
+        m_o = ((1 - z) * y + z * v) * has_memory[None, :, None].to(v.dtype)
+        return m_o[0] if single else m_o

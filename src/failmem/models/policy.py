@@ -1,0 +1,192 @@
+"""The trial policy: pi = MLP[MLP(v_o) (+) m_o] with a value head (paper section 2.3).
+
+v_o = SNAIL(Phi(o, a_prev, r_prev, episode_start))_t carries the current trial; m_o, one per memory bank,
+comes from a :class:`MemoryReader` over that bank's stored trajectories. With no bank this is SNAIL.
+
+Two ways to run it, with the same weights and the same numbers (tested):
+- ``forward``: whole trials, every input time-major [T, B, ...] (the PPO update);
+- ``step`` with a :class:`RolloutState`: one step for B slots (rollouts and evaluation), with SNAIL's
+  caches and the trajectory vectors v_tau computed once per trial.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from failmem.memory.bank import MemoryRead
+from failmem.models.encoders import StepFeatures, make_encoder
+from failmem.models.memory_reader import MemoryReader
+from failmem.models.snail import SNAIL, SnailCache
+
+
+@dataclass
+class ModelConfig:
+    """Network sizes (paper Appendix A: IMPALA-CNN, E = 64, 2 + 2 Transformer layers, 4 heads)."""
+
+    encoder: str = "small"
+    """Observation CNN: ``impala`` (for 64x64 images) or ``small`` (for low-resolution images)."""
+    cnn_dim: int = 128
+    """Width of the CNN's output."""
+    embed_dim: int = 64
+    """E: step features, trajectory vectors and memory read-outs."""
+    tc_filters: int = 16
+    """Filters of every dense block of SNAIL's TC blocks."""
+    attn_key: int = 32
+    """Key (and query) size of SNAIL's attention blocks."""
+    attn_value: int = 32
+    """Value size of SNAIL's attention blocks."""
+    snail_pairs: int = 2
+    """SNAIL = this many (TC block, attention block) pairs."""
+    heads: int = 4
+    """Heads of the memory reader's attention layers."""
+    encoder_layers: int = 2
+    """Transformer encoder layers over each stored trajectory."""
+    decoder_layers: int = 2
+    """Transformer decoder layers with the learned query."""
+    hidden: int = 128
+    """Width of the policy and value MLPs."""
+    bf16: str = "auto"
+    """bf16 autocast for the CNN on CPU: ``auto`` (on for the IMPALA-CNN, where it measures faster), ``on``, ``off``."""
+    chunk: int = 2048
+    """At most this many frames per CNN call."""
+
+
+@dataclass
+class MemoryTensors:
+    """A bank snapshot as tensors (see :class:`failmem.memory.bank.MemoryRead`).
+
+    obs uint8 [L, B, N, H, W, C]; actions int64 [L, B, N]; rewards float [L, B, N];
+    step_mask bool [L, B, N]; slot_mask bool [B, N].
+    """
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    step_mask: torch.Tensor
+    slot_mask: torch.Tensor
+
+    @classmethod
+    def from_read(cls, read: MemoryRead, device) -> MemoryTensors:
+        return cls(
+            torch.as_tensor(read.obs, device=device),
+            torch.as_tensor(read.actions, device=device),
+            torch.as_tensor(read.rewards, device=device),
+            torch.as_tensor(read.step_mask, device=device),
+            torch.as_tensor(read.slot_mask, device=device),
+        )
+
+    def index(self, b) -> MemoryTensors:
+        """The snapshot of a subset of the B slots."""
+        return MemoryTensors(self.obs[:, b], self.actions[:, b], self.rewards[:, b], self.step_mask[:, b], self.slot_mask[b])
+
+
+@dataclass
+class RolloutState:
+    """What ``step`` carries between steps: SNAIL's cache and, per bank, v_tau [N, B, E] and slot_mask [B, N]."""
+
+    cache: SnailCache
+    traj: list[torch.Tensor]
+    slot_mask: list[torch.Tensor]
+
+
+class TrialPolicy(nn.Module):
+    """SNAIL over the trial, plus one memory reader per bank (``num_banks`` = 0 gives plain SNAIL).
+
+    Args:
+        obs_shape: (H, W, C).
+        num_actions: size of the discrete action space.
+        cfg: network sizes.
+        trial_len: T, which sizes SNAIL's dilations.
+        memory_length: L of the stored trajectories.
+        num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: SNAIL).
+    """
+
+    def __init__(self, obs_shape, num_actions: int, cfg: ModelConfig, trial_len: int, memory_length: int, num_banks: int = 1):
+        super().__init__()
+        bf16 = cfg.bf16 == "on" or (cfg.bf16 == "auto" and cfg.encoder == "impala")
+        self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
+        e = cfg.embed_dim
+        self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk)
+        self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1)
+        blocks = [b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))]
+        self.snail = SNAIL(e, trial_len, blocks)
+        self.history = nn.Sequential(nn.Linear(self.snail.out_dim, cfg.hidden), nn.ReLU())
+        if num_banks:
+            self.obs_embed = nn.Sequential(nn.Linear(cfg.cnn_dim, e), nn.ReLU(), nn.Linear(e, e))  # v'_o
+            self.memory_phi = StepFeatures(cfg.cnn_dim, num_actions, e)
+            self.readers = nn.ModuleList(
+                MemoryReader(e, memory_length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers) for _ in range(num_banks)
+            )
+        self.trunk = nn.Sequential(nn.Linear(cfg.hidden + num_banks * e, cfg.hidden), nn.ReLU())
+        self.pi = nn.Linear(cfg.hidden, num_actions)
+        self.v = nn.Linear(cfg.hidden, 1)
+        nn.init.orthogonal_(self.pi.weight, 0.01)
+        nn.init.zeros_(self.pi.bias)
+        nn.init.orthogonal_(self.v.weight, 1.0)
+        nn.init.zeros_(self.v.bias)
+
+    # -- pieces ---------------------------------------------------------------------------------------
+    def encode_frames(self, obs: torch.Tensor) -> torch.Tensor:
+        """uint8 [..., H, W, C] -> [..., cnn_dim]."""
+        lead = obs.shape[:-3]
+        return self.encoder(obs.reshape(-1, *obs.shape[-3:])).reshape(*lead, -1)
+
+    def embed_memory(self, memory: list[MemoryTensors]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """v_tau [N, B, E] and slot_mask [B, N] for each bank; only stored steps go through the CNN."""
+        trajs, masks = [], []
+        for reader, mem in zip(self.readers if self.num_banks else [], memory):
+            length, b, n = mem.step_mask.shape
+            feats = torch.zeros(length, b, n, self.cfg.cnn_dim, device=mem.step_mask.device)
+            if bool(mem.step_mask.any()):
+                feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
+            steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
+            v = reader.embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
+            trajs.append(v.reshape(b, n, -1).transpose(0, 1))
+            masks.append(mem.slot_mask)
+        return trajs, masks
+
+    def _heads(self, feats, v_o, trajs, masks):
+        parts = [self.history(v_o)]
+        if self.num_banks:
+            obs_e = self.obs_embed(feats)
+            parts += [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
+        h = self.trunk(torch.cat(parts, -1))
+        return self.pi(h), self.v(h).squeeze(-1)
+
+    # -- whole trials ---------------------------------------------------------------------------------
+    def forward(self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors]):
+        """Logits [T, B, A] and values [T, B] for whole trials.
+
+        Args:
+            obs: uint8 [T, B, H, W, C]; prev_action int [T, B] (-1: none); prev_reward [T, B];
+            episode_start bool [T, B]; memory: one snapshot per bank, fixed for the trial.
+        """
+        feats = self.encode_frames(obs)
+        v_o = self.snail(self.phi(feats, prev_action, prev_reward, episode_start))
+        trajs, masks = self.embed_memory(memory)
+        return self._heads(feats, v_o, trajs, masks)
+
+    # -- one step -------------------------------------------------------------------------------------
+    def start(self, batch: int, memory: list[MemoryTensors], max_len: int) -> RolloutState:
+        device = next(self.parameters()).device
+        trajs, masks = self.embed_memory(memory)
+        return RolloutState(self.snail.new_cache(batch, max_len, device), trajs, masks)
+
+    def refresh_memory(self, state: RolloutState, mask: torch.Tensor, memory: list[MemoryTensors]) -> None:
+        """Replace the bank snapshot of the slots where mask (memory holds those slots only)."""
+        trajs, masks = self.embed_memory(memory)
+        for i, (traj, slots) in enumerate(zip(trajs, masks)):
+            n_old, n_new = state.traj[i].shape[0], traj.shape[0]
+            if n_new != n_old:
+                raise ValueError(f"bank {i} changed capacity from {n_old} to {n_new}")
+            state.traj[i][:, mask] = traj
+            state.slot_mask[i][mask] = slots
+
+    def step(self, obs, prev_action, prev_reward, episode_start, state: RolloutState):
+        """Logits [B, A] and values [B] for one step (obs uint8 [B, H, W, C]); advances the state."""
+        feats = self.encoder(obs)
+        v_o = self.snail.step(self.phi(feats, prev_action, prev_reward, episode_start), state.cache)
+        return self._heads(feats, v_o, state.traj, state.slot_mask)
