@@ -74,9 +74,7 @@ def test_adapter_is_a_task_env_and_runs_trials():
 
 def test_protocol_through_the_adapter_reaches_the_optimal_curve():
     bank_factory = lambda: [MemoryBank.for_env(make(1), capacity=8, length=2)]  # noqa: E731
-    result = evaluate(
-        make, TryDoorsInOrder, EvalConfig(tasks=30, episodes=4), bank_factory, np.arange(30, 60)
-    )
+    result = evaluate(make, TryDoorsInOrder, EvalConfig(tasks=30, episodes=4), bank_factory, np.arange(30, 60))
     s = result.summary()
     assert s["success_by_episode"] == [1 / 3, 2 / 3, 1.0, 1.0]
     assert s["error_modes"]["Success"] == 1.0

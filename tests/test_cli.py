@@ -10,9 +10,7 @@ from failmem.cli import main
 
 
 def run(*args, check=True):
-    proc = subprocess.run(
-        [sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600
-    )
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600)
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
@@ -63,7 +61,7 @@ def test_bench_env_json():
         (["eval", "--episodes", "0"], "--episodes must be positive"),
         (["eval", "--context", "forever"], "--context must be one of episode, trial"),
         (["bench", "env", "--num-envs", "0"], "--num-envs must be positive"),
-        (["bench", "env", "--cell-px", "0"], "--env.gridworld.cell-px must be positive"),
+        (["bench", "env", "--cell-px", "0"], "--gridworld.cell-px must be positive"),
         (["bench"], "bench needs a target"),
         (["fly"], "unknown command"),
     ],

@@ -172,9 +172,9 @@ def test_moves_table():
 @pytest.mark.parametrize(
     "kwargs, option",
     [
-        ({"size": 1}, "--env.gridworld.size"),
-        ({"num_blocks": 9}, "--env.gridworld.num-blocks"),
-        ({"cell_px": 0}, "--env.gridworld.cell-px"),
+        ({"size": 1}, "--gridworld.size"),
+        ({"num_blocks": 9}, "--gridworld.num-blocks"),
+        ({"cell_px": 0}, "--gridworld.cell-px"),
     ],
 )
 def test_bad_config_names_the_option(kwargs, option):

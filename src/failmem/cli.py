@@ -63,17 +63,11 @@ def eval_command(
     from failmem.eval.runner import evaluate_run, evaluate_scripted
 
     if run_dir is not None:
-        summary = evaluate_run(
-            run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed
-        )
+        summary = evaluate_run(run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed)
     else:
         if agent not in SCRIPTED_AGENTS:
-            raise ConfigError(
-                f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})"
-            )
-        summary = evaluate_scripted(
-            agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode"
-        )
+            raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")
+        summary = evaluate_scripted(agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode")
     if json_out:
         _print_json(summary)
     else:
@@ -147,9 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        commands[name].fn(
-            rest, prog=f"failmem {name}"
-        ) if name == "train" or name == "bench train" else tyro.cli(
+        commands[name].fn(rest, prog=f"failmem {name}") if name == "train" or name == "bench train" else tyro.cli(
             commands[name].fn, args=rest, prog=f"failmem {name}"
         )
     except ConfigError as err:

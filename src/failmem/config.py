@@ -16,12 +16,12 @@ import dataclasses
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from failmem.algos.ppo import PPOConfig
 from failmem.envs.gridworld import GridworldConfig
 from failmem.envs.registry import EnvConfig
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
-from failmem.algos.ppo import PPOConfig
 
 
 @dataclass
@@ -40,8 +40,10 @@ class MemoryConfig:
 class TrainConfig:
     """One training run: an agent trained with PPO over trials on one environment."""
 
-    env: EnvConfig = field(default_factory=EnvConfig)
-    """The environment."""
+    env: str = "gridworld"
+    """Environment: gridworld (or a name added with failmem.envs.registry.register_env)."""
+    gridworld: GridworldConfig = field(default_factory=GridworldConfig)
+    """Settings of the 2D gridworld (--env gridworld)."""
     agent: str = "memory"
     """Agent: memory (the paper's method) or snail."""
     preset: str = "cpu"
@@ -78,13 +80,22 @@ class TrainConfig:
     log_every_s: float = 30.0
     """Plain log lines (when stdout is not a terminal) at most this often."""
 
+    @property
+    def env_config(self) -> EnvConfig:
+        """The environment's name and settings, as the env registry takes them."""
+        return EnvConfig(name=self.env, gridworld=self.gridworld)
+
     def resolved_run_dir(self) -> Path:
-        return self.run_dir if self.run_dir is not None else Path("runs") / f"{self.env.name}-{self.agent}-{self.preset}-s{self.seed}"
+        return (
+            self.run_dir
+            if self.run_dir is not None
+            else Path("runs") / f"{self.env}-{self.agent}-{self.preset}-s{self.seed}"
+        )
 
 
 def cpu_preset() -> TrainConfig:
     return TrainConfig(
-        env=EnvConfig(gridworld=GridworldConfig(cell_px=1, num_train_tasks=40_000)),
+        gridworld=GridworldConfig(cell_px=1, num_train_tasks=2_000),
         preset="cpu",
         ppo=PPOConfig(num_trials=32, minibatch_trials=8, epochs=3, lr=5e-4),
         model=ModelConfig(encoder="small", cnn_dim=128, hidden=128),
@@ -93,7 +104,7 @@ def cpu_preset() -> TrainConfig:
 
 def paper_preset() -> TrainConfig:
     return TrainConfig(
-        env=EnvConfig(gridworld=GridworldConfig(cell_px=4)),
+        gridworld=GridworldConfig(cell_px=4),
         preset="paper",
         total_steps=100_000_000,
         ppo=PPOConfig(num_trials=48, minibatch_trials=12, epochs=4, lr=2.5e-4, ent_coef=0.004, gamma=0.999),
@@ -104,11 +115,22 @@ def paper_preset() -> TrainConfig:
 
 def smoke_preset() -> TrainConfig:
     return TrainConfig(
-        env=EnvConfig(gridworld=GridworldConfig(cell_px=1, num_train_tasks=64, num_test_tasks=16, max_episode_steps=20)),
+        gridworld=GridworldConfig(cell_px=1, num_train_tasks=64, num_test_tasks=16, max_episode_steps=20),
         preset="smoke",
         total_steps=2 * 4 * 20,
         ppo=PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, epochs=2),
-        model=ModelConfig(cnn_dim=16, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, snail_pairs=1, heads=2, encoder_layers=1, decoder_layers=1, hidden=16),
+        model=ModelConfig(
+            cnn_dim=16,
+            embed_dim=16,
+            tc_filters=4,
+            attn_key=8,
+            attn_value=8,
+            snail_pairs=1,
+            heads=2,
+            encoder_layers=1,
+            decoder_layers=1,
+            hidden=16,
+        ),
         eval=EvalConfig(tasks=16, episodes=3, context="agent"),
         eval_during_tasks=8,
         checkpoint_every_s=0.0,
@@ -133,9 +155,9 @@ def validate(cfg: TrainConfig) -> None:
     from failmem.models.encoders import ENCODERS
 
     agent_spec(cfg.agent)
-    check_env_name(cfg.env.name)
-    if cfg.env.name == "gridworld":
-        cfg.env.gridworld.validate()
+    check_env_name(cfg.env)
+    if cfg.env == "gridworld":
+        cfg.gridworld.validate()
     if cfg.preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {cfg.preset!r})")
     positive = {
@@ -165,17 +187,25 @@ def validate(cfg: TrainConfig) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise ConfigError(f"{name} must be positive (got {value})")
-    for name, value in {"--eval-every-steps": cfg.eval_every_steps, "--keep-every-steps": cfg.keep_every_steps, "--threads": cfg.threads}.items():
+    for name, value in {
+        "--eval-every-steps": cfg.eval_every_steps,
+        "--keep-every-steps": cfg.keep_every_steps,
+        "--threads": cfg.threads,
+    }.items():
         if value < 0:
             raise ConfigError(f"{name} must be zero or positive (got {value})")
     if not 0 <= cfg.ppo.gamma <= 1 or not 0 <= cfg.ppo.gae_lambda <= 1:
-        raise ConfigError(f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {cfg.ppo.gamma}, {cfg.ppo.gae_lambda})")
+        raise ConfigError(
+            f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {cfg.ppo.gamma}, {cfg.ppo.gae_lambda})"
+        )
     if cfg.model.encoder not in ENCODERS:
         raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {cfg.model.encoder!r})")
     if cfg.model.bf16 not in ("auto", "on", "off"):
         raise ConfigError(f"--model.bf16 must be one of auto, on, off (got {cfg.model.bf16!r})")
     if cfg.model.embed_dim % cfg.model.heads:
-        raise ConfigError(f"--model.embed-dim ({cfg.model.embed_dim}) must be a multiple of --model.heads ({cfg.model.heads})")
+        raise ConfigError(
+            f"--model.embed-dim ({cfg.model.embed_dim}) must be a multiple of --model.heads ({cfg.model.heads})"
+        )
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"--device must be one of auto, cpu, cuda (got {cfg.device!r})")
     if cfg.eval.context not in ("episode", "trial", "agent"):
@@ -206,7 +236,13 @@ def from_dict(data: dict) -> TrainConfig:
             if f.name not in d:
                 continue
             value = d[f.name]
-            sub = {"env": EnvConfig, "gridworld": GridworldConfig, "ppo": PPOConfig, "model": ModelConfig, "memory": MemoryConfig, "eval": EvalConfig}.get(f.name)
+            sub = {
+                "gridworld": GridworldConfig,
+                "ppo": PPOConfig,
+                "model": ModelConfig,
+                "memory": MemoryConfig,
+                "eval": EvalConfig,
+            }.get(f.name)
             if sub is not None and isinstance(value, dict):
                 value = build(sub, value)
             elif f.name == "run_dir" and value is not None:

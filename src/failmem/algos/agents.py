@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from failmem.errors import ConfigError
@@ -28,8 +27,14 @@ class AgentSpec:
 
 
 AGENTS: dict[str, AgentSpec] = {
-    "memory": AgentSpec((("failures", "evict_oldest"),), "episode", "SNAIL over the trial + a memory bank of past failures (the paper's method)"),
-    "snail": AgentSpec((), "trial", "SNAIL over the trial, no memory bank; in evaluation it sees every earlier episode"),
+    "memory": AgentSpec(
+        (("failures", "evict_oldest"),),
+        "episode",
+        "SNAIL over the trial + a memory bank of past failures (the paper's method)",
+    ),
+    "snail": AgentSpec(
+        (), "trial", "SNAIL over the trial, no memory bank; in evaluation it sees every earlier episode"
+    ),
 }
 
 
@@ -44,7 +49,14 @@ def make_banks(spec: AgentSpec, env, capacity: int, length: int) -> list[MemoryB
 
 
 def make_policy(spec: AgentSpec, env, model: ModelConfig, trial_steps: int, memory_length: int) -> TrialPolicy:
-    return TrialPolicy(env.single_observation_space.shape, int(env.single_action_space.n), model, trial_steps, memory_length, len(spec.banks))
+    return TrialPolicy(
+        env.single_observation_space.shape,
+        int(env.single_action_space.n),
+        model,
+        trial_steps,
+        memory_length,
+        len(spec.banks),
+    )
 
 
 class NetAgent:
@@ -58,7 +70,14 @@ class NetAgent:
         deterministic: take the most probable action (the paper's test-time rule) instead of sampling.
     """
 
-    def __init__(self, net: TrialPolicy, num_envs: int, max_len: int, generator: torch.Generator | None = None, deterministic: bool = False):
+    def __init__(
+        self,
+        net: TrialPolicy,
+        num_envs: int,
+        max_len: int,
+        generator: torch.Generator | None = None,
+        deterministic: bool = False,
+    ):
         self.net, self.num_envs, self.max_len = net, num_envs, max_len
         self.generator, self.deterministic = generator, deterministic
         self.device = next(net.parameters()).device

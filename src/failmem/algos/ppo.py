@@ -128,7 +128,11 @@ class PPO:
         """PPO loss on the trials idx (columns of the [T, B] arrays)."""
         cfg = self.cfg
         logits, values = self.net(
-            data.obs[:, idx], data.prev_actions[:, idx], data.prev_rewards[:, idx], data.episode_start[:, idx], [m.index(idx) for m in data.memory]
+            data.obs[:, idx],
+            data.prev_actions[:, idx],
+            data.prev_rewards[:, idx],
+            data.episode_start[:, idx],
+            [m.index(idx) for m in data.memory],
         )
         logp_all = F.log_softmax(logits, -1)
         logp = logp_all.gather(-1, data.actions[:, idx].unsqueeze(-1)).squeeze(-1)
@@ -185,4 +189,3 @@ class PPO:
         var_y = data.returns.var()
         out["explained_variance"] = float(1 - (data.returns - data.values).var() / var_y) if var_y > 0 else float("nan")
         return out
-

@@ -96,7 +96,15 @@ def find_checkpoint(target: Path) -> Path:
 
 
 #: Fields that may differ between a run and its resumption.
-RESUMABLE_CHANGES = {"total_steps", "resume", "device", "threads", "run_dir", "log_every_s", "checkpoint_every_s"}
+RESUMABLE_CHANGES = {
+    "total_steps",
+    "resume",
+    "device",
+    "threads",
+    "run_dir",
+    "log_every_s",
+    "checkpoint_every_s",
+}
 
 
 def eval_context(cfg: TrainConfig) -> str:
@@ -115,7 +123,7 @@ class Trainer:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.spec = agent_spec(cfg.agent)
-        self.env = make_env(cfg.env, cfg.ppo.num_trials)
+        self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
         self.net = make_policy(self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
@@ -215,7 +223,9 @@ class Trainer:
 
     # -- evaluation -----------------------------------------------------------------------------------
     def evaluate(self, tasks: int, episodes: int, context: str | None = None) -> dict:
-        return evaluate_policy(self.cfg, self.net, tasks, episodes, context or eval_context(self.cfg), self.env.test_tasks)
+        return evaluate_policy(
+            self.cfg, self.net, tasks, episodes, context or eval_context(self.cfg), self.env.test_tasks
+        )
 
     # -- the run --------------------------------------------------------------------------------------
     def prepare_run_dir(self) -> bool:
@@ -229,15 +239,23 @@ class Trainer:
                 raise ConfigError(f"{self.run_dir} already holds a run; pick another --run-dir or use --resume auto")
             target = self.run_dir / "checkpoints" / "latest.pt"
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        for torn in (self.run_dir / "checkpoints").glob(".*.tmp*"):  # left by a run killed mid-write
+            torn.unlink()
         if target is None:
             (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
             return False
         state = load_checkpoint(target)
         saved = from_dict(state["config"])
-        mine, theirs = to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})), to_dict(saved)
+        mine, theirs = (
+            to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})),
+            to_dict(saved),
+        )
         if mine != theirs:
             diff = sorted(k for k in mine if mine[k] != theirs[k])
-            raise ConfigError(f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); resume it with the same options")
+            raise ConfigError(
+                f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); "
+                "resume it with the same options"
+            )
         self.load_state_dict(state)
         (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
         return True
@@ -265,19 +283,31 @@ class Trainer:
         finally:
             log.close()
         summary = self.evaluate(cfg.eval.tasks, cfg.eval.episodes)
-        summary.update(agent=cfg.agent, env=cfg.env.name, env_steps=self.env_steps, context=eval_context(cfg))
+        summary.update(agent=cfg.agent, env=cfg.env, env_steps=self.env_steps, context=eval_context(cfg))
         (self.run_dir / "eval.json").write_text(json.dumps(summary, indent=2))
         from failmem.eval.plots import plot_success_by_episode, reference_curve
 
-        plot_success_by_episode({cfg.agent: summary}, reference_curve(cfg.env, summary["n_tasks"], summary["episodes"]), self.run_dir / "success_by_episode.png")
+        plot_success_by_episode(
+            {cfg.agent: summary},
+            reference_curve(cfg.env_config, summary["n_tasks"], summary["episodes"]),
+            self.run_dir / "success_by_episode.png",
+        )
         return summary
 
 
-def evaluate_policy(cfg: TrainConfig, net, tasks: int, episodes: int, context: str, test_tasks: np.ndarray, batch: int | None = None) -> dict:
+def evaluate_policy(
+    cfg: TrainConfig,
+    net,
+    tasks: int,
+    episodes: int,
+    context: str,
+    test_tasks: np.ndarray,
+    batch: int | None = None,
+) -> dict:
     """The protocol on the first ``tasks`` held-out tasks with the policy's most probable actions."""
     spec = agent_spec(cfg.agent)
     ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
-    probe = make_env(cfg.env, 1)
+    probe = make_env(cfg.env_config, 1)
     max_len = episodes * probe.max_episode_steps if context == "trial" else probe.max_episode_steps
 
     def make_agent(n):
@@ -286,7 +316,7 @@ def evaluate_policy(cfg: TrainConfig, net, tasks: int, episodes: int, context: s
     was_training = net.training
     try:
         result = evaluate(
-            lambda n: make_env(cfg.env, n),
+            lambda n: make_env(cfg.env_config, n),
             make_agent,
             ecfg,
             lambda: make_banks(spec, probe, cfg.memory.capacity, cfg.memory.length),
@@ -321,11 +351,21 @@ class RunLog:
         if self.tty:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            self.bar = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"), TimeRemainingColumn())
+            self.bar = Progress(
+                TextColumn("[bold]train"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeRemainingColumn(),
+            )
             self.bar.start()
             self.task = self.bar.add_task("train", total=cfg.total_steps, completed=start_steps, info="")
         elif not quiet:
-            print(f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env.name} ({cfg.preset} preset) in {run_dir} at env step {start_steps:,}", flush=True)
+            print(
+                f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env} ({cfg.preset} preset) "
+                f"in {run_dir} at env step {start_steps:,}",
+                flush=True,
+            )
 
     def _truncate_after(self, steps: int) -> None:
         """Drop rows written after the checkpoint being resumed (a killed run may have logged past it)."""
@@ -343,16 +383,26 @@ class RunLog:
             if key not in ("env_steps", "rollouts") and value is not None:
                 self.tb.add_scalar(f"train/{key}", value, row["env_steps"])
         self.recent = (self.recent + [row["train_success"]])[-20:]
-        info = f"{row['env_steps_per_s']:,.0f} steps/s  success {np.mean(self.recent):.2f}  return {row['trial_return']:.1f}"
+        info = (
+            f"{row['env_steps_per_s']:,.0f} steps/s  success {np.mean(self.recent):.2f}  "
+            f"return {row['trial_return']:.1f}"
+        )
         if self.bar is not None:
             self.bar.update(self.task, completed=min(row["env_steps"], self.cfg.total_steps), info=info)
         elif not self.quiet and time.monotonic() - self.last_line >= self.cfg.log_every_s:
             self.last_line = time.monotonic()
-            print(f"step {row['env_steps']:>11,}  {info}  entropy {row.get('entropy', float('nan')):.3f}", flush=True)
+            print(
+                f"step {row['env_steps']:>11,}  {info}  entropy {row.get('entropy', float('nan')):.3f}",
+                flush=True,
+            )
 
     def eval_during(self, steps: int, summary: dict) -> None:
         new = not self.eval_path.exists()
-        fields = ["env_steps"] + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))] + list(ERROR_MODES)
+        fields = (
+            ["env_steps"]
+            + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))]
+            + list(ERROR_MODES)
+        )
         with open(self.eval_path, "a", newline="") as f:
             w = csv.writer(f)
             if new:
@@ -392,18 +442,23 @@ def train_command(argv: list[str], prog: str = "failmem train") -> dict:
     cfg = parse_train_config(argv, prog)
     trainer = Trainer(cfg)
     summary = trainer.run()
-    print_table(summary, title=f"{cfg.agent} on {summary['n_tasks']} held-out tasks after {trainer.env_steps:,} env steps")
+    print_table(
+        summary,
+        title=f"{cfg.agent} on {summary['n_tasks']} held-out tasks after {trainer.env_steps:,} env steps",
+    )
     print(f"run directory: {trainer.run_dir}")
     return summary
 
 
-def evaluate_checkpoint(run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0) -> dict:
+def evaluate_checkpoint(
+    run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0
+) -> dict:
     """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint."""
     path = find_checkpoint(run_dir)
     state = load_checkpoint(path)
     cfg = from_dict(state["config"])
     dev = resolve_device(device)
-    env = make_env(cfg.env, 1)
+    env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
     net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(dev)
     net.load_state_dict(state["model"])
@@ -411,7 +466,7 @@ def evaluate_checkpoint(run_dir: Path, tasks: int, episodes: int, context: str |
     if ctx not in ("episode", "trial"):
         raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
     summary = evaluate_policy(cfg, net, tasks, episodes, ctx, env.test_tasks)
-    summary.update(agent=cfg.agent, env=cfg.env.name, env_steps=state["env_steps"], context=ctx, checkpoint=str(path))
+    summary.update(agent=cfg.agent, env=cfg.env, env_steps=state["env_steps"], context=ctx, checkpoint=str(path))
     return summary
 
 

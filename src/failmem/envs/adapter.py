@@ -47,9 +47,7 @@ class GymTaskAdapter:
         self.num_objects = num_objects
         self.max_episode_steps = max_episode_steps
         self.task_ids = np.zeros(num_envs, np.int64)
-        self.obs = np.zeros(
-            (num_envs, *self.single_observation_space.shape), self.single_observation_space.dtype
-        )
+        self.obs = np.zeros((num_envs, *self.single_observation_space.shape), self.single_observation_space.dtype)
 
     def _info(self, success: np.ndarray, hit: np.ndarray) -> dict:
         return {INFO_IS_SUCCESS: success, INFO_HIT: hit, INFO_STATE: self.obs, "task_id": self.task_ids}

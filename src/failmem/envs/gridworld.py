@@ -69,20 +69,16 @@ class GridworldConfig:
     def validate(self) -> None:
         """Raise ``ConfigError`` naming the option at fault."""
         if self.size < 2:
-            raise ConfigError(f"--env.gridworld.size must be at least 2 (got {self.size})")
+            raise ConfigError(f"--gridworld.size must be at least 2 (got {self.size})")
         if not 1 <= self.num_blocks <= len(PALETTE):
-            raise ConfigError(
-                f"--env.gridworld.num-blocks must be between 1 and {len(PALETTE)} (got {self.num_blocks})"
-            )
+            raise ConfigError(f"--gridworld.num-blocks must be between 1 and {len(PALETTE)} (got {self.num_blocks})")
         if self.num_blocks + 1 > self.size * self.size:
             raise ConfigError(
-                f"--env.gridworld.num-blocks {self.num_blocks} does not fit on a {self.size}x{self.size} grid"
+                f"--gridworld.num-blocks {self.num_blocks} does not fit on a {self.size}x{self.size} grid"
             )
         for name in ("cell_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"):
             if getattr(self, name) < 1:
-                raise ConfigError(
-                    f"--env.gridworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})"
-                )
+                raise ConfigError(f"--gridworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
 
 
 @dataclass
@@ -105,9 +101,7 @@ class Layouts:
     def keys(self) -> np.ndarray:
         """One bytes-comparable row per layout (agent, blocks, goal), for disjointness checks."""
         flat = np.concatenate([self.agent, self.blocks.reshape(len(self), -1), self.goal[:, None]], axis=1)
-        return (
-            np.ascontiguousarray(flat.astype(np.int16)).view(np.dtype((np.void, flat.shape[1] * 2))).ravel()
-        )
+        return np.ascontiguousarray(flat.astype(np.int16)).view(np.dtype((np.void, flat.shape[1] * 2))).ravel()
 
 
 def _shift(a: np.ndarray, d_row: int, d_col: int) -> np.ndarray:
@@ -187,16 +181,12 @@ class GridworldTasks:
             goal=np.concatenate([train.goal] + [p.goal for p in parts]),
         )
         self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)
-        self.test_tasks = np.arange(
-            cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64
-        )
+        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
 
     def check_task_ids(self, task_ids: np.ndarray) -> np.ndarray:
         task_ids = np.asarray(task_ids, dtype=np.int64)
         if task_ids.size and (task_ids.min() < 0 or task_ids.max() >= len(self.layouts)):
-            raise ValueError(
-                f"task ids must lie in [0, {len(self.layouts)}) (got {task_ids.min()}..{task_ids.max()})"
-            )
+            raise ValueError(f"task ids must lie in [0, {len(self.layouts)}) (got {task_ids.min()}..{task_ids.max()})")
         return task_ids
 
 
@@ -208,7 +198,13 @@ def tasks_for(cfg: GridworldConfig) -> GridworldTasks:
 
 def _split_fields(cfg: GridworldConfig) -> GridworldConfig:
     """The fields that decide the layouts (not the rendering or the time limit)."""
-    return GridworldConfig(size=cfg.size, num_blocks=cfg.num_blocks, num_train_tasks=cfg.num_train_tasks, num_test_tasks=cfg.num_test_tasks, layout_seed=cfg.layout_seed)
+    return GridworldConfig(
+        size=cfg.size,
+        num_blocks=cfg.num_blocks,
+        num_train_tasks=cfg.num_train_tasks,
+        num_test_tasks=cfg.num_test_tasks,
+        layout_seed=cfg.layout_seed,
+    )
 
 
 class GridworldBatch:

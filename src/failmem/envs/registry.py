@@ -15,7 +15,7 @@ class EnvConfig:
     """Which environment, and the settings of each built-in one."""
 
     name: str = "gridworld"
-    """Environment name: one of ``failmem.envs.ENVS`` (gridworld, or one registered with register_env)."""
+    """Environment name: gridworld, or one registered with register_env."""
     gridworld: GridworldConfig = field(default_factory=GridworldConfig)
     """Settings of the 2D gridworld."""
 
@@ -29,7 +29,7 @@ ENVS: dict[str, Callable[[EnvConfig, int], TaskEnv]] = {"gridworld": _gridworld}
 
 
 def register_env(name: str, factory: Callable[[EnvConfig, int], TaskEnv]) -> None:
-    """Make ``factory`` available as ``--env.name NAME`` (and ``--env NAME`` in ``failmem eval``)."""
+    """Make ``factory`` available as ``--env NAME`` in ``failmem train`` and ``failmem eval``."""
     ENVS[name] = factory
 
 

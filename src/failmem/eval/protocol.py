@@ -120,9 +120,7 @@ def evaluate_batch(
             again = done & (episode < k)
             if again.any():
                 sub = task_ids[again]
-                agent.restart(
-                    again, [bank.read(sub, render) for bank in banks], keep_context=context == "trial"
-                )
+                agent.restart(again, [bank.read(sub, render) for bank in banks], keep_context=context == "trial")
                 if context == "episode":
                     prev_action[again], prev_reward[again] = NO_ACTION, 0.0
         step[episode_start & ~done] = 0  # finished slots keep stepping; keep their buffers in range
@@ -154,8 +152,5 @@ def evaluate(env_factory, agent_factory, cfg: EvalConfig, bank_factory, test_tas
             )
         )
     return EvalResult(
-        *(
-            np.concatenate([getattr(p, f) for p in parts])
-            for f in ("task_ids", "success", "returns", "lengths", "hit")
-        )
+        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("task_ids", "success", "returns", "lengths", "hit"))
     )

@@ -48,20 +48,14 @@ def evaluate_scripted_cfg(
             return make_env(env_cfg, n)
 
     cfg = EvalConfig(tasks=tasks, episodes=episodes, context=context)
-    result = evaluate(
-        env_factory, make, cfg, lambda: [MemoryBank.for_env(probe, **ORACLE_BANK)], probe.test_tasks
-    )
+    result = evaluate(env_factory, make, cfg, lambda: [MemoryBank.for_env(probe, **ORACLE_BANK)], probe.test_tasks)
     summary = result.summary()
     summary.update(agent=agent, env=env, context=context, seed=seed)
     return summary
 
 
-def evaluate_run(
-    run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0
-) -> dict:
+def evaluate_run(run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0) -> dict:
     """The protocol's summary for the trained agent in ``run_dir`` (its latest checkpoint)."""
     from failmem.algos.train import evaluate_checkpoint
 
-    return evaluate_checkpoint(
-        Path(run_dir), tasks=tasks, episodes=episodes, context=context, device=device, seed=seed
-    )
+    return evaluate_checkpoint(Path(run_dir), tasks=tasks, episodes=episodes, context=context, device=device, seed=seed)

@@ -119,9 +119,7 @@ class MemoryBank:
         if admit not in ADMIT_RULES:
             raise ConfigError(f"--memory.admit must be one of {', '.join(ADMIT_RULES)} (got {admit!r})")
         if when_full not in WHEN_FULL_RULES:
-            raise ConfigError(
-                f"--memory.when-full must be one of {', '.join(WHEN_FULL_RULES)} (got {when_full!r})"
-            )
+            raise ConfigError(f"--memory.when-full must be one of {', '.join(WHEN_FULL_RULES)} (got {when_full!r})")
         self.capacity, self.length = capacity, length
         self.state_shape, self.state_dtype = tuple(state_shape), np.dtype(state_dtype)
         self.admit, self.when_full = admit, when_full
@@ -131,9 +129,7 @@ class MemoryBank:
     def admits(self, success: bool) -> bool:
         return self.admit == "all" or (self.admit == "successes") == bool(success)
 
-    def add(
-        self, task_id: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, success: bool
-    ) -> bool:
+    def add(self, task_id: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, success: bool) -> bool:
         """Offer one finished episode to the task's bank; returns whether it was admitted.
 
         Args:
@@ -147,14 +143,11 @@ class MemoryBank:
         n_steps = len(actions)
         if n_steps < 1 or len(states) != n_steps or len(rewards) != n_steps:
             raise ValueError(
-                "an episode needs matching states, actions and rewards "
-                f"(got {len(states)}, {n_steps}, {len(rewards)})"
+                f"an episode needs matching states, actions and rewards (got {len(states)}, {n_steps}, {len(rewards)})"
             )
         bank = self._banks.get(int(task_id))
         if bank is None:
-            bank = self._banks[int(task_id)] = _TaskBank(
-                self.capacity, self.length, self.state_shape, self.state_dtype
-            )
+            bank = self._banks[int(task_id)] = _TaskBank(self.capacity, self.length, self.state_shape, self.state_dtype)
         if bank.count == self.capacity and self.when_full == "clear":
             bank.count = 0
         keep = min(n_steps, self.length)
@@ -214,9 +207,7 @@ class MemoryBank:
         if render is not None:
             flat_task = np.broadcast_to(task_ids[:, None, None], (b, n, length))[step_mask]
             frames = render(flat_task, states[step_mask]) if step_mask.any() else None
-            shape = (
-                frames.shape[1:] if frames is not None else render(task_ids[:1], states[:1, 0, 0]).shape[1:]
-            )
+            shape = frames.shape[1:] if frames is not None else render(task_ids[:1], states[:1, 0, 0]).shape[1:]
             full = np.zeros((b, n, length, *shape), np.uint8)
             if frames is not None:
                 full[step_mask] = frames

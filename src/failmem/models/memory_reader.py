@@ -39,7 +39,9 @@ class MemoryReader(nn.Module):
             encoder_layers,
             enable_nested_tensor=False,
         )
-        self.decoder = nn.TransformerDecoder(nn.TransformerDecoderLayer(e, heads, dim_feedforward=2 * e, dropout=0.0), decoder_layers)
+        self.decoder = nn.TransformerDecoder(
+            nn.TransformerDecoderLayer(e, heads, dim_feedforward=2 * e, dropout=0.0), decoder_layers
+        )
         self.query = nn.Parameter(torch.randn(1, 1, e) * 0.02)  # g
         self.attend = nn.MultiheadAttention(e, heads, dropout=0.0)
         self.w_r, self.u_r = nn.Linear(e, e), nn.Linear(e, e, bias=False)

@@ -80,7 +80,9 @@ class MemoryTensors:
 
     def index(self, b) -> MemoryTensors:
         """The snapshot of a subset of the B slots."""
-        return MemoryTensors(self.obs[:, b], self.actions[:, b], self.rewards[:, b], self.step_mask[:, b], self.slot_mask[b])
+        return MemoryTensors(
+            self.obs[:, b], self.actions[:, b], self.rewards[:, b], self.step_mask[:, b], self.slot_mask[b]
+        )
 
 
 @dataclass
@@ -104,21 +106,32 @@ class TrialPolicy(nn.Module):
         num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: SNAIL).
     """
 
-    def __init__(self, obs_shape, num_actions: int, cfg: ModelConfig, trial_len: int, memory_length: int, num_banks: int = 1):
+    def __init__(
+        self,
+        obs_shape,
+        num_actions: int,
+        cfg: ModelConfig,
+        trial_len: int,
+        memory_length: int,
+        num_banks: int = 1,
+    ):
         super().__init__()
         bf16 = cfg.bf16 == "on" or (cfg.bf16 == "auto" and cfg.encoder == "impala")
         self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
         e = cfg.embed_dim
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1)
-        blocks = [b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))]
+        blocks = [
+            b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))
+        ]
         self.snail = SNAIL(e, trial_len, blocks)
         self.history = nn.Sequential(nn.Linear(self.snail.out_dim, cfg.hidden), nn.ReLU())
         if num_banks:
             self.obs_embed = nn.Sequential(nn.Linear(cfg.cnn_dim, e), nn.ReLU(), nn.Linear(e, e))  # v'_o
             self.memory_phi = StepFeatures(cfg.cnn_dim, num_actions, e)
             self.readers = nn.ModuleList(
-                MemoryReader(e, memory_length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers) for _ in range(num_banks)
+                MemoryReader(e, memory_length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers)
+                for _ in range(num_banks)
             )
         self.trunk = nn.Sequential(nn.Linear(cfg.hidden + num_banks * e, cfg.hidden), nn.ReLU())
         self.pi = nn.Linear(cfg.hidden, num_actions)

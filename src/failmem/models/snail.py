@@ -40,7 +40,11 @@ class DenseBlock(nn.Module):
     def forward(self, x):
         """x [T, B, C] -> [T, B, C + filters]."""
         d = self.dilation
-        past = torch.cat([x.new_zeros((min(d, x.shape[0]), *x.shape[1:])), x[:-d]]) if d < x.shape[0] else torch.zeros_like(x)
+        past = (
+            torch.cat([x.new_zeros((min(d, x.shape[0]), *x.shape[1:])), x[:-d]])
+            if d < x.shape[0]
+            else torch.zeros_like(x)
+        )
         return torch.cat([x, self._gate(self.past(past) + self.now(x))], -1)
 
     def step(self, x, buf, t: int):

@@ -1,0 +1,139 @@
+import pytest
+import torch
+
+from failmem.models.encoders import ImpalaCNN, SmallCNN
+from failmem.models.memory_reader import MemoryReader
+from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
+from failmem.models.snail import SNAIL, AttentionBlock
+
+TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+def test_snail_is_causal():
+    """Changing input t changes no output before t, and does change outputs from t on."""
+    snail = SNAIL(8, seq_len=30)
+    x = torch.randn(30, 4, 8)
+    y = snail(x)
+    for t in (0, 7, 29):
+        x2 = x.clone()
+        x2[t:] = torch.randn_like(x2[t:])
+        y2 = snail(x2)
+        assert torch.equal(y[:t], y2[:t])
+        assert not torch.allclose(y[t:], y2[t:])
+
+
+def test_attention_normalises_over_keys_and_does_not_see_the_future():
+    block = AttentionBlock(6, 4, 5)
+    x = torch.randn(10, 2, 6)
+    out = block(x)
+    # Read-out at step 0 can only be v_0 (one key): softmax over keys, not over queries.
+    v0 = block.value(x[0])
+    assert torch.allclose(out[0, :, 6:], v0, atol=1e-6)
+    # A softmax over the query axis would mix later steps into step 0; ours does not depend on them.
+    x2 = x.clone()
+    x2[1:] += 10
+    assert torch.equal(block(x2)[0], out[0])
+
+
+def test_snail_cached_steps_equal_the_full_pass():
+    snail = SNAIL(8, seq_len=20)
+    x = torch.randn(40, 3, 8)  # longer than the planned cache: it grows
+    full = snail(x)
+    cache = snail.new_cache(3, max_len=16)
+    steps = torch.stack([snail.step(x[t], cache) for t in range(40)])
+    assert (steps - full).abs().max() < 1e-5
+
+
+def test_snail_cache_reset_starts_a_fresh_context_in_one_slot():
+    snail = SNAIL(8, seq_len=20)
+    x = torch.randn(25, 2, 8)
+    cache = snail.new_cache(2, max_len=32)
+    outs = []
+    for t in range(25):
+        if t == 11:
+            cache.reset(torch.tensor([True, False]))
+        outs.append(snail.step(x[t], cache))
+    outs = torch.stack(outs)
+    assert (outs[:, 1] - snail(x[:, 1:2])[:, 0]).abs().max() < 1e-5  # slot 1 untouched
+    assert (outs[11:, 0] - snail(x[11:, 0:1])[:, 0]).abs().max() < 1e-5  # slot 0 restarted at 11
+
+
+def _memory(b=3, n=4, length=5, filled=(2, 4, 0)):
+    obs = torch.randint(0, 255, (length, b, n, 16, 16, 3), dtype=torch.uint8)
+    slot = torch.zeros(b, n, dtype=torch.bool)
+    for i, k in enumerate(filled):
+        slot[i, :k] = True
+    step = slot[None].expand(length, b, n).clone()
+    step[:2, 0, 0] = False  # a short episode, padded at the front
+    return MemoryTensors(obs, torch.randint(0, 4, (length, b, n)), torch.randn(length, b, n), step, slot)
+
+
+def test_memory_reader_empty_bank_gives_zero_and_padding_changes_nothing():
+    reader = MemoryReader(16, length=5, heads=2)
+    obs_e = torch.randn(7, 3, 16)
+    traj = torch.randn(4, 3, 16)
+    slots = torch.tensor([[True, True, False, False], [True, False, False, False], [False] * 4])
+    m = reader.read(obs_e, traj, slots)
+    assert torch.equal(m[:, 2], torch.zeros(7, 16))  # empty bank: m_o = 0
+    assert m[:, :2].abs().sum() > 0
+    garbage = traj.clone()
+    garbage[2:, 0] = 1e3 * torch.randn(2, 16)  # padded slots of task 0
+    garbage[1:, 1] = 7.0
+    assert torch.allclose(reader.read(obs_e, garbage, slots), m, atol=1e-6)
+
+
+def test_trajectory_embedding_ignores_padded_steps():
+    reader = MemoryReader(16, length=5, heads=2)
+    steps = torch.randn(5, 2, 16)
+    mask = torch.tensor([[False, True], [False, True], [True, True], [True, True], [True, True]])
+    v = reader.embed(steps, mask)
+    steps2 = steps.clone()
+    steps2[:2, 0] = 100.0
+    assert torch.allclose(reader.embed(steps2, mask), v, atol=1e-5)
+    assert torch.isfinite(reader.embed(steps, torch.zeros(5, 2, dtype=torch.bool))).all()  # empty slots
+
+
+@pytest.mark.parametrize("num_banks", [0, 1, 2])
+def test_policy_step_equals_forward(num_banks):
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=12, memory_length=5, num_banks=num_banks)
+    t, b = 12, 3
+    obs = torch.randint(0, 255, (t, b, 16, 16, 3), dtype=torch.uint8)
+    prev_a = torch.randint(-1, 4, (t, b))
+    prev_r = torch.randn(t, b)
+    start = torch.rand(t, b) > 0.7
+    memory = [_memory() for _ in range(num_banks)]
+    logits, values = net(obs, prev_a, prev_r, start, memory)
+    state = net.start(b, memory, max_len=t)
+    for i in range(t):
+        lg, v = net.step(obs[i], prev_a[i], prev_r[i], start[i], state)
+        assert (lg - logits[i]).abs().max() < 1e-5 and (v - values[i]).abs().max() < 1e-5
+
+
+def test_policy_refresh_memory_replaces_only_masked_slots():
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    mem_a, mem_b = _memory(), _memory(filled=(1, 1, 3))
+    state = net.start(3, [mem_a], 8)
+    mask = torch.tensor([False, False, True])
+    net.refresh_memory(state, mask, [mem_b.index(mask)])
+    ref = net.start(3, [mem_b], 8)
+    assert torch.allclose(state.traj[0][:, 2], ref.traj[0][:, 2], atol=1e-6)
+    assert torch.equal(state.slot_mask[0][2], mem_b.slot_mask[2])
+    fresh = net.start(3, [mem_a], 8)
+    assert torch.equal(state.traj[0][:, :2], fresh.traj[0][:, :2])
+
+
+def test_encoders_shapes_and_bf16_close_to_fp32():
+    x = torch.randint(0, 255, (5, 64, 64, 3), dtype=torch.uint8)
+    enc = ImpalaCNN((64, 64, 3), out_dim=256, chunk=2)
+    assert enc(x).shape == (5, 256)
+    fp32 = enc(x)
+    enc.bf16 = True
+    bf16 = enc(x)
+    assert bf16.dtype == torch.float32 and (bf16 - fp32).abs().max() < 0.05 * fp32.abs().max() + 1e-3
+    small = SmallCNN((16, 16, 3), out_dim=64)
+    assert small(torch.zeros(0, 16, 16, 3, dtype=torch.uint8)).shape == (0, 64)

@@ -1,0 +1,80 @@
+import numpy as np
+import torch
+
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, gae
+from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+from failmem.models.policy import ModelConfig
+from failmem.trials import run_trials, write_trials
+
+TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
+
+
+def closed_form_gae(r, v, gamma, lam):
+    """A_t = sum_k (gamma lam)^k delta_{t+k}, delta_t = r_t + gamma V_{t+1} - V_t, V_T = 0."""
+    t_max = len(r)
+    v_next = np.append(v[1:], 0.0)
+    delta = r + gamma * v_next - v
+    return np.array([sum((gamma * lam) ** (k - t) * delta[k] for k in range(t, t_max)) for t in range(t_max)])
+
+
+def test_gae_matches_the_closed_form_across_episode_ends():
+    rng = np.random.default_rng(0)
+    t_max, b = 30, 4
+    rewards = np.zeros((t_max, b))
+    rewards[rng.random((t_max, b)) < 0.15] = -1.0  # traps end episodes inside the trial ...
+    rewards[[5, 17, 29], 0] = 5.0  # ... and so do goals; none of them is terminal for the value
+    values = rng.normal(size=(t_max, b))
+    adv, ret = gae(torch.tensor(rewards), torch.tensor(values), gamma=0.99, lam=0.9)
+    for j in range(b):
+        expect = closed_form_gae(rewards[:, j], values[:, j], 0.99, 0.9)
+        np.testing.assert_allclose(adv[:, j].numpy(), expect, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(ret.numpy(), adv.numpy() + values)
+
+
+def test_gae_with_lambda_one_is_the_discounted_trial_return_minus_value():
+    r = torch.tensor([[0.0], [-1.0], [0.0], [5.0]])
+    v = torch.tensor([[0.3], [0.1], [-0.2], [0.4]])
+    adv, ret = gae(r, v, gamma=0.5, lam=1.0)
+    disc = [0 + 0.5 * -1 + 0.25 * 0 + 0.125 * 5, -1 + 0.5 * 0 + 0.25 * 5, 0 + 0.5 * 5, 5.0]
+    np.testing.assert_allclose(ret[:, 0].numpy(), disc, rtol=1e-6)
+
+
+def _rollout(num_banks_agent="memory", seed=0):
+    torch.manual_seed(seed)
+    cfg = GridworldConfig(cell_px=1, num_train_tasks=50, num_test_tasks=10, max_episode_steps=10)
+    env = GridworldBatch(cfg, 4)
+    spec = agent_spec(num_banks_agent)
+    banks = make_banks(spec, env, 8, 4)
+    net = make_policy(spec, env, TINY, 24, 4)
+    gen = torch.Generator().manual_seed(seed)
+    tasks = np.array([0, 1, 2, 3])
+    # Two trials per task: the second sees a non-empty bank.
+    for _ in range(2):
+        memory = [bank.read(tasks, env.render_states) for bank in banks]
+        batch = run_trials(env, NetAgent(net, 4, 24, gen), tasks, 24, memory)
+        for bank in banks:
+            write_trials(bank, batch)
+    return net, batch, gen
+
+
+def test_first_epoch_ratio_is_one():
+    """The update replays exactly the context and bank snapshot the rollout saw."""
+    net, batch, gen = _rollout()
+    assert batch.memory[0].slot_mask.any()  # the bank was in play
+    cfg = PPOConfig(epochs=1, minibatch_trials=2)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu")
+    _, stats = PPO(net, cfg).loss(data, torch.arange(4))
+    assert stats["ratio_dev"] < 1e-5
+    stats = PPO(net, cfg).update(data, gen)
+    assert stats["first_ratio_dev"] < 1e-5
+
+
+def test_update_changes_the_policy_and_stays_finite():
+    net, batch, gen = _rollout("snail")
+    before = [p.detach().clone() for p in net.parameters()]
+    stats = PPO(net, PPOConfig(epochs=2, minibatch_trials=2)).update(
+        RolloutTensors.from_batch(batch, PPOConfig(), "cpu"), gen
+    )
+    assert all(np.isfinite(v) for v in stats.values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters()))

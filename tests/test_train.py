@@ -1,0 +1,207 @@
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from failmem.algos.agents import NetAgent
+from failmem.algos.train import Trainer, load_checkpoint, parse_train_config
+from failmem.config import preset
+from failmem.errors import TrainingDiverged
+
+
+def smoke(tmp_path, name="run", **overrides):
+    cfg = replace(preset("smoke"), run_dir=tmp_path / name, threads=1)
+    return replace(cfg, **overrides)
+
+
+def cli(*args, check=True, timeout=300):
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=timeout)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+def test_smoke_train_then_eval_through_the_cli(tmp_path):
+    run_dir = tmp_path / "smoke"
+    started = time.monotonic()
+    out = cli("train", "--preset", "smoke", "--run-dir", str(run_dir), "--threads", "1")
+    elapsed = time.monotonic() - started
+    print(f"failmem train --preset smoke took {elapsed:.1f} s")  # recorded, not asserted (see docs/performance.md)
+    assert "held-out tasks" in out.stdout
+    for name in (
+        "config.json",
+        "progress.csv",
+        "eval.json",
+        "success_by_episode.png",
+        "checkpoints/latest.pt",
+    ):
+        assert (run_dir / name).is_file(), name
+    assert list((run_dir / "tb").glob("events.*"))
+    assert sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt")) == [
+        "step_0000000080.pt",
+        "step_0000000160.pt",
+    ]
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["preset"] == "smoke" and config["ppo"]["num_trials"] == 4 and config["agent"] == "memory"
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    assert [int(r["env_steps"]) for r in rows] == [80, 160]
+    assert {"train_success", "trial_return", "policy_loss", "value_loss", "env_steps_per_s", "wall_s"} <= set(rows[0])
+    ckpt = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    assert set(ckpt["model"]) and all(isinstance(v, torch.Tensor) for v in ckpt["model"].values())
+    assert {"optimizer", "banks", "sampler", "generator", "torch_rng", "config", "version"} <= set(ckpt)
+    saved = json.loads((run_dir / "eval.json").read_text())
+    assert {"success_by_episode", "return_by_episode", "error_modes", "n_tasks"} <= set(saved) and saved[
+        "n_tasks"
+    ] == 16
+    again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--json").stdout)
+    assert again["success_by_episode"] == saved["success_by_episode"]  # greedy evaluation is deterministic
+    assert again["context"] == "episode"
+
+
+def test_snail_agent_trains_and_evaluates_with_the_trial_context(tmp_path):
+    summary = Trainer(smoke(tmp_path, agent="snail"), quiet=True).run()
+    assert summary["context"] == "trial" and len(summary["success_by_episode"]) == 3
+
+
+def test_resume_is_exact(tmp_path):
+    """U steps then --resume to 2U gives the same weights, banks and samplers as 2U in one go."""
+    whole = Trainer(smoke(tmp_path, "whole", total_steps=320), quiet=True)
+    whole.run()
+    first = Trainer(smoke(tmp_path, "split", total_steps=160), quiet=True)
+    first.run()
+    second = Trainer(smoke(tmp_path, "split", total_steps=320), quiet=True)
+    second.run()
+    a, b = whole.state_dict(), second.state_dict()
+    assert a["env_steps"] == b["env_steps"] == 320
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    for bank_a, bank_b in zip(a["banks"], b["banks"]):
+        np.testing.assert_array_equal(bank_a["tasks"], bank_b["tasks"])
+        np.testing.assert_array_equal(bank_a["states"], bank_b["states"])
+    assert a["sampler"] == b["sampler"] and torch.equal(a["generator"], b["generator"])
+    rows_a = list(csv.DictReader(open(tmp_path / "whole" / "progress.csv")))
+    rows_b = list(csv.DictReader(open(tmp_path / "split" / "progress.csv")))
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        assert ra["env_steps"] == rb["env_steps"] and ra["policy_loss"] == rb["policy_loss"]
+
+
+def test_resume_refuses_other_settings(tmp_path):
+    Trainer(smoke(tmp_path, total_steps=80), quiet=True).run()
+    with pytest.raises(ValueError, match="ppo"):
+        Trainer(smoke(tmp_path, total_steps=160, ppo=replace(preset("smoke").ppo, lr=1e-3)), quiet=True).run()
+
+
+def test_save_load_gives_identical_actions(tmp_path):
+    trainer = Trainer(smoke(tmp_path, total_steps=80), quiet=True)
+    trainer.run()
+    fresh = Trainer(smoke(tmp_path, "other", seed=5, total_steps=80), quiet=True)
+    fresh.load_state_dict(load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt"))
+    tasks = trainer.env.train_tasks[:4]
+    for deterministic in (True, False):
+        results = []
+        for t in (trainer, fresh):
+            agent = NetAgent(t.net, 4, 20, torch.Generator().manual_seed(3), deterministic=deterministic)
+            memory = [bank.read(tasks, t.env.render_states) for bank in t.banks]
+            from failmem.trials import run_trials
+
+            results.append(run_trials(t.env, agent, tasks, 20, memory))
+        np.testing.assert_array_equal(results[0].actions, results[1].actions)
+        np.testing.assert_allclose(results[0].extras["logprob"], results[1].extras["logprob"], rtol=0, atol=0)
+
+
+def test_sigkill_resumes_from_the_last_checkpoint(tmp_path):
+    run_dir = tmp_path / "killed"
+    args = [
+        "train",
+        "--preset",
+        "smoke",
+        "--run-dir",
+        str(run_dir),
+        "--total-steps",
+        "4000",
+        "--threads",
+        "1",
+        "--keep-every-steps",
+        "0",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "failmem.cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    latest = run_dir / "checkpoints" / "latest.pt"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (latest.exists() and load_checkpoint(latest)["env_steps"] >= 320):
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    at_kill = load_checkpoint(latest)["env_steps"]
+    assert 320 <= at_kill < 4000
+    cli(*args)
+    assert not list((run_dir / "checkpoints").glob(".*.tmp*"))  # a torn temporary file is cleaned up on resume
+    final = load_checkpoint(latest)
+    assert final["env_steps"] == 4000
+    steps = [int(r["env_steps"]) for r in csv.DictReader(open(run_dir / "progress.csv"))]
+    assert steps == list(range(80, 4001, 80))  # no gap and no duplicate across the kill
+
+
+def test_nan_loss_stops_with_a_checkpoint_and_the_step(tmp_path):
+    cfg = smoke(tmp_path, ppo=replace(preset("smoke").ppo, reward_scale=float("nan")))
+    with pytest.raises(TrainingDiverged, match="env step 0") as err:
+        Trainer(cfg, quiet=True).run()
+    assert (tmp_path / "run" / "checkpoints" / "nan-step-0.pt").is_file()
+    assert "checkpoints/latest.pt" in str(err.value)
+    proc = cli(
+        "train",
+        "--preset",
+        "smoke",
+        "--run-dir",
+        str(tmp_path / "cli"),
+        "--ppo.reward-scale",
+        "nan",
+        check=False,
+    )
+    assert proc.returncode == 1 and "NaN at env step 0" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--env", "atari"], "--env must be one of gridworld"),
+        (["--agent", "dqn"], "--agent must be one of memory, snail"),
+        (["--preset", "huge"], "--preset must be one of cpu, paper, smoke"),
+        (["--total-steps", "0"], "--total-steps must be positive"),
+        (["--ppo.num-trials", "-1"], "--ppo.num-trials must be positive"),
+        (["--memory.length", "0"], "--memory.length must be positive"),
+        (["--gridworld.size", "1"], "--gridworld.size must be at least 2"),
+        (["--device", "tpu"], "--device must be one of auto, cpu, cuda"),
+        (["--resume", "/nonexistent/run"], "is not a run directory"),
+    ],
+)
+def test_bad_train_input_gets_one_line(tmp_path, args, needle):
+    proc = cli("train", "--preset", "smoke", "--run-dir", str(tmp_path / "bad"), *args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_eval_of_a_directory_that_is_not_a_run(tmp_path):
+    proc = cli("eval", str(tmp_path), check=False)
+    assert proc.returncode == 2 and "is not a run directory" in proc.stderr
+
+
+def test_bench_train_json():
+    out = json.loads(cli("bench", "train", "--preset", "smoke", "--rollouts", "2", "--json").stdout)
+    assert out["env_steps"] == 160 and 0 < out["update_share"] < 1 and out["env_steps_per_s"] > 0
+
+
+def test_presets_parse_and_override():
+    cfg = parse_train_config(["--preset", "paper", "--ppo.lr", "1e-3"])
+    assert cfg.preset == "paper" and cfg.model.encoder == "impala" and cfg.gridworld.cell_px == 4 and cfg.ppo.lr == 1e-3
+    assert parse_train_config([]).preset == "cpu"
