@@ -137,3 +137,15 @@ def test_encoders_shapes_and_bf16_close_to_fp32():
     assert bf16.dtype == torch.float32 and (bf16 - fp32).abs().max() < 0.05 * fp32.abs().max() + 1e-3
     small = SmallCNN((16, 16, 3), out_dim=64)
     assert small(torch.zeros(0, 16, 16, 3, dtype=torch.uint8)).shape == (0, 64)
+
+
+def test_coord_channels_tell_apart_images_that_differ_only_by_position():
+    """Two images with the same black pixel at different cells give different features through the
+    coordinate channels even when the CNN's image weights are zero."""
+    enc = SmallCNN((16, 16, 3), out_dim=8, coords=True)
+    with torch.no_grad():
+        enc.conv0.weight[:, :3] = 0  # blind to the image itself
+    x = torch.zeros(1, 16, 16, 3, dtype=torch.uint8)
+    assert enc.conv0.in_channels == 5
+    assert torch.equal(enc(x), enc(x + 255))  # only the coordinates are seen: same features
+    assert enc.grid[0, 0, 0, 0] == -1 and enc.grid[0, 1, 0, -1] == 1

@@ -43,10 +43,25 @@ def bench_env(env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000,
     }
 
 
-def bench_train(cfg, rollouts: int = 5) -> dict:
+def fill_banks(trainer) -> None:
+    """Fill every training task's banks to capacity with episodes of L steps (as late in training, when the
+    memory reader has the most to encode)."""
+    env, mem = trainer.env, trainer.cfg.memory
+    states = np.zeros((mem.length, *env.state_space.shape), env.state_space.dtype)
+    actions, rewards = np.zeros(mem.length, np.int64), np.full(mem.length, -1.0, np.float32)
+    for bank in trainer.banks:
+        success = bank.admit == "successes"
+        for task in env.train_tasks:
+            for _ in range(mem.capacity):
+                bank.add(task, states, actions, rewards, success=success)
+
+
+def bench_train(cfg, rollouts: int = 5, full_banks: bool = True) -> dict:
     """Time ``rollouts`` iterations of the training loop (after one warm-up), in a scratch run.
 
-    Returns env-steps/s end to end and the shares of time spent in rollouts and in updates.
+    With ``full_banks`` every task's memory bank starts full, the steady state of a long run (an empty
+    bank costs the memory reader nothing). Returns env-steps/s end to end and the shares of time spent in
+    rollouts and in updates.
     """
     import tempfile
     from dataclasses import replace
@@ -56,6 +71,8 @@ def bench_train(cfg, rollouts: int = 5) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
+        if full_banks:
+            fill_banks(trainer)
         trainer.iterate()  # warm-up: allocations, first-call overheads
         rows = [trainer.iterate() for _ in range(rollouts)]
     rollout_s = sum(r["rollout_s"] for r in rows)
@@ -67,6 +84,7 @@ def bench_train(cfg, rollouts: int = 5) -> dict:
         "preset": cfg.preset,
         "agent": cfg.agent,
         "rollouts": rollouts,
+        "full_banks": full_banks,
         "env_steps": steps,
         "seconds": rollout_s + update_s,
         "env_steps_per_s": steps / (rollout_s + update_s),

@@ -98,7 +98,7 @@ def cpu_preset() -> TrainConfig:
         gridworld=GridworldConfig(cell_px=1, num_train_tasks=2_000),
         preset="cpu",
         ppo=PPOConfig(num_trials=32, minibatch_trials=8, epochs=3, lr=5e-4),
-        model=ModelConfig(encoder="small", cnn_dim=128, hidden=128),
+        model=ModelConfig(encoder="small", cnn_dim=128, hidden=128, invert=True),
     )
 
 
@@ -108,7 +108,7 @@ def paper_preset() -> TrainConfig:
         preset="paper",
         total_steps=100_000_000,
         ppo=PPOConfig(num_trials=48, minibatch_trials=12, epochs=4, lr=2.5e-4, ent_coef=0.004, gamma=0.999),
-        model=ModelConfig(encoder="impala", cnn_dim=256, hidden=256),
+        model=ModelConfig(encoder="impala", cnn_dim=256, hidden=256, invert=True),
         keep_every_steps=10_000_000,
     )
 
@@ -185,7 +185,7 @@ def validate(cfg: TrainConfig) -> None:
         "--eval-during-tasks": cfg.eval_during_tasks,
     }
     for name, value in positive.items():
-        if not value > 0:
+        if not value > 0:  # also catches NaN
             raise ConfigError(f"{name} must be positive (got {value})")
     for name, value in {
         "--eval-every-steps": cfg.eval_every_steps,
@@ -200,6 +200,8 @@ def validate(cfg: TrainConfig) -> None:
         )
     if cfg.model.encoder not in ENCODERS:
         raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {cfg.model.encoder!r})")
+    if cfg.model.init not in ("orthogonal", "torch"):
+        raise ConfigError(f"--model.init must be one of orthogonal, torch (got {cfg.model.init!r})")
     if cfg.model.bf16 not in ("auto", "on", "off"):
         raise ConfigError(f"--model.bf16 must be one of auto, on, off (got {cfg.model.bf16!r})")
     if cfg.model.embed_dim % cfg.model.heads:

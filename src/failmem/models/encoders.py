@@ -46,19 +46,25 @@ class Encoder(nn.Module):
         bf16: run the convolutions under bf16 autocast with channels_last memory (faster on CPUs with
             AMX/AVX-512 BF16, see docs/performance.md); the output is cast back to float32.
         chunk: at most this many frames per CNN call (0: no limit).
+        invert: feed 1 - x/255 instead of x/255, so that a bright background (the gridworld's white
+            floor) is 0 and only the objects drive the first convolution. On the gridworld this is the
+            difference between learning and not: with a white floor every frame looks alike to a freshly
+            initialised CNN (docs/presets.md).
     """
 
     out_dim: int
 
-    def __init__(self, bf16: bool = False, chunk: int = 0):
+    def __init__(self, bf16: bool = False, chunk: int = 0, invert: bool = False):
         super().__init__()
-        self.bf16, self.chunk = bf16, chunk
+        self.bf16, self.chunk, self.invert = bf16, chunk, invert
 
     def cnn(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
     def _encode(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.permute(0, 3, 1, 2).float().div_(255.0)
+        if self.invert:
+            x = 1.0 - x
         if self.bf16 and x.device.type == "cpu":
             x = x.contiguous(memory_format=torch.channels_last)
             with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -93,26 +99,39 @@ class ImpalaCNN(Encoder):
 
 
 class SmallCNN(Encoder):
-    """A small CNN for low-resolution images (16x16): conv 3x3, conv 3x3 stride 2, FC."""
+    """A small CNN for low-resolution images (16x16): conv 3x3, conv 3x3 stride 2, FC.
 
-    def __init__(self, obs_shape: tuple[int, int, int], channels=(16, 32), out_dim: int = 128, **kw):
+    With ``coords`` two channels holding each pixel's row and column (in [-1, 1]) are appended to the
+    image (CoordConv, Liu et al. 2018), which makes "where is X relative to Y" a linear read-out.
+    """
+
+    def __init__(self, obs_shape: tuple[int, int, int], channels=(16, 32), out_dim: int = 128, coords: bool = False, **kw):
         super().__init__(**kw)
         h, w, c = obs_shape
-        self.conv0 = nn.Conv2d(c, channels[0], 3, padding=1)
+        self.coords = coords
+        if coords:
+            rows = torch.linspace(-1, 1, h).view(1, 1, h, 1).expand(1, 1, h, w)
+            cols = torch.linspace(-1, 1, w).view(1, 1, 1, w).expand(1, 1, h, w)
+            self.register_buffer("grid", torch.cat([rows, cols], 1), persistent=False)
+        self.conv0 = nn.Conv2d(c + 2 * coords, channels[0], 3, padding=1)
         self.conv1 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
         self.fc = nn.Linear(channels[1] * math.ceil(h / 2) * math.ceil(w / 2), out_dim)
         self.out_dim = out_dim
 
     def cnn(self, x):
+        if self.coords:
+            x = torch.cat([x, self.grid.expand(x.shape[0], -1, -1, -1).to(x.dtype)], 1)
         x = F.relu(self.conv1(F.relu(self.conv0(x))))
         return F.relu(self.fc(x.flatten(1)))
 
 
-def make_encoder(name: str, obs_shape: tuple[int, int, int], out_dim: int, bf16: bool, chunk: int) -> Encoder:
+def make_encoder(
+    name: str, obs_shape: tuple[int, int, int], out_dim: int, bf16: bool, chunk: int, coords: bool = False, invert: bool = False
+) -> Encoder:
     if name == "impala":
-        return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk)
+        return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "small":
-        return SmallCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk)
+        return SmallCNN(obs_shape, out_dim=out_dim, coords=coords, bf16=bf16, chunk=chunk, invert=invert)
     from failmem.errors import ConfigError
 
     raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {name!r})")

@@ -30,6 +30,13 @@ class ModelConfig:
     """Observation CNN: ``impala`` (for 64x64 images) or ``small`` (for low-resolution images)."""
     cnn_dim: int = 128
     """Width of the CNN's output."""
+    coords: bool = False
+    """Append row/column coordinate channels to the image (CoordConv; small CNN only)."""
+    invert: bool = False
+    """Feed the CNN 1 - x/255, so a bright background is 0 (on for the gridworld presets)."""
+    init: str = "orthogonal"
+    """Weight init: ``orthogonal`` (gain sqrt 2 before ReLUs, 1 elsewhere; 0.01 for the policy logits, as in
+    CleanRL) or ``torch`` (PyTorch's defaults, which shrink the signal layer by layer)."""
     embed_dim: int = 64
     """E: step features, trajectory vectors and memory read-outs."""
     tc_filters: int = 16
@@ -119,7 +126,7 @@ class TrialPolicy(nn.Module):
         bf16 = cfg.bf16 == "on" or (cfg.bf16 == "auto" and cfg.encoder == "impala")
         self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
         e = cfg.embed_dim
-        self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk)
+        self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1)
         blocks = [
             b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))
@@ -136,10 +143,26 @@ class TrialPolicy(nn.Module):
         self.trunk = nn.Sequential(nn.Linear(cfg.hidden + num_banks * e, cfg.hidden), nn.ReLU())
         self.pi = nn.Linear(cfg.hidden, num_actions)
         self.v = nn.Linear(cfg.hidden, 1)
+        if cfg.init == "orthogonal":
+            self._orthogonal_init()
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
         nn.init.orthogonal_(self.v.weight, 1.0)
         nn.init.zeros_(self.v.bias)
+
+    def _orthogonal_init(self) -> None:
+        """Orthogonal weights, zero biases: gain sqrt(2) for layers followed by a ReLU (the CNN, Phi, the
+        MLPs), 1 for SNAIL's gated convolutions and attention projections. The Transformer layers of the
+        memory reader keep PyTorch's init (their LayerNorms rescale)."""
+        relu_parts = [self.encoder, self.phi, self.history, self.trunk]
+        if self.num_banks:
+            relu_parts += [self.obs_embed, self.memory_phi]
+        for part, gain in [(p, 2**0.5) for p in relu_parts] + [(self.snail, 1.0)]:
+            for m in part.modules():
+                if isinstance(m, (nn.Linear, nn.Conv2d)):
+                    nn.init.orthogonal_(m.weight, gain)
+                    if m.bias is not None:
+                        nn.init.zeros_(m.bias)
 
     # -- pieces ---------------------------------------------------------------------------------------
     def encode_frames(self, obs: torch.Tensor) -> torch.Tensor:
