@@ -3,8 +3,10 @@
     python benchmarks/flops.py --preset cpu [--agent memory] [--steps-per-s 3000]
 
 Counts with torch.utils.flop_counter (matmuls and convolutions; elementwise ops are not counted) over one
-real rollout and one real update of the preset, with the bank filled as in a run that has trained a while
-(every task's bank full), then divides by the env steps. The matmul peak is measured here, fp32 and bf16,
+real update of the preset, with the bank filled as in a run that has trained a while (every task's bank
+full), then divides by the env steps. The rollout's count is that of one forward pass over the same
+trials (the incremental path does the same matmuls, step by step; the counter cannot hook the no-grad
+rollout itself). The matmul peak is measured here, fp32 and bf16,
 with the same thread count.
 """
 
@@ -42,9 +44,10 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
         fill_banks(trainer)  # a full bank for every task, as late in training
-        with FlopCounterMode(display=False) as rollout_counter:
-            batch = trainer.collect()
+        batch = trainer.collect()
         data = RolloutTensors.from_batch(batch, cfg.ppo, "cpu")
+        with FlopCounterMode(display=False) as rollout_counter:
+            trainer.net(data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory)
         with FlopCounterMode(display=False) as update_counter:
             trainer.ppo.update(data, trainer.gen)
     steps = cfg.ppo.num_trials * cfg.ppo.trial_steps

@@ -15,7 +15,8 @@ import numpy as np
 
 from failmem.memory.bank import MemoryRead
 
-#: The previous action fed to an agent at the start of a context: one index past the last real action.
+#: The previous action fed to an agent at the start of a context (the step features one-hot it as an extra
+#: index past the last real action).
 NO_ACTION = -1
 
 

@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from failmem.algos.ppo import PPOConfig
@@ -97,7 +97,10 @@ def cpu_preset() -> TrainConfig:
     return TrainConfig(
         gridworld=GridworldConfig(cell_px=1, num_train_tasks=2_000),
         preset="cpu",
-        ppo=PPOConfig(num_trials=32, minibatch_trials=8, epochs=3, lr=5e-4),
+        total_steps=7_500_000,
+        ppo=PPOConfig(
+            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
+        ),
         model=ModelConfig(encoder="small", cnn_dim=128, hidden=128, invert=True),
     )
 
@@ -255,4 +258,4 @@ def from_dict(data: dict) -> TrainConfig:
     return build(TrainConfig, data)
 
 
-__all__ = ["MemoryConfig", "PRESETS", "TrainConfig", "from_dict", "preset", "replace", "to_dict", "validate"]
+__all__ = ["MemoryConfig", "PRESETS", "TrainConfig", "from_dict", "preset", "to_dict", "validate"]

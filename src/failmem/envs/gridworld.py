@@ -232,6 +232,7 @@ class GridworldBatch:
         self.blocks = np.zeros((b, x, 2), np.int16)
         self.goal = np.zeros(b, np.int16)
         self.t = np.zeros(b, np.int32)
+        self.episode = np.zeros(b, np.int64)  # episodes begun since the slot's task was set
         self.obs = np.full((b, px, px, 3), FLOOR, np.uint8)
         self._bidx = np.arange(b)
         p = np.arange(cfg.cell_px, dtype=np.int16)
@@ -278,6 +279,7 @@ class GridworldBatch:
             INFO_HIT: hit,
             INFO_STATE: self.pos,
             "task_id": self.task_ids,
+            "episode": self.episode,
             "agent_pos": self.pos,
             "block_pos": self.blocks,
             "goal": self.goal,
@@ -294,6 +296,7 @@ class GridworldBatch:
             self.start[idx], self.blocks[idx], self.goal[idx] = lay.agent[tid], lay.blocks[tid], lay.goal[tid]
             self.pos[idx] = self.start[idx]
             self.t[idx] = 0
+            self.episode[idx] = 0
             self.obs[idx] = self.render_layout(tid, self.start[idx])
         none = np.zeros(self.num_envs, bool)
         return self.obs, self._info(none, np.full(self.num_envs, -1, np.int64))
@@ -319,6 +322,7 @@ class GridworldBatch:
         if done.any():
             new[done] = self.start[done]
             self.t[done] = 0
+            self.episode[done] += 1
         self.pos[:] = new
         self._paint(self._bidx, self.pos, AGENT)
         return self.obs, reward, terminated, truncated, self._info(is_success, hit)

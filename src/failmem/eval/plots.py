@@ -40,3 +40,55 @@ def plot_success_by_episode(summaries: dict[str, dict], oracle: list[float] | No
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_run(run_dir: Path, path: Path, smooth: int = 20) -> None:
+    """Learning curve of one run: training success and trial return against env steps (rolling mean over
+    ``smooth`` rollouts), and, if the run evaluated during training, held-out success by test episode and
+    the error modes."""
+    import csv
+
+    import numpy as np
+
+    run_dir = Path(run_dir)
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    steps = np.array([int(r["env_steps"]) for r in rows])
+
+    def rolling(key):
+        x = np.array([float(r[key]) for r in rows])
+        k = max(1, min(smooth, len(x)))
+        return np.convolve(x, np.ones(k) / k, mode="valid"), steps[k - 1 :]
+
+    during = run_dir / "eval_during.csv"
+    panels = 3 if during.exists() else 2
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.3), dpi=120)
+    for ax, key, label in (
+        (axes[0], "train_success", "training success (ended episodes)"),
+        (axes[1], "trial_return", "trial return"),
+    ):
+        y, x = rolling(key)
+        ax.plot(x, y)
+        ax.set_xlabel("env steps")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    if during.exists():
+        ev = list(csv.DictReader(open(during)))
+        x = [int(r["env_steps"]) for r in ev]
+        for key in [k for k in ev[0] if k.startswith("success_ep")]:
+            axes[2].plot(x, [float(r[key]) for r in ev], marker=".", label=key.replace("success_", ""))
+        axes[2].plot(x, [float(r["EndSame"]) for r in ev], "k:", label="EndSame")
+        axes[2].plot(x, [float(r["NoHit"]) for r in ev], "k--", label="NoHit")
+        axes[2].set_title("held-out success by test episode")
+        axes[2].set_xlabel("env steps")
+        axes[2].set_ylim(0, 1)
+        axes[2].grid(alpha=0.3)
+        axes[2].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    import sys
+
+    plot_run(Path(sys.argv[1]), Path(sys.argv[2]))

@@ -105,7 +105,9 @@ class SmallCNN(Encoder):
     image (CoordConv, Liu et al. 2018), which makes "where is X relative to Y" a linear read-out.
     """
 
-    def __init__(self, obs_shape: tuple[int, int, int], channels=(16, 32), out_dim: int = 128, coords: bool = False, **kw):
+    def __init__(
+        self, obs_shape: tuple[int, int, int], channels=(16, 32), out_dim: int = 128, coords: bool = False, **kw
+    ):
         super().__init__(**kw)
         h, w, c = obs_shape
         self.coords = coords
@@ -126,7 +128,13 @@ class SmallCNN(Encoder):
 
 
 def make_encoder(
-    name: str, obs_shape: tuple[int, int, int], out_dim: int, bf16: bool, chunk: int, coords: bool = False, invert: bool = False
+    name: str,
+    obs_shape: tuple[int, int, int],
+    out_dim: int,
+    bf16: bool,
+    chunk: int,
+    coords: bool = False,
+    invert: bool = False,
 ) -> Encoder:
     if name == "impala":
         return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
