@@ -63,7 +63,16 @@ def test_smoke_train_then_eval_through_the_cli(tmp_path):
     ] == 16
     again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--json").stdout)
     assert again["success_by_episode"] == saved["success_by_episode"]  # greedy evaluation is deterministic
-    assert again["context"] == "episode"
+    assert again["context"] == "episode" and again["greedy"] is True
+    sampled = [
+        json.loads(cli("eval", str(run_dir), "--tasks", "16", "--sample", "--seed", str(s), "--json").stdout)
+        for s in (1, 1)
+    ]
+    assert sampled[0]["greedy"] is False and sampled[0]["return_by_episode"] == sampled[1]["return_by_episode"]
+    on_train = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--split", "train", "--json").stdout)
+    assert on_train["split"] == "train" and on_train["n_tasks"] == 16
+    bad = cli("eval", str(run_dir), "--split", "dev", check=False)
+    assert bad.returncode == 2 and "--split must be one of test, train" in bad.stderr
 
 
 def test_snail_agent_trains_and_evaluates_with_the_trial_context(tmp_path):

@@ -45,6 +45,8 @@ def eval_command(
     context: str | None = None,
     json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
     device: str = "auto",
+    sample: bool = False,
+    split: str = "test",
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -58,12 +60,23 @@ def eval_command(
         context: episode (context resets each test episode) or trial (spans them); default: the agent's rule.
         json_out: print one JSON object instead of a table.
         device: auto, cpu or cuda (trained runs).
+        sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
+        split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
     """
     from failmem.eval.report import print_table
     from failmem.eval.runner import evaluate_run, evaluate_scripted
 
     if run_dir is not None:
-        summary = evaluate_run(run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed)
+        summary = evaluate_run(
+            run_dir,
+            tasks=tasks,
+            episodes=episodes,
+            context=context,
+            device=device,
+            seed=seed,
+            greedy=not sample,
+            split=split,
+        )
     else:
         if agent not in SCRIPTED_AGENTS:
             raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")

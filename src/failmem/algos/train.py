@@ -283,7 +283,9 @@ class Trainer:
         finally:
             log.close()
         summary = self.evaluate(cfg.eval.tasks, cfg.eval.episodes)
-        summary.update(agent=cfg.agent, env=cfg.env, env_steps=self.env_steps, context=eval_context(cfg))
+        summary.update(
+            agent=cfg.agent, env=cfg.env, env_steps=self.env_steps, context=eval_context(cfg), greedy=cfg.eval.greedy
+        )
         (self.run_dir / "eval.json").write_text(json.dumps(summary, indent=2))
         from failmem.eval.plots import plot_success_by_episode, reference_curve
 
@@ -303,15 +305,21 @@ def evaluate_policy(
     context: str,
     test_tasks: np.ndarray,
     batch: int | None = None,
+    greedy: bool | None = None,
+    seed: int = 0,
 ) -> dict:
-    """The protocol on the first ``tasks`` held-out tasks with the policy's most probable actions."""
+    """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
+    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``."""
+    greedy = cfg.eval.greedy if greedy is None else greedy
     spec = agent_spec(cfg.agent)
     ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
     probe = make_env(cfg.env_config, 1)
     max_len = episodes * probe.max_episode_steps if context == "trial" else probe.max_episode_steps
 
+    generator = torch.Generator().manual_seed(seed)
+
     def make_agent(n):
-        return NetAgent(net, n, max_len, deterministic=True)
+        return NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
 
     was_training = net.training
     try:
@@ -451,7 +459,14 @@ def train_command(argv: list[str], prog: str = "failmem train") -> dict:
 
 
 def evaluate_checkpoint(
-    run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0
+    run_dir: Path,
+    tasks: int,
+    episodes: int,
+    context: str | None,
+    device: str,
+    seed: int = 0,
+    greedy: bool = True,
+    split: str = "test",
 ) -> dict:
     """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint."""
     path = find_checkpoint(run_dir)
@@ -465,8 +480,19 @@ def evaluate_checkpoint(
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):
         raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
-    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, env.test_tasks)
-    summary.update(agent=cfg.agent, env=cfg.env, env_steps=state["env_steps"], context=ctx, checkpoint=str(path))
+    if split not in ("test", "train"):
+        raise ConfigError(f"--split must be one of test, train (got {split!r})")
+    pool = env.test_tasks if split == "test" else env.train_tasks
+    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, pool, greedy=greedy, seed=seed)
+    summary.update(
+        agent=cfg.agent,
+        env=cfg.env,
+        env_steps=state["env_steps"],
+        context=ctx,
+        greedy=greedy,
+        split=split,
+        checkpoint=str(path),
+    )
     return summary
 
 

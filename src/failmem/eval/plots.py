@@ -34,7 +34,7 @@ def plot_success_by_episode(summaries: dict[str, dict], oracle: list[float] | No
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)
     n = next(iter(summaries.values()))["n_tasks"] if summaries else 0
-    ax.set_title(f"success by episode on {n} held-out tasks")
+    ax.set_title(f"success by episode on {n} tasks")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

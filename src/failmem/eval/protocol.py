@@ -37,6 +37,9 @@ class EvalConfig:
     """``episode``: the agent's context resets at each test episode; ``trial``: it spans all of them."""
     batch: int = 500
     """Tasks run in parallel (lower it for envs that are expensive per copy)."""
+    greedy: bool = True
+    """Learned agents take their most probable action (the paper's test-time rule); --eval.no-greedy
+    samples from the policy instead."""
 
 
 @dataclass
@@ -56,7 +59,7 @@ class EvalResult:
 def validate(cfg: EvalConfig, num_test_tasks: int) -> None:
     if not 1 <= cfg.tasks <= num_test_tasks:
         raise ConfigError(
-            f"--tasks must be between 1 and {num_test_tasks}, the size of the test split (got {cfg.tasks})"
+            f"--tasks must be between 1 and {num_test_tasks}, the number of tasks in the split (got {cfg.tasks})"
         )
     if cfg.episodes < 1:
         raise ConfigError(f"--episodes must be positive (got {cfg.episodes})")

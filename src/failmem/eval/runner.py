@@ -54,8 +54,26 @@ def evaluate_scripted_cfg(
     return summary
 
 
-def evaluate_run(run_dir: Path, tasks: int, episodes: int, context: str | None, device: str, seed: int = 0) -> dict:
+def evaluate_run(
+    run_dir: Path,
+    tasks: int,
+    episodes: int,
+    context: str | None,
+    device: str,
+    seed: int = 0,
+    greedy: bool = True,
+    split: str = "test",
+) -> dict:
     """The protocol's summary for the trained agent in ``run_dir`` (its latest checkpoint)."""
     from failmem.algos.train import evaluate_checkpoint
 
-    return evaluate_checkpoint(Path(run_dir), tasks=tasks, episodes=episodes, context=context, device=device, seed=seed)
+    return evaluate_checkpoint(
+        Path(run_dir),
+        tasks=tasks,
+        episodes=episodes,
+        context=context,
+        device=device,
+        seed=seed,
+        greedy=greedy,
+        split=split,
+    )
