@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -118,20 +118,18 @@ def bench_env_command(
     return result
 
 
-@dataclass
-class _Command:
-    fn: object
-    description: str
-
-
-def _commands() -> dict[str, _Command]:
+def _commands() -> dict[str, Callable[[list[str], str], object]]:
+    """Command name -> runner(argv, prog). train and bench train parse their own presets first."""
     from failmem.algos.train import bench_train_command, train_command
 
+    def parsed(fn):
+        return lambda argv, prog: tyro.cli(fn, args=argv, prog=prog)
+
     return {
-        "train": _Command(train_command, "train"),
-        "eval": _Command(eval_command, "eval"),
-        "bench env": _Command(bench_env_command, "bench env"),
-        "bench train": _Command(bench_train_command, "bench train"),
+        "train": train_command,
+        "eval": parsed(eval_command),
+        "bench env": parsed(bench_env_command),
+        "bench train": bench_train_command,
     }
 
 
@@ -154,9 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        commands[name].fn(rest, prog=f"failmem {name}") if name == "train" or name == "bench train" else tyro.cli(
-            commands[name].fn, args=rest, prog=f"failmem {name}"
-        )
+        commands[name](rest, f"failmem {name}")
     except ConfigError as err:
         print(f"failmem {name}: error: {err}", file=sys.stderr)
         return 2
