@@ -63,11 +63,12 @@ def eval_command(
         sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
         split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
     """
+    from failmem.algos.train import evaluate_checkpoint
     from failmem.eval.report import print_table
-    from failmem.eval.runner import evaluate_run, evaluate_scripted
+    from failmem.eval.runner import evaluate_scripted
 
     if run_dir is not None:
-        summary = evaluate_run(
+        summary = evaluate_checkpoint(
             run_dir,
             tasks=tasks,
             episodes=episodes,

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from failmem.envs.registry import EnvConfig, check_env_name, make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
@@ -52,28 +50,3 @@ def evaluate_scripted_cfg(
     summary = result.summary()
     summary.update(agent=agent, env=env, context=context, seed=seed)
     return summary
-
-
-def evaluate_run(
-    run_dir: Path,
-    tasks: int,
-    episodes: int,
-    context: str | None,
-    device: str,
-    seed: int = 0,
-    greedy: bool = True,
-    split: str = "test",
-) -> dict:
-    """The protocol's summary for the trained agent in ``run_dir`` (its latest checkpoint)."""
-    from failmem.algos.train import evaluate_checkpoint
-
-    return evaluate_checkpoint(
-        Path(run_dir),
-        tasks=tasks,
-        episodes=episodes,
-        context=context,
-        device=device,
-        seed=seed,
-        greedy=greedy,
-        split=split,
-    )
