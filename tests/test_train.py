@@ -71,6 +71,11 @@ def test_smoke_train_then_eval_through_the_cli(tmp_path):
     assert sampled[0]["greedy"] is False and sampled[0]["return_by_episode"] == sampled[1]["return_by_episode"]
     on_train = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--split", "train", "--json").stdout)
     assert on_train["split"] == "train" and on_train["n_tasks"] == 16
+    from failmem.eval.plots import plot_run
+
+    plot_run(run_dir, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
+    assert float(rows[0]["train_success_all"]) <= float(rows[0]["train_success"])
     bad = cli("eval", str(run_dir), "--split", "dev", check=False)
     assert bad.returncode == 2 and "--split must be one of test, train" in bad.stderr
 

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -61,6 +62,8 @@ def test_trial_records_episodes_inside_a_trial(small_cfg, small_tasks):
         (0, 2, 3, Outcome.TRAP),
         (0, 4, 5, Outcome.CUT),
     ]
+    slot0 = dataclasses.replace(batch, outcome=batch.outcome[:, :1])  # success, trap, cut
+    assert slot0.success_rate() == 0.5 and slot0.success_rate_all() == 1 / 3
 
     bank = MemoryBank(8, 6, (2,), np.int16)
     failures = sum(o in (Outcome.TRAP, Outcome.TIMEOUT) for *_, o in batch.episodes())

@@ -38,17 +38,19 @@ class MemoryConfig:
 
 @dataclass
 class TrainConfig:
-    """One training run: an agent trained with PPO over trials on one environment."""
+    """One training run: an agent trained with PPO over trials on one environment.
+
+    Its field defaults are the ``cpu`` preset; the other presets override fields (see PRESETS)."""
 
     env: str = "gridworld"
     """Environment: gridworld (or a name added with failmem.envs.registry.register_env)."""
-    gridworld: GridworldConfig = field(default_factory=GridworldConfig)
+    gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=2_000))
     """Settings of the 2D gridworld (--env gridworld)."""
     agent: str = "memory"
     """Agent: memory (the paper's method) or snail."""
     preset: str = "cpu"
     """The preset these defaults came from (cpu, paper or smoke)."""
-    total_steps: int = 6_000_000
+    total_steps: int = 7_500_000
     """Env steps to train for (rounded up to whole rollouts)."""
     seed: int = 0
     """Seed of the weights, the task sampler and the action sampler."""
@@ -61,9 +63,15 @@ class TrainConfig:
     """auto (cuda if available), cpu or cuda."""
     threads: int = 0
     """torch CPU threads (0: all cores)."""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
+    ppo: PPOConfig = field(
+        default_factory=lambda: PPOConfig(
+            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
+        )
+    )
     """PPO over trials."""
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = field(
+        default_factory=lambda: ModelConfig(encoder="small", cnn_dim=128, hidden=128, invert=True)
+    )
     """Network sizes."""
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     """Memory banks."""
@@ -94,15 +102,8 @@ class TrainConfig:
 
 
 def cpu_preset() -> TrainConfig:
-    return TrainConfig(
-        gridworld=GridworldConfig(cell_px=1, num_train_tasks=2_000),
-        preset="cpu",
-        total_steps=7_500_000,
-        ppo=PPOConfig(
-            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
-        ),
-        model=ModelConfig(encoder="small", cnn_dim=128, hidden=128, invert=True),
-    )
+    """The field defaults of TrainConfig are the CPU preset."""
+    return TrainConfig(preset="cpu")
 
 
 def paper_preset() -> TrainConfig:

@@ -90,6 +90,11 @@ class TrialBatch:
         ended = (self.outcome != Outcome.NONE) & (self.outcome != Outcome.CUT)
         return float((self.outcome[ended] == Outcome.SUCCESS).mean()) if ended.any() else 0.0
 
+    def success_rate_all(self) -> float:
+        """Fraction of all episodes that succeeded, counting the one cut by the trial's end as not."""
+        ended = self.outcome != Outcome.NONE
+        return float((self.outcome[ended] == Outcome.SUCCESS).mean()) if ended.any() else 0.0
+
     def trial_return(self) -> float:
         """Mean over trials of the trial's sum of rewards."""
         return float(self.rewards.sum(0).mean())

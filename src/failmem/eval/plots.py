@@ -62,12 +62,15 @@ def plot_run(run_dir: Path, path: Path, smooth: int = 20) -> None:
     during = run_dir / "eval_during.csv"
     panels = 3 if during.exists() else 2
     fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.3), dpi=120)
-    for ax, key, label in (
-        (axes[0], "train_success", "training success (ended episodes)"),
-        (axes[1], "trial_return", "trial return"),
-    ):
-        y, x = rolling(key)
-        ax.plot(x, y)
+    y, x = rolling("train_success")
+    axes[0].plot(x, y, label="of ended episodes")
+    if "train_success_all" in rows[0]:
+        y, x = rolling("train_success_all")
+        axes[0].plot(x, y, label="of all episodes (cut ones fail)")
+        axes[0].legend(fontsize=7)
+    y, x = rolling("trial_return")
+    axes[1].plot(x, y)
+    for ax, label in ((axes[0], "training success"), (axes[1], "trial return")):
         ax.set_xlabel("env steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
