@@ -28,22 +28,16 @@ def evaluate_scripted_cfg(
         if env != "gridworld":
             raise ConfigError(f"--agent oracle supports --env gridworld (got {env!r})")
         g = env_cfg.gridworld
-        shared_tasks = probe.tasks
 
         def make(n):
             return GridworldOracle(n, g.size, g.num_blocks)
-
-        def env_factory(n):
-            from failmem.envs.gridworld import GridworldBatch
-
-            return GridworldBatch(g, n, shared_tasks)
     else:
 
         def make(n):
             return RandomAgent(n, probe.single_action_space.n, seed)
 
-        def env_factory(n):
-            return make_env(env_cfg, n)
+    def env_factory(n):
+        return make_env(env_cfg, n)  # gridworld task splits are generated once per process and shared
 
     cfg = EvalConfig(tasks=tasks, episodes=episodes, context=context)
     result = evaluate(env_factory, make, cfg, lambda: [MemoryBank.for_env(probe, **ORACLE_BANK)], probe.test_tasks)

@@ -234,31 +234,9 @@ class MemoryBank:
         """Bytes held by the stored arrays (not counting Python object overhead)."""
         return sum(bank.nbytes() for bank in self._banks.values())
 
-    def state_dict(self) -> dict:
-        tasks = np.array(sorted(self._banks), np.int64)
-        banks = [self._banks[int(t)] for t in tasks]
-        stack = (lambda name: np.stack([getattr(bk, name) for bk in banks])) if banks else None
+    def _settings(self) -> dict:
+        """What a checkpoint's bank must share with this one to be loaded into it."""
         return {
-            "config": {
-                "capacity": self.capacity,
-                "length": self.length,
-                "state_shape": self.state_shape,
-                "state_dtype": self.state_dtype.str,
-                "admit": self.admit,
-                "when_full": self.when_full,
-            },
-            "tasks": tasks,
-            "states": stack("states") if banks else None,
-            "actions": stack("actions") if banks else None,
-            "rewards": stack("rewards") if banks else None,
-            "lengths": stack("lengths") if banks else None,
-            "count": np.array([bk.count for bk in banks], np.int64),
-            "head": np.array([bk.head for bk in banks], np.int64),
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        cfg = state["config"]
-        mine = {
             "capacity": self.capacity,
             "length": self.length,
             "state_shape": self.state_shape,
@@ -266,6 +244,24 @@ class MemoryBank:
             "admit": self.admit,
             "when_full": self.when_full,
         }
+
+    def state_dict(self) -> dict:
+        tasks = np.array(sorted(self._banks), np.int64)
+        banks = [self._banks[int(t)] for t in tasks]
+
+        def stack(name):
+            return np.stack([getattr(bk, name) for bk in banks]) if banks else None
+
+        return {
+            "config": self._settings(),
+            "tasks": tasks,
+            **{name: stack(name) for name in ("states", "actions", "rewards", "lengths")},
+            "count": np.array([bk.count for bk in banks], np.int64),
+            "head": np.array([bk.head for bk in banks], np.int64),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        cfg, mine = state["config"], self._settings()
         if {k: (tuple(v) if k == "state_shape" else v) for k, v in cfg.items()} != mine:
             raise ValueError(f"memory bank settings differ from the checkpoint's: {cfg} vs {mine}")
         self._banks = {}
