@@ -54,6 +54,9 @@ class TryDoorsInOrder:
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         return self.tried.argmin(1), {}
 
+    def observe(self, reward, done):
+        pass
+
 
 def make(n):
     return GymTaskAdapter(ThreeDoors, n, np.arange(30), np.arange(30, 60), num_objects=3, max_episode_steps=5)

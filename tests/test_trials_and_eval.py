@@ -30,6 +30,9 @@ class Scripted:
         self.t += 1
         return a, {"t": np.full(len(a), self.t)}
 
+    def observe(self, reward, done):
+        pass
+
 
 def test_trial_records_episodes_inside_a_trial(small_cfg, small_tasks):
     env = GridworldBatch(small_cfg, 2, small_tasks)

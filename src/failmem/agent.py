@@ -4,7 +4,9 @@ An agent acts for B slots at once. ``start`` begins a fresh context for every sl
 new episode in some slots, with a fresh snapshot of their memory banks and with the context either kept
 (SNAIL in the paper's evaluation: it sees every earlier episode) or wiped (the Memory agent: information
 carries only through the bank). ``act`` sees, for every slot, the current observation, the previous action
-and reward (``NO_ACTION`` and 0 at the start of a context) and whether this observation starts an episode.
+and reward (``NO_ACTION`` and 0 at the start of a context) and whether this observation starts an episode;
+``observe`` then gets the reward of the actions (the evaluation calls it; the trial engine records rewards
+itself).
 """
 
 from __future__ import annotations
@@ -38,4 +40,9 @@ class Agent(Protocol):
         info: dict,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Actions int [B] for obs uint8 [B, H, W, C], and per-slot extras to record (log-probs, values)."""
+        ...
+
+    def observe(self, reward: np.ndarray, done: np.ndarray) -> None:
+        """The reward float [B] that the last actions earned and whether they ended the episode (bool [B]).
+        Called by the evaluation after every step; most agents ignore it (the PPO-finetune ones learn)."""
         ...

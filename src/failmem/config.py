@@ -13,9 +13,11 @@
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from failmem.algos.finetune import FinetuneConfig
 from failmem.algos.ppo import PPOConfig
 from failmem.envs.gridworld import GridworldConfig
 from failmem.envs.registry import EnvConfig
@@ -47,7 +49,8 @@ class TrainConfig:
     gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=2_000))
     """Settings of the 2D gridworld (--env gridworld)."""
     agent: str = "memory"
-    """Agent: memory (the paper's method) or snail."""
+    """Agent: memory (the paper's method), snail, snail-cat, ppo-finetune, ppo-finetune-attn, memory-sf,
+    memory-sf-mix or rl2 (``failmem.algos.agents.AGENTS`` describes each)."""
     preset: str = "cpu"
     """The preset these defaults came from (cpu, paper or smoke)."""
     total_steps: int = 7_500_000
@@ -75,6 +78,8 @@ class TrainConfig:
     """Network sizes."""
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     """Memory banks."""
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    """Test-time fine-tuning of the ppo-finetune agents (the others ignore it)."""
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(context="agent"))
     """The evaluation at the end of training; context ``agent`` takes the agent's own rule."""
     eval_every_steps: int = 0
@@ -237,20 +242,14 @@ def from_dict(data: dict) -> TrainConfig:
     """Rebuild a TrainConfig from :func:`to_dict`'s output."""
 
     def build(cls, d):
+        hints = typing.get_type_hints(cls)
         kwargs = {}
         for f in dataclasses.fields(cls):
             if f.name not in d:
                 continue
-            value = d[f.name]
-            sub = {
-                "gridworld": GridworldConfig,
-                "ppo": PPOConfig,
-                "model": ModelConfig,
-                "memory": MemoryConfig,
-                "eval": EvalConfig,
-            }.get(f.name)
-            if sub is not None and isinstance(value, dict):
-                value = build(sub, value)
+            value, kind = d[f.name], hints[f.name]
+            if dataclasses.is_dataclass(kind) and isinstance(value, dict):
+                value = build(kind, value)
             elif f.name == "run_dir" and value is not None:
                 value = Path(value)
             kwargs[f.name] = value

@@ -13,27 +13,74 @@ from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
 
 @dataclass(frozen=True)
 class AgentSpec:
-    """What distinguishes one agent from another.
+    """What distinguishes one agent from another (all share the encoders, the trial engine and the PPO).
 
     Attributes:
         banks: one (admission rule, when-full rule) per memory bank the agent reads.
         eval_context: the evaluation's context rule for this agent (``episode`` or ``trial``).
         description: one line for ``--help`` and the docs.
+        core: the history model over the context (snail, attn, gru, none).
+        context: what the core sees in training: the whole ``trial`` or the current ``episode``.
+        memory_input: ``reader`` (memory readers, the paper's method) or ``concat`` (SNAIL + CAT).
+        finetune: in the evaluation, a copy of the policy is fine-tuned with PPO on each task after each
+            episode (the PPO-finetune baselines; see :mod:`failmem.algos.finetune`).
     """
 
     banks: tuple[tuple[str, str], ...]
     eval_context: str
     description: str
+    core: str = "snail"
+    context: str = "trial"
+    memory_input: str = "reader"
+    finetune: bool = False
 
+
+FAILURES = ("failures", "evict_oldest")
 
 AGENTS: dict[str, AgentSpec] = {
     "memory": AgentSpec(
-        (("failures", "evict_oldest"),),
-        "episode",
-        "SNAIL over the trial + a memory bank of past failures (the paper's method)",
+        (FAILURES,), "episode", "SNAIL over the trial + a memory bank of past failures (the paper's method)"
     ),
     "snail": AgentSpec(
         (), "trial", "SNAIL over the trial, no memory bank; in evaluation it sees every earlier episode"
+    ),
+    "snail-cat": AgentSpec(
+        (FAILURES,),
+        "episode",
+        "SNAIL over the failure bank's stored steps followed by the trial, one sequence (paper 3.1.4)",
+        memory_input="concat",
+    ),
+    "ppo-finetune": AgentSpec(
+        (),
+        "episode",
+        "a memoryless policy on the current observation; fine-tuned with PPO per task after each test episode",
+        core="none",
+        context="episode",
+        finetune=True,
+    ),
+    "ppo-finetune-attn": AgentSpec(
+        (),
+        "episode",
+        "causal attention over the current episode; fine-tuned with PPO per task after each test episode",
+        core="attn",
+        context="episode",
+        finetune=True,
+    ),
+    "memory-sf": AgentSpec(
+        (FAILURES, ("successes", "clear")),
+        "episode",
+        "the memory agent + a second bank of successes (cleared when full) with its own reader (paper 3.4)",
+    ),
+    "memory-sf-mix": AgentSpec(
+        (("all", "evict_oldest"),),
+        "episode",
+        "the memory agent's architecture with successes and failures in one bank (paper 3.4)",
+    ),
+    "rl2": AgentSpec(
+        (),
+        "trial",
+        "a GRU over the trial (RL^2, Duan et al. 2016); in evaluation it sees every earlier episode",
+        core="gru",
     ),
 }
 
@@ -48,7 +95,9 @@ def make_banks(spec: AgentSpec, env, capacity: int, length: int) -> list[MemoryB
     return [MemoryBank.for_env(env, capacity, length, admit, when_full) for admit, when_full in spec.banks]
 
 
-def make_policy(spec: AgentSpec, env, model: ModelConfig, trial_steps: int, memory_length: int) -> TrialPolicy:
+def make_policy(
+    spec: AgentSpec, env, model: ModelConfig, trial_steps: int, memory_length: int, memory_capacity: int = 8
+) -> TrialPolicy:
     return TrialPolicy(
         env.single_observation_space.shape,
         int(env.single_action_space.n),
@@ -56,6 +105,10 @@ def make_policy(spec: AgentSpec, env, model: ModelConfig, trial_steps: int, memo
         trial_steps,
         memory_length,
         len(spec.banks),
+        core=spec.core,
+        context=spec.context,
+        memory_input=spec.memory_input,
+        memory_capacity=memory_capacity,
     )
 
 
@@ -93,10 +146,17 @@ class NetAgent:
     @torch.no_grad()
     def restart(self, mask, memory, keep_context):
         mask_t = torch.as_tensor(mask, device=self.device)
+        if self.net.concat:  # the snapshot is the start of the context: a new one starts a new context
+            if not keep_context:
+                self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
+            return
         if memory:
             self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
         if not keep_context:
             self.state.cache.reset(mask_t)
+
+    def observe(self, reward, done):
+        pass
 
     @torch.no_grad()
     def act(self, obs, prev_action, prev_reward, episode_start, info):

@@ -30,6 +30,7 @@ import tyro
 
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.finetune import FinetuneAgent
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.config import TrainConfig, from_dict, preset, to_dict, validate
 from failmem.envs.registry import make_env
@@ -126,7 +127,9 @@ class Trainer:
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
-        self.net = make_policy(self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(self.device)
+        self.net = make_policy(
+            self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity
+        ).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and minibatch order
@@ -321,6 +324,11 @@ def evaluate_policy(
     generator = torch.Generator().manual_seed(seed)
 
     def make_agent(n):
+        if spec.finetune:
+            p = cfg.ppo
+            return FinetuneAgent(
+                net, n, max_len, cfg.finetune, p.gamma, p.gae_lambda, p.reward_scale, generator, deterministic=greedy
+            )
         return NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
 
     was_training = net.training
@@ -477,7 +485,7 @@ def evaluate_checkpoint(
     dev = resolve_device(device)
     env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
-    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length).to(dev)
+    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity).to(dev)
     net.load_state_dict(state["model"])
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):

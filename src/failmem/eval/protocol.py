@@ -95,6 +95,7 @@ def evaluate_batch(
         ep_states[step, slots] = info[INFO_STATE]
         actions, _ = agent.act(obs, prev_action, prev_reward, episode_start, info)
         obs, reward, terminated, truncated, info = env.step(actions)
+        agent.observe(reward, terminated | truncated)
         live = episode < k
         ep_actions[step, slots], ep_rewards[step, slots] = actions, reward
         row = np.minimum(episode, k - 1)

@@ -32,6 +32,9 @@ class RandomAgent:
     def restart(self, mask, memory, keep_context):
         pass
 
+    def observe(self, reward, done):
+        pass
+
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         return self.rng.integers(0, self.num_actions, self.num_envs), {}
 
@@ -101,6 +104,9 @@ class GridworldOracle:
         self.failed_cells[mask, : cells.shape[1]] = cells
         self.record[mask] = False
         self._forget |= mask  # the hit that ended the episode is no longer remembered
+
+    def observe(self, reward, done):
+        pass
 
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         pos, blocks = info["agent_pos"].astype(np.int64), info["block_pos"].astype(np.int64)

@@ -1,7 +1,10 @@
 """The trial policy: pi = MLP[MLP(v_o) (+) m_o] with a value head (paper section 2.3).
 
-v_o = SNAIL(Phi(o, a_prev, r_prev, episode_start))_t carries the current trial; m_o, one per memory bank,
-comes from a :class:`MemoryReader` over that bank's stored trajectories. With no bank this is SNAIL.
+v_o = core(Phi(o, a_prev, r_prev, episode_start))_t carries the context (SNAIL over the trial for the
+paper's method); m_o, one per memory bank, comes from a :class:`MemoryReader` over that bank's stored
+trajectories. Every agent of ``failmem train --agent`` is this class with other options (see
+:mod:`failmem.algos.agents`): no bank is SNAIL, a GRU core is RL^2, no core is a memoryless policy, and
+``memory_input="concat"`` puts the bank's steps in front of SNAIL's sequence (SNAIL + CAT).
 
 Two ways to run it, with the same weights and the same numbers (tested):
 - ``forward``: whole trials, every input time-major [T, B, ...] (the PPO update);
@@ -17,9 +20,9 @@ import torch
 from torch import nn
 
 from failmem.memory.bank import MemoryRead
+from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_reader import MemoryReader
-from failmem.models.snail import SNAIL, SnailCache
 
 
 @dataclass
@@ -94,15 +97,16 @@ class MemoryTensors:
 
 @dataclass
 class RolloutState:
-    """What ``step`` carries between steps: SNAIL's cache and, per bank, v_tau [N, B, E] and slot_mask [B, N]."""
+    """What ``step`` carries between steps: the core's cache and, per bank read by a memory reader,
+    v_tau [N, B, E] and slot_mask [B, N]."""
 
-    cache: SnailCache
+    cache: object
     traj: list[torch.Tensor]
     slot_mask: list[torch.Tensor]
 
 
 class TrialPolicy(nn.Module):
-    """SNAIL over the trial, plus one memory reader per bank (``num_banks`` = 0 gives plain SNAIL).
+    """A history core over the context, plus what the agent reads from its memory banks.
 
     Args:
         obs_shape: (H, W, C).
@@ -110,7 +114,13 @@ class TrialPolicy(nn.Module):
         cfg: network sizes.
         trial_len: T, which sizes SNAIL's dilations.
         memory_length: L of the stored trajectories.
-        num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: SNAIL).
+        num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: none).
+        core: the history model (:mod:`failmem.models.cores`): snail, attn, gru or none.
+        context: ``trial`` (the core sees the whole trial) or ``episode`` (it sees the current episode only;
+            the previous action and reward are blanked at an episode's first step).
+        memory_input: ``reader`` (one memory reader per bank, the paper's method) or ``concat`` (the bank's
+            stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank).
+        memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
     """
 
     def __init__(
@@ -121,26 +131,37 @@ class TrialPolicy(nn.Module):
         trial_len: int,
         memory_length: int,
         num_banks: int = 1,
+        core: str = "snail",
+        context: str = "trial",
+        memory_input: str = "reader",
+        memory_capacity: int = 8,
     ):
         super().__init__()
+        if context not in ("trial", "episode"):
+            raise ValueError(f"context must be trial or episode (got {context!r})")
+        if memory_input not in ("reader", "concat"):
+            raise ValueError(f"memory_input must be reader or concat (got {memory_input!r})")
+        if memory_input == "concat" and (num_banks != 1 or core not in ("snail", "attn")):
+            raise ValueError("memory_input=concat needs exactly one bank and a SNAIL core")
         bf16 = cfg.bf16 == "on" or (cfg.bf16 == "auto" and cfg.encoder == "impala")
         self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
+        self.core_name, self.context, self.memory_input = core, context, memory_input
+        self.concat = memory_input == "concat"
         e = cfg.embed_dim
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
-        self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1)
-        blocks = [
-            b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))
-        ]
-        self.snail = SNAIL(e, trial_len, blocks)
-        self.history = nn.Sequential(nn.Linear(self.snail.out_dim, cfg.hidden), nn.ReLU())
-        if num_banks:
+        self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=2 if self.concat else 1)
+        seq_len = trial_len + (memory_capacity * memory_length if self.concat else 0)
+        self.core = make_core(core, e, seq_len, cfg)
+        self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
+        self.num_readers = 0 if self.concat else num_banks
+        if self.num_readers:
             self.obs_embed = nn.Sequential(nn.Linear(cfg.cnn_dim, e), nn.ReLU(), nn.Linear(e, e))  # v'_o
             self.memory_phi = StepFeatures(cfg.cnn_dim, num_actions, e)
             self.readers = nn.ModuleList(
                 MemoryReader(e, memory_length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers)
                 for _ in range(num_banks)
             )
-        self.trunk = nn.Sequential(nn.Linear(cfg.hidden + num_banks * e, cfg.hidden), nn.ReLU())
+        self.trunk = nn.Sequential(nn.Linear(cfg.hidden + self.num_readers * e, cfg.hidden), nn.ReLU())
         self.pi = nn.Linear(cfg.hidden, num_actions)
         self.v = nn.Linear(cfg.hidden, 1)
         if cfg.init == "orthogonal":
@@ -153,11 +174,11 @@ class TrialPolicy(nn.Module):
     def _orthogonal_init(self) -> None:
         """Orthogonal weights, zero biases: gain sqrt(2) for layers followed by a ReLU (the CNN, Phi, the
         MLPs), 1 for SNAIL's gated convolutions and attention projections. The Transformer layers of the
-        memory reader keep PyTorch's init (their LayerNorms rescale)."""
+        memory reader and the GRU keep PyTorch's init."""
         relu_parts = [self.encoder, self.phi, self.history, self.trunk]
-        if self.num_banks:
+        if self.num_readers:
             relu_parts += [self.obs_embed, self.memory_phi]
-        for part, gain in [(p, 2**0.5) for p in relu_parts] + [(self.snail, 1.0)]:
+        for part, gain in [(p, 2**0.5) for p in relu_parts] + [(self.core, 1.0)]:
             for m in part.modules():
                 if isinstance(m, (nn.Linear, nn.Conv2d)):
                     nn.init.orthogonal_(m.weight, gain)
@@ -170,23 +191,51 @@ class TrialPolicy(nn.Module):
         lead = obs.shape[:-3]
         return self.encoder(obs.reshape(-1, *obs.shape[-3:])).reshape(*lead, -1)
 
+    def _memory_feats(self, mem: MemoryTensors) -> torch.Tensor:
+        """CNN features [L, B, N, cnn_dim] of a snapshot; only stored steps go through the CNN."""
+        length, b, n = mem.step_mask.shape
+        feats = torch.zeros(length, b, n, self.cfg.cnn_dim, device=mem.step_mask.device)
+        if bool(mem.step_mask.any()):
+            feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
+        return feats
+
     def embed_memory(self, memory: list[MemoryTensors]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """v_tau [N, B, E] and slot_mask [B, N] for each bank; only stored steps go through the CNN."""
+        """v_tau [N, B, E] and slot_mask [B, N] for each bank read by a memory reader."""
         trajs, masks = [], []
-        for reader, mem in zip(self.readers if self.num_banks else [], memory):
+        for reader, mem in zip(self.readers if self.num_readers else [], memory):
             length, b, n = mem.step_mask.shape
-            feats = torch.zeros(length, b, n, self.cfg.cnn_dim, device=mem.step_mask.device)
-            if bool(mem.step_mask.any()):
-                feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
-            steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
+            steps = self.memory_phi(self._memory_feats(mem), mem.actions, mem.rewards)  # [L, B, N, E]
             v = reader.embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
             trajs.append(v.reshape(b, n, -1).transpose(0, 1))
             masks.append(mem.slot_mask)
         return trajs, masks
 
+    def memory_prefix(self, mem: MemoryTensors) -> tuple[torch.Tensor, torch.Tensor]:
+        """SNAIL + CAT: the snapshot as a sequence, oldest episode first: ([N*L, B, E], valid bool [N*L, B]).
+
+        Each stored step is Phi(frame, action, reward, first step of its episode, from memory = 1)."""
+        length, b, n = mem.step_mask.shape
+        before = torch.zeros_like(mem.step_mask)
+        before[1:] = mem.step_mask[:-1]
+        first = mem.step_mask & ~before  # right-aligned: the first stored step of each episode
+        x = self.phi(self._memory_feats(mem), mem.actions, mem.rewards, first, torch.ones_like(first))
+        x = x.permute(2, 0, 1, 3).reshape(n * length, b, -1)
+        return x, mem.step_mask.permute(2, 0, 1).reshape(n * length, b)
+
+    def _step_inputs(self, feats, prev_action, prev_reward, episode_start):
+        """Phi of the context's steps, with the previous action and reward blanked where the context rule
+        hides them (an episode's first step for ``episode``; always for the memoryless core)."""
+        if self.core_name == "none":
+            prev_action, prev_reward = torch.full_like(prev_action, -1), torch.zeros_like(prev_reward)
+        elif self.context == "episode":
+            prev_action = torch.where(episode_start, torch.full_like(prev_action, -1), prev_action)
+            prev_reward = torch.where(episode_start, torch.zeros_like(prev_reward), prev_reward)
+        extra = (episode_start, torch.zeros_like(episode_start)) if self.concat else (episode_start,)
+        return self.phi(feats, prev_action, prev_reward, *extra)
+
     def _heads(self, feats, v_o, trajs, masks):
         parts = [self.history(v_o)]
-        if self.num_banks:
+        if self.num_readers:
             obs_e = self.obs_embed(feats)
             parts += [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
         h = self.trunk(torch.cat(parts, -1))
@@ -201,18 +250,32 @@ class TrialPolicy(nn.Module):
             episode_start bool [T, B]; memory: one snapshot per bank, fixed for the trial.
         """
         feats = self.encode_frames(obs)
-        v_o = self.snail(self.phi(feats, prev_action, prev_reward, episode_start))
+        x = self._step_inputs(feats, prev_action, prev_reward, episode_start)
+        if self.concat:
+            prefix, valid = self.memory_prefix(memory[0])
+            v_o = self.core(torch.cat([prefix, x]), prefix_valid=valid)[prefix.shape[0] :]
+            return self._heads(feats, v_o, [], [])
+        segments = torch.cumsum(episode_start.long(), 0) if self.context == "episode" else None
+        v_o = self.core(x, segments)
         trajs, masks = self.embed_memory(memory)
         return self._heads(feats, v_o, trajs, masks)
 
     # -- one step -------------------------------------------------------------------------------------
     def start(self, batch: int, memory: list[MemoryTensors], max_len: int) -> RolloutState:
         device = next(self.parameters()).device
+        cache = self.core.new_cache(batch, max_len, device)
+        if self.concat:
+            self.core.prime(cache, torch.ones(batch, dtype=torch.bool, device=device), *self.memory_prefix(memory[0]))
+            return RolloutState(cache, [], [])
         trajs, masks = self.embed_memory(memory)
-        return RolloutState(self.snail.new_cache(batch, max_len, device), trajs, masks)
+        return RolloutState(cache, trajs, masks)
 
     def refresh_memory(self, state: RolloutState, mask: torch.Tensor, memory: list[MemoryTensors]) -> None:
-        """Replace the bank snapshot of the slots where mask (memory holds those slots only)."""
+        """Replace the bank snapshot of the slots where mask (memory holds those slots only). With
+        ``concat`` the snapshot is the start of the context, so this also starts a new context there."""
+        if self.concat:
+            self.core.prime(state.cache, mask, *self.memory_prefix(memory[0]))
+            return
         trajs, masks = self.embed_memory(memory)
         for i, (traj, slots) in enumerate(zip(trajs, masks)):
             n_old, n_new = state.traj[i].shape[0], traj.shape[0]
@@ -223,6 +286,8 @@ class TrialPolicy(nn.Module):
 
     def step(self, obs, prev_action, prev_reward, episode_start, state: RolloutState):
         """Logits [B, A] and values [B] for one step (obs uint8 [B, H, W, C]); advances the state."""
+        if self.context == "episode":
+            state.cache.reset(episode_start)
         feats = self.encoder(obs)
-        v_o = self.snail.step(self.phi(feats, prev_action, prev_reward, episode_start), state.cache)
+        v_o = self.core.step(self._step_inputs(feats, prev_action, prev_reward, episode_start), state.cache)
         return self._heads(feats, v_o, state.traj, state.slot_mask)

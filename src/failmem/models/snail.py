@@ -10,6 +10,14 @@ Both are causal: output t depends on inputs 0..t only. The attention softmax is 
 (the last axis of the [query, key] score matrix), with keys after the query masked out. (Several public
 ports normalise over the query axis instead, which lets every output see the future.)
 
+Two extensions, both exact between the full pass and the cached steps (tested):
+
+- ``segments`` int [T, B]: step t sees only earlier steps of its own segment (an agent whose context is
+  the current episode: the cached version calls ``cache.reset`` where a segment starts).
+- a *prefix* (SNAIL + CAT): a sequence of P steps placed before the context, some of them padding
+  (``prefix_valid`` False: zero input, never attended to). ``SNAIL.prime`` loads it into the cache of some
+  slots at once, which equals running ``forward`` over ``[prefix; context]``.
+
 Each block concatenates its output to its input, so the channel count grows block by block.
 """
 
@@ -37,15 +45,20 @@ class DenseBlock(nn.Module):
         f, g = z.chunk(2, -1)
         return torch.tanh(f) * torch.sigmoid(g)
 
-    def forward(self, x):
-        """x [T, B, C] -> [T, B, C + filters]."""
+    def forward(self, x, segments=None):
+        """x [T, B, C] -> [T, B, C + filters]; segments int [T, B] or None (x_{t-d} = 0 across a segment start)."""
         d = self.dilation
-        past = (
-            torch.cat([x.new_zeros((min(d, x.shape[0]), *x.shape[1:])), x[:-d]])
-            if d < x.shape[0]
-            else torch.zeros_like(x)
-        )
+        past = self.shifted(x, d)
+        if segments is not None:
+            past = past * (self.shifted(segments, d, fill=-1) == segments).unsqueeze(-1).to(x.dtype)
         return torch.cat([x, self._gate(self.past(past) + self.now(x))], -1)
+
+    @staticmethod
+    def shifted(x, d: int, fill=0):
+        """x delayed by d steps along time, with ``fill`` before the start."""
+        if d >= x.shape[0]:
+            return torch.full_like(x, fill)
+        return torch.cat([torch.full((d, *x.shape[1:]), fill, dtype=x.dtype, device=x.device), x[:-d]])
 
     def step(self, x, buf, t: int):
         """x [B, C] at global step t; buf [d, B, C] ring of the last d inputs (updated in place)."""
@@ -68,9 +81,11 @@ class TCBlock(nn.Module):
             ch += filters
         self.out_ch = ch
 
-    def forward(self, x):
+    def forward(self, x, segments=None, inputs: list | None = None):
         for layer in self.layers:
-            x = layer(x)
+            if inputs is not None:
+                inputs.append(x)
+            x = layer(x, segments)
         return x
 
 
@@ -88,27 +103,36 @@ class AttentionBlock(nn.Module):
         self.value = nn.Linear(in_ch, value_size)
         self.out_ch = in_ch + value_size
 
-    def forward(self, x, key_mask: torch.Tensor | None = None):
-        """x [T, B, C] -> [T, B, C + value_size]. key_mask bool [B, T, T] (True: may attend), optional."""
+    def forward(self, x, key_mask: torch.Tensor | None = None, kv: list | None = None):
+        """x [T, B, C] -> [T, B, C + value_size]. key_mask bool [B, T, T] (True: may attend), optional.
+        A query always attends to itself, so no row of the softmax is empty."""
         t = x.shape[0]
         q, k, v = (m(x).transpose(0, 1) for m in (self.query, self.key, self.value))  # [B, T, *]
+        if kv is not None:
+            kv.append((k.transpose(0, 1), v.transpose(0, 1)))
         scores = q @ k.transpose(1, 2) / math.sqrt(self.key_size)  # [B, T_query, T_key]
-        allowed = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
-        if key_mask is not None:
-            allowed = allowed & key_mask
+        causal = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
+        allowed = causal if key_mask is None else causal & key_mask
+        allowed = allowed | torch.eye(t, dtype=torch.bool, device=x.device)
         scores = scores.masked_fill(~allowed, float("-inf"))
         read = torch.softmax(scores, dim=-1) @ v  # softmax over keys
         return torch.cat([x, read.transpose(0, 1)], -1)
 
-    def step(self, x, keys, values, start, t: int):
+    def step(self, x, keys, values, start, t: int, prefix=None):
         """x [B, C] at global step t; keys [Tmax, B, K], values [Tmax, B, V] (row t written here);
-        start int [B]: first global step of each slot's context."""
+        start int [B]: first global step of each slot's context; prefix: (keys [P, B, K], values [P, B, V],
+        valid bool [P, B]) of a primed prefix, attended to before the context, or None."""
         keys[t], values[t] = self.key(x), self.value(x)
         q = self.query(x)  # [B, K]
         k, v = keys[: t + 1].transpose(0, 1), values[: t + 1].transpose(0, 1)  # [B, t+1, *]
-        scores = (k @ q.unsqueeze(-1)).squeeze(-1) / math.sqrt(self.key_size)  # [B, t+1]
         steps = torch.arange(t + 1, device=x.device)
-        scores = scores.masked_fill(steps[None, :] < start[:, None], float("-inf"))
+        allowed = steps[None, :] >= start[:, None]  # [B, t+1]
+        if prefix is not None:
+            pk, pv, pvalid = prefix
+            k, v = torch.cat([pk.transpose(0, 1), k], 1), torch.cat([pv.transpose(0, 1), v], 1)
+            allowed = torch.cat([pvalid.transpose(0, 1), allowed], 1)
+        scores = (k @ q.unsqueeze(-1)).squeeze(-1) / math.sqrt(self.key_size)  # [B, keys]
+        scores = scores.masked_fill(~allowed, float("-inf"))
         read = (torch.softmax(scores, dim=-1).unsqueeze(1) @ v).squeeze(1)
         return torch.cat([x, read], -1)
 
@@ -137,10 +161,30 @@ class SNAIL(nn.Module):
             ch = block.out_ch
         self.in_dim, self.out_dim = in_dim, ch
 
-    def forward(self, x):
-        """x [T, B, in_dim] -> [T, B, out_dim]."""
+    def forward(self, x, segments=None, prefix_valid=None, _record: dict | None = None):
+        """x [T, B, in_dim] -> [T, B, out_dim].
+
+        Args:
+            segments: int [T, B] or None: a step sees only earlier steps of its segment.
+            prefix_valid: bool [P, B] or None: the first P steps of x are a prefix whose False entries are
+                padding (their input is zeroed and no step attends to them).
+        """
+        key_mask = None
+        if segments is not None:
+            seg = segments.transpose(0, 1)  # [B, T]
+            key_mask = seg[:, :, None] == seg[:, None, :]
+        if prefix_valid is not None:
+            p = prefix_valid.shape[0]
+            valid = torch.ones(x.shape[:2], dtype=torch.bool, device=x.device)
+            valid[:p] = prefix_valid
+            x = x * valid.unsqueeze(-1).to(x.dtype)
+            keys_ok = valid.transpose(0, 1)[:, None, :]  # [B, 1, T]
+            key_mask = keys_ok if key_mask is None else key_mask & keys_ok
         for block in self.blocks:
-            x = block(x)
+            if isinstance(block, TCBlock):
+                x = block(x, segments, None if _record is None else _record["conv"])
+            else:
+                x = block(x, key_mask, None if _record is None else _record["kv"])
         return x
 
     def new_cache(self, batch: int, max_len: int, device=None, dtype=torch.float32) -> SnailCache:
@@ -158,10 +202,38 @@ class SNAIL(nn.Module):
                     x = layer.step(x, cache.conv[conv], t)
                     conv += 1
             else:
-                x = block.step(x, cache.keys[att], cache.values[att], cache.start, t)
+                prefix = None if cache.prefix is None else (*cache.prefix[att], cache.prefix_valid)
+                x = block.step(x, cache.keys[att], cache.values[att], cache.start, t, prefix)
                 att += 1
         cache.t += 1
         return x
+
+    def prime(self, cache: SnailCache, mask: torch.Tensor, prefix: torch.Tensor, valid: torch.Tensor) -> None:
+        """Start a new context in the slots where mask, preceded by a prefix.
+
+        Equal to running ``forward`` over ``[prefix; context]`` with ``prefix_valid = valid`` for those slots.
+
+        Args:
+            mask: bool [B].
+            prefix: [P, M, in_dim], for the M slots where mask; valid: bool [P, M].
+        """
+        record = {"conv": [], "kv": []}
+        self.forward(prefix, prefix_valid=valid, _record=record)
+        cache.reset(mask)
+        p, m = valid.shape
+        if cache.prefix is None:
+            b = cache.batch
+            cache.prefix = [(k.new_zeros(p, b, k.shape[-1]), v.new_zeros(p, b, v.shape[-1])) for k, v in record["kv"]]
+            cache.prefix_valid = torch.zeros(p, b, dtype=torch.bool, device=valid.device)
+        for (pk, pv), (k, v) in zip(cache.prefix, record["kv"]):
+            pk[:, mask], pv[:, mask] = k, v
+        cache.prefix_valid[:, mask] = valid
+        # Dense layer with dilation d at global step t + j (j < d) reads the prefix's input at P - d + j.
+        for buf, inputs in zip(cache.conv, record["conv"]):
+            d = buf.shape[0]
+            for j in range(d):
+                src = inputs[p - d + j] if p - d + j >= 0 else torch.zeros_like(inputs[0])
+                buf[(cache.t + j) % d, mask] = src
 
 
 class SnailCache:
@@ -184,12 +256,16 @@ class SnailCache:
                 self.keys.append(torch.zeros(max_len, batch, block.key_size, device=device, dtype=dtype))
                 self.values.append(torch.zeros(max_len, batch, block.value_size, device=device, dtype=dtype))
         self.start = torch.zeros(batch, dtype=torch.long, device=device)
+        self.prefix: list[tuple[torch.Tensor, torch.Tensor]] | None = None  # per attention block, see prime
+        self.prefix_valid: torch.Tensor | None = None  # bool [P, B]
 
     def reset(self, mask: torch.Tensor) -> None:
         """Start a new, empty context at the next step in the slots where mask (bool [B])."""
         for buf in self.conv:
             buf[:, mask] = 0
         self.start[mask] = self.t
+        if self.prefix_valid is not None:
+            self.prefix_valid[:, mask] = False
 
     def grow(self) -> None:
         """Double the key/value capacity (contexts longer than planned, e.g. SNAIL over K test episodes)."""

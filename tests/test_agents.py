@@ -1,0 +1,96 @@
+"""Every agent of ``failmem train --agent``: trains and evaluates through the CLI at smoke size; the
+PPO-finetune agents' test-time fine-tuning."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from failmem.algos.agents import AGENTS, NetAgent
+from failmem.algos.finetune import FinetuneAgent, FinetuneConfig
+from failmem.algos.train import Trainer, evaluate_policy
+from failmem.config import preset
+from failmem.envs.registry import make_env
+from failmem.eval.protocol import EvalConfig, evaluate
+
+
+def cli(*args):
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+@pytest.mark.parametrize("agent", [a for a in AGENTS if a != "memory"])  # memory: tests/test_train.py
+def test_every_agent_trains_and_evaluates_through_the_cli(tmp_path, agent):
+    run_dir = tmp_path / agent
+    cli("train", "--preset", "smoke", "--agent", agent, "--run-dir", str(run_dir), "--threads", "1")
+    saved = json.loads((run_dir / "eval.json").read_text())
+    again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--json").stdout)
+    assert again["agent"] == agent and again["context"] == AGENTS[agent].eval_context
+    assert again["success_by_episode"] == saved["success_by_episode"]  # greedy evaluation is deterministic
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["agent"] == agent
+
+
+def test_memory_length_is_an_option_of_the_memory_agents(tmp_path):
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "l20", threads=1, agent="memory-sf")
+    cfg = replace(cfg, memory=replace(cfg.memory, length=20), total_steps=80)
+    trainer = Trainer(cfg, quiet=True)
+    trainer.run()
+    assert all(bank.length == 20 for bank in trainer.banks) and len(trainer.banks) == 2
+    assert trainer.net.readers[0].length == 20
+
+
+def _finetune_setup(tmp_path):
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "ft", threads=1, agent="ppo-finetune", total_steps=80)
+    trainer = Trainer(cfg, quiet=True)
+    trainer.run()
+    return cfg, trainer.net
+
+
+def _run(cfg, net, make_agent, tasks=6):
+    env = make_env(cfg.env_config, tasks)
+    ecfg = EvalConfig(tasks=tasks, episodes=3, context="episode", batch=tasks)
+    return evaluate(lambda n: make_env(cfg.env_config, n), make_agent, ecfg, lambda: [], env.test_tasks)
+
+
+def test_finetuning_adapts_a_copy_per_task_and_leaves_the_trained_policy_alone(tmp_path):
+    cfg, net = _finetune_setup(tmp_path)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    agents = []
+
+    def make(n):
+        agents.append(FinetuneAgent(net, n, 80, FinetuneConfig(lr=1e-2), 0.999, 0.95, 0.2, deterministic=True))
+        return agents[-1]
+
+    _run(cfg, net, make)
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
+    own = agents[0].own
+    assert sorted(own) == list(range(6))  # every task's first episode ended, so every task has its copy
+    first = [dict(a.net.named_parameters())["pi.weight"] for a in own.values()]
+    assert all(not torch.equal(w, net.pi.weight) for w in first)
+    assert not torch.equal(first[0], first[1])  # separately for every task
+
+
+def test_finetuning_with_a_zero_learning_rate_is_the_plain_policy(tmp_path):
+    cfg, net = _finetune_setup(tmp_path)
+    plain = _run(cfg, net, lambda n: NetAgent(net, n, 80, deterministic=True))
+    tuned = _run(
+        cfg, net, lambda n: FinetuneAgent(net, n, 80, FinetuneConfig(lr=0.0), 0.999, 0.95, 0.2, deterministic=True)
+    )
+    assert np.array_equal(plain.success, tuned.success) and np.array_equal(plain.lengths, tuned.lengths)
+    assert np.allclose(plain.returns, tuned.returns)
+
+
+def test_evaluate_policy_fine_tunes_the_finetune_agents(tmp_path, monkeypatch):
+    cfg, net = _finetune_setup(tmp_path)
+    env = make_env(cfg.env_config, 1)
+    calls = []
+    original = FinetuneAgent._finetune
+    monkeypatch.setattr(FinetuneAgent, "_finetune", lambda self, b: (calls.append(b), original(self, b)))
+    evaluate_policy(cfg, net, 16, 3, "episode", env.test_tasks)
+    assert len(calls) == 16 * 2  # after episodes 1 and 2 of every task, not after the last
