@@ -7,6 +7,11 @@ towards the nearest block (any shortest-path move counts as right) on frames of 
 the agent at a random free cell, and reports the accuracy on held-out tasks after each budget of frames.
 
     python benchmarks/navigation_probe.py [--encoders small,small-coords,...] [--steps 600] [--threads 1]
+
+With ``--run RUN_DIR`` it instead measures a trained policy on the same question: on 2,000 frames of
+held-out tasks (agent at a random free cell, first step of an episode, empty bank), how often its most
+probable move is a shortest-path move to the nearest block, and the probability it puts on such moves
+(chance: about 0.46).
 """
 
 from __future__ import annotations
@@ -83,6 +88,48 @@ def probe(name: str, cfg: GridworldConfig, steps: int, batch: int, seed: int, re
     return rows
 
 
+def probe_run(run_dir: str, frames: int = 2000, seed: int = 0) -> dict:
+    from failmem.algos.agents import agent_spec, make_policy
+    from failmem.algos.train import find_checkpoint, load_checkpoint
+    from failmem.config import from_dict
+    from failmem.envs.registry import make_env
+    from failmem.models.policy import MemoryTensors
+
+    state = load_checkpoint(find_checkpoint(run_dir))
+    cfg = from_dict(state["config"])
+    env = make_env(cfg.env_config, 1)
+    spec = agent_spec(cfg.agent)
+    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity)
+    net.load_state_dict(state["model"])
+    rng = np.random.default_rng(seed)
+    obs, good = sample(env, rng.choice(env.test_tasks, frames), rng)
+    length, n = cfg.memory.length, cfg.memory.capacity
+    empty = MemoryTensors(
+        torch.zeros(length, frames, n, *obs.shape[1:], dtype=torch.uint8),
+        torch.zeros(length, frames, n, dtype=torch.long),
+        torch.zeros(length, frames, n),
+        torch.zeros(length, frames, n, dtype=torch.bool),
+        torch.zeros(frames, n, dtype=torch.bool),
+    )
+    with torch.no_grad():
+        logits, _ = net(
+            torch.from_numpy(obs)[None],
+            torch.full((1, frames), -1),
+            torch.zeros(1, frames),
+            torch.ones(1, frames, dtype=torch.bool),
+            [empty] * len(spec.banks),
+        )
+    p = logits[0].softmax(-1).numpy()
+    return dict(
+        run=str(run_dir),
+        env_steps=state["env_steps"],
+        greedy_accuracy=round(float(good[np.arange(frames), p.argmax(-1)].mean()), 4),
+        prob_on_good_moves=round(float((p * good).sum(1).mean()), 4),
+        chance=round(float(good.mean()), 4),
+        mean_action_probs=[round(float(x), 3) for x in p.mean(0)],
+    )
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--encoders", default="small,small-coords", help="comma-separated: small, small-coords, impala")
@@ -93,8 +140,13 @@ def main():
     p.add_argument("--report-every", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--run", nargs="*", help="measure these trained runs instead of training encoders")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    if a.run:
+        for run in a.run:
+            print(json.dumps(probe_run(run, seed=a.seed)), flush=True)
+        return
     cfg = GridworldConfig(cell_px=a.cell_px, num_train_tasks=a.num_train_tasks)
     for name in a.encoders.split(","):
         probe(name, cfg, a.steps, a.batch, a.seed, a.report_every)

@@ -14,7 +14,7 @@ from typing import Annotated
 
 import tyro
 
-from failmem.errors import ConfigError, TrainingDiverged
+from failmem.errors import ConfigError, RunsFailed, TrainingDiverged
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
 
@@ -23,6 +23,7 @@ commands:
   eval          evaluate a trained run (failmem eval RUN_DIR) or a scripted agent (--agent oracle|random)
   bench env     measure environment steps per second
   bench train   measure the whole training loop (env, rollout, update)
+  compare       train agents x seeds side by side into one results folder (the paper's comparisons)
 
 failmem COMMAND --help lists the options of a command."""
 
@@ -122,6 +123,7 @@ def bench_env_command(
 def _commands() -> dict[str, Callable[[list[str], str], object]]:
     """Command name -> runner(argv, prog). train and bench train parse their own presets first."""
     from failmem.algos.train import bench_train_command, train_command
+    from failmem.experiments.compare import compare_command
 
     def parsed(fn):
         return lambda argv, prog: tyro.cli(fn, args=argv, prog=prog)
@@ -131,6 +133,7 @@ def _commands() -> dict[str, Callable[[list[str], str], object]]:
         "eval": parsed(eval_command),
         "bench env": parsed(bench_env_command),
         "bench train": bench_train_command,
+        "compare": parsed(compare_command),
     }
 
 
@@ -148,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     commands = _commands()
     if name not in commands:
         print(
-            f"failmem: error: unknown command {name!r}; choose from train, eval, bench env, bench train",
+            f"failmem: error: unknown command {name!r}; choose from train, eval, bench env, bench train, compare",
             file=sys.stderr,
         )
         return 2
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"failmem {name}: error: {err}", file=sys.stderr)
         return 2
-    except TrainingDiverged as err:
+    except (TrainingDiverged, RunsFailed) as err:
         print(f"failmem {name}: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -8,3 +8,7 @@ class ConfigError(ValueError):
 
 class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite; the message names the step and the checkpoint written."""
+
+
+class RunsFailed(RuntimeError):
+    """Some runs of a comparison exited with an error; the message names them and their logs."""

@@ -31,3 +31,23 @@ def print_table(summary: dict, title: str | None = None, console: Console | None
         lo, hi = summary["error_modes_ci95"][m]
         modes.add_row(m, f"{summary['error_modes'][m]:.3f}", f"[{lo:.3f}, {hi:.3f}]")
     console.print(modes)
+
+
+def print_comparison(summary: list[dict], console: Console | None = None) -> None:
+    """One row per variant: success by test episode and the error modes, means across seeds."""
+    console = console or Console()
+    if not console.is_terminal:
+        console.width = max(console.width, 140)
+    if not summary:
+        console.print("no finished runs yet")
+        return
+    k = len([key for key in summary[0] if key.startswith("success_ep") and key[10:].isdigit()])
+    table = Table(title="held-out evaluation: mean across seeds ± half of its 95% interval")
+    for col in ["variant", "seeds"] + [f"ep {i + 1}" for i in range(k)] + list(ERROR_MODES):
+        table.add_column(col, justify="right")
+    for row in summary:
+        cells = [row["variant"], str(row["seeds"])]
+        for key in [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES):
+            cells.append(f"{row[key]:.2f}±{(row[key + '_hi'] - row[key + '_lo']) / 2:.2f}")
+        table.add_row(*cells)
+    console.print(table)

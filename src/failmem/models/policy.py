@@ -105,6 +105,13 @@ class RolloutState:
     slot_mask: list[torch.Tensor]
 
 
+def _rename_snail_to_core(module, state_dict, prefix, *args) -> None:
+    """Checkpoints of failmem 0.1 before the history cores called the SNAIL module ``snail``."""
+    old = prefix + "snail."
+    for key in [k for k in state_dict if k.startswith(old)]:
+        state_dict[prefix + "core." + key[len(old) :]] = state_dict.pop(key)
+
+
 class TrialPolicy(nn.Module):
     """A history core over the context, plus what the agent reads from its memory banks.
 
@@ -170,6 +177,7 @@ class TrialPolicy(nn.Module):
         nn.init.zeros_(self.pi.bias)
         nn.init.orthogonal_(self.v.weight, 1.0)
         nn.init.zeros_(self.v.bias)
+        self.register_load_state_dict_pre_hook(_rename_snail_to_core)
 
     def _orthogonal_init(self) -> None:
         """Orthogonal weights, zero biases: gain sqrt(2) for layers followed by a ReLU (the CNN, Phi, the

@@ -1,0 +1,431 @@
+"""``failmem compare``: agents x seeds on one env and preset, trained side by side, into one results folder.
+
+A comparison is a :class:`CompareSpec` (the paper's figures at CPU scale are named specs in ``SPECS``). Each
+run is a plain ``failmem train`` in a subprocess with one torch thread, ``parallel`` at a time, seed-major
+(every variant's seed 0 first), its log in ``OUT/runs/NAME-sSEED/train.log``. Stopping the comparison
+(Ctrl-C, a kill, the end of a session) loses at most each run's progress since its last checkpoint:
+running it again skips the finished runs and resumes the others (``failmem train --resume auto``).
+
+The results folder::
+
+    OUT/compare.json                 the spec as run
+    OUT/runs/NAME-sSEED/             every run directory (progress.csv, eval_during.csv, eval.json, ...)
+    OUT/runs.csv                     one row per finished run: final held-out evaluation
+    OUT/summary.csv                  per variant: mean and 95% interval across seeds
+    OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
+    OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks
+    OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from failmem.errors import ConfigError, RunsFailed
+from failmem.eval.metrics import ERROR_MODES
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One compared agent: a name, the ``--agent`` and any further ``failmem train`` flags."""
+
+    name: str
+    agent: str
+    args: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class CompareSpec:
+    """A comparison: variants x seeds, the same env, preset and env-step budget for all."""
+
+    variants: tuple[Variant, ...]
+    seeds: tuple[int, ...] = (0, 1, 2)
+    env: str = "gridworld"
+    preset: str = "cpu"
+    total_steps: int = 1_000_000
+    eval_every_steps: int = 250_000
+    """Held-out evaluations during training (the error modes over training)."""
+    eval_during_tasks: int = 200
+    eval_tasks: int = 500
+    """Held-out tasks of the final evaluation."""
+    extra_args: tuple[str, ...] = ()
+    """Flags given to every run."""
+    description: str = ""
+
+
+PAPER_GRIDWORLD = (
+    Variant("memory", "memory"),
+    Variant("snail", "snail"),
+    Variant("snail-cat", "snail-cat"),
+    Variant("ppo-finetune", "ppo-finetune"),
+    Variant("ppo-finetune-attn", "ppo-finetune-attn"),
+    Variant("memory-sf", "memory-sf"),
+    Variant("memory-sf-mix", "memory-sf-mix"),
+    Variant("rl2", "rl2"),
+    Variant("memory-L80", "memory", ("--memory.length", "80")),
+)
+
+SPECS: dict[str, CompareSpec] = {
+    "gridworld-cpu": CompareSpec(
+        PAPER_GRIDWORLD,
+        description="the paper's Figures 3, 4a, 4b and 6 on the gridworld at the CPU preset",
+    ),
+    "smoke": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant("snail", "snail"),
+            Variant("memory-L20", "memory", ("--memory.length", "20")),
+        ),
+        seeds=(0, 1),
+        preset="smoke",
+        total_steps=160,
+        eval_every_steps=80,
+        eval_during_tasks=8,
+        eval_tasks=16,
+        description="a tiny comparison that checks the pipeline in seconds",
+    ),
+}
+
+# Two-sided 97.5% quantiles of Student's t for 1..10 degrees of freedom (beyond: 1.96 is close enough).
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
+
+
+def mean_ci(values) -> tuple[float, float, float]:
+    """Mean and 95% t-interval across seeds; the interval is the mean itself for one seed."""
+    v = np.asarray([x for x in values if x == x], float)
+    if len(v) == 0:
+        return float("nan"), float("nan"), float("nan")
+    m = float(v.mean())
+    if len(v) == 1:
+        return m, m, m
+    t = T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96
+    half = t * float(v.std(ddof=1)) / math.sqrt(len(v))
+    return m, m - half, m + half
+
+
+@dataclass
+class Run:
+    variant: Variant
+    seed: int
+    run_dir: Path
+    log: Path = field(init=False)
+
+    def __post_init__(self):
+        self.log = self.run_dir / "train.log"
+
+    @property
+    def name(self) -> str:
+        return f"{self.variant.name}-s{self.seed}"
+
+    def done(self, total_steps: int) -> bool:
+        path = self.run_dir / "eval.json"
+        return path.is_file() and json.loads(path.read_text()).get("env_steps", 0) >= total_steps
+
+    def command(self, spec: CompareSpec, threads: int) -> list[str]:
+        return [
+            sys.executable,
+            "-m",
+            "failmem.cli",
+            "train",
+            "--preset",
+            spec.preset,
+            "--env",
+            spec.env,
+            "--agent",
+            self.variant.agent,
+            "--seed",
+            str(self.seed),
+            "--run-dir",
+            str(self.run_dir),
+            "--total-steps",
+            str(spec.total_steps),
+            "--eval-every-steps",
+            str(spec.eval_every_steps),
+            "--eval-during-tasks",
+            str(spec.eval_during_tasks),
+            "--eval.tasks",
+            str(spec.eval_tasks),
+            "--threads",
+            str(threads),
+            *spec.extra_args,
+            *self.variant.args,
+        ]
+
+
+def plan(spec: CompareSpec, out: Path) -> list[Run]:
+    """Every run, seed-major."""
+    return [Run(v, s, out / "runs" / f"{v.name}-s{s}") for s in spec.seeds for v in spec.variants]
+
+
+def select(spec: CompareSpec, variants: str | None, seeds: str | None, total_steps: int | None) -> CompareSpec:
+    """The spec restricted to some variants / seeds, or with another budget (command-line overrides)."""
+    if variants:
+        names = [n.strip() for n in variants.split(",") if n.strip()]
+        known = {v.name: v for v in spec.variants}
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ConfigError(f"--variants: unknown {', '.join(bad)}; this spec has {', '.join(known)}")
+        spec = replace(spec, variants=tuple(known[n] for n in names))
+    if seeds:
+        try:
+            spec = replace(spec, seeds=tuple(int(s) for s in seeds.split(",")))
+        except ValueError:
+            raise ConfigError(f"--seeds must be comma-separated integers (got {seeds!r})") from None
+    if total_steps is not None:
+        if total_steps < 1:
+            raise ConfigError(f"--total-steps must be positive (got {total_steps})")
+        spec = replace(spec, total_steps=total_steps)
+    return spec
+
+
+def run_all(spec: CompareSpec, out: Path, parallel: int, threads: int, quiet: bool = False) -> list[Run]:
+    """Train every unfinished run, ``parallel`` at a time. Returns the runs that failed."""
+    runs = [r for r in plan(spec, out) if not r.done(spec.total_steps)]
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    say(f"{len(plan(spec, out)) - len(runs)} runs finished, {len(runs)} to train, {parallel} at a time")
+    active: list[tuple[Run, subprocess.Popen, float]] = []
+    failed = []
+    pending = list(runs)
+    try:
+        while pending or active:
+            while pending and len(active) < parallel:
+                run = pending.pop(0)
+                run.run_dir.mkdir(parents=True, exist_ok=True)
+                log = open(run.log, "a")
+                proc = subprocess.Popen(run.command(spec, threads), stdout=log, stderr=subprocess.STDOUT)
+                log.close()
+                active.append((run, proc, time.monotonic()))
+                say(f"started {run.name}")
+            time.sleep(0.2)
+            for item in list(active):
+                run, proc, began = item
+                if proc.poll() is None:
+                    continue
+                active.remove(item)
+                if proc.returncode == 0:
+                    say(f"finished {run.name} in {time.monotonic() - began:.0f} s")
+                else:
+                    failed.append(run)
+                    say(f"FAILED {run.name} (exit {proc.returncode}); see {run.log}")
+    except KeyboardInterrupt:
+        for _, proc, _ in active:
+            proc.terminate()
+        for _, proc, _ in active:
+            proc.wait()
+        raise
+    return failed
+
+
+# -- aggregation ---------------------------------------------------------------------------------------
+def _read_csv(path: Path) -> list[dict]:
+    return list(csv.DictReader(open(path))) if path.is_file() else []
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    if len(y) == 0:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    out = np.empty(len(y))
+    for i in range(len(y)):
+        lo = max(0, i + 1 - window)
+        out[i] = (c[i + 1] - c[lo]) / (i + 1 - lo)
+    return out
+
+
+def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
+    """Write runs.csv, summary.csv, learning_curves.csv, error_modes_during.csv and the plots; return the
+    summary rows. Unfinished runs enter the curves as far as they got, and the final tables not at all."""
+    runs = plan(spec, out)
+    k = None
+    run_rows, curves, during = [], {}, {}
+    for run in runs:
+        progress = _read_csv(run.run_dir / "progress.csv")
+        if progress:
+            steps = np.array([int(r["env_steps"]) for r in progress])
+            succ = _smooth(np.array([float(r["train_success"]) for r in progress]), window)
+            curves.setdefault(run.variant.name, []).append((steps, succ))
+        for r in _read_csv(run.run_dir / "eval_during.csv"):
+            during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
+        if run.done(spec.total_steps):
+            ev = json.loads((run.run_dir / "eval.json").read_text())
+            k = len(ev["success_by_episode"])
+            row = {
+                "variant": run.variant.name,
+                "seed": run.seed,
+                "env_steps": ev["env_steps"],
+                "n_tasks": ev["n_tasks"],
+            }
+            row.update({f"success_ep{i + 1}": s for i, s in enumerate(ev["success_by_episode"])})
+            row.update({m: ev["error_modes"][m] for m in ERROR_MODES})
+            run_rows.append(row)
+    _write_csv(out / "runs.csv", run_rows)
+
+    summary = []
+    for v in spec.variants:
+        mine = [r for r in run_rows if r["variant"] == v.name]
+        if not mine:
+            continue
+        row = {"variant": v.name, "seeds": len(mine)}
+        for key in [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES):
+            m, lo, hi = mean_ci(r[key] for r in mine)
+            lo, hi = max(lo, 0.0), min(hi, 1.0)  # proportions
+            row.update({key: round(m, 4), f"{key}_lo": round(lo, 4), f"{key}_hi": round(hi, 4)})
+        summary.append(row)
+    _write_csv(out / "summary.csv", summary)
+
+    curve_rows = []
+    for name, per_seed in curves.items():
+        n = min(len(s) for s, _ in per_seed)
+        for i in range(n):
+            m, lo, hi = mean_ci(y[i] for _, y in per_seed)
+            lo, hi = max(lo, 0.0), min(hi, 1.0)
+            curve_rows.append(
+                {
+                    "variant": name,
+                    "env_steps": int(per_seed[0][0][i]),
+                    "seeds": len(per_seed),
+                    "train_success": round(m, 4),
+                    "lo": round(lo, 4),
+                    "hi": round(hi, 4),
+                }
+            )
+    _write_csv(out / "learning_curves.csv", curve_rows)
+
+    during_rows = []
+    for name, by_step in during.items():
+        for step in sorted(by_step):
+            rows = by_step[step]
+            row = {"variant": name, "env_steps": step, "seeds": len(rows)}
+            for mode in ERROR_MODES:
+                row[mode] = round(mean_ci(float(r[mode]) for r in rows)[0], 4)
+            during_rows.append(row)
+    _write_csv(out / "error_modes_during.csv", during_rows)
+    plot_comparison(spec, out, summary, curve_rows, during_rows, k)
+    return {"runs": len(run_rows), "planned": len(runs), "summary": summary}
+
+
+def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_rows, k) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from failmem.config import preset
+    from failmem.eval.plots import reference_curve
+
+    names = [v.name for v in spec.variants]
+    colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
+    if curve_rows:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for n in names:
+            rows = [r for r in curve_rows if r["variant"] == n]
+            if not rows:
+                continue
+            x = [r["env_steps"] for r in rows]
+            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({rows[0]['seeds']} seeds)")
+            ax.fill_between(x, [r["lo"] for r in rows], [r["hi"] for r in rows], color=colours[n], alpha=0.15)
+        ax.set(xlabel="env steps", ylabel="training success (ended episodes)", ylim=(0, 1), title="learning curves")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "learning_curves.png", dpi=120)
+        plt.close(fig)
+    if summary and k:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        episodes = np.arange(1, k + 1)
+        cfg = preset(spec.preset)
+        ref = reference_curve(replace(cfg, env=spec.env).env_config, spec.eval_tasks, k)
+        if ref is not None:
+            ax.plot(episodes, ref, "k--", label="oracle")
+        for row in summary:
+            n = row["variant"]
+            m = [row[f"success_ep{i}"] for i in episodes]
+            err = [
+                [a - row[f"success_ep{i}_lo"] for i, a in zip(episodes, m)],
+                [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
+            ]
+            ax.errorbar(
+                episodes, m, yerr=err, color=colours[n], marker="o", capsize=3, label=f"{n} ({row['seeds']} seeds)"
+            )
+        ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "success_by_episode.png", dpi=120)
+        plt.close(fig)
+    if during_rows:
+        fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(14, 3.6), sharey=True)
+        for ax, mode in zip(axes, ERROR_MODES):
+            for n in names:
+                rows = [r for r in during_rows if r["variant"] == n]
+                if rows:
+                    ax.plot(
+                        [r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n
+                    )
+            ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
+        axes[0].set_ylabel(f"fraction of {spec.eval_during_tasks} held-out tasks")
+        axes[-1].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "error_modes.png", dpi=120)
+        plt.close(fig)
+
+
+def compare_command(
+    spec: str = "gridworld-cpu",
+    out: Path | None = None,
+    variants: str | None = None,
+    seeds: str | None = None,
+    total_steps: int | None = None,
+    parallel: int = 2,
+    threads: int = 1,
+    aggregate_only: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """Train agents x seeds side by side and aggregate their results into one folder (resumable).
+
+    Args:
+        spec: a named comparison: gridworld-cpu (the paper's gridworld figures at the CPU preset) or smoke.
+        out: the results folder (default: runs/compare-SPEC).
+        variants: comma-separated subset of the spec's variants (default: all).
+        seeds: comma-separated seeds (default: the spec's).
+        total_steps: env steps per run (default: the spec's); raising it later extends finished runs.
+        parallel: runs trained at once.
+        threads: torch threads per run.
+        aggregate_only: only rebuild the tables and plots from what the runs have written.
+        quiet: no progress lines.
+    """
+    if spec not in SPECS:
+        raise ConfigError(f"--spec must be one of {', '.join(SPECS)} (got {spec!r})")
+    if parallel < 1 or threads < 1:
+        raise ConfigError(f"--parallel and --threads must be positive (got {parallel}, {threads})")
+    chosen = select(SPECS[spec], variants, seeds, total_steps)
+    out = Path(out) if out is not None else Path("runs") / f"compare-{spec}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps({"spec": spec, **asdict(chosen)}, indent=2, default=str))
+    failed = [] if aggregate_only else run_all(chosen, out, parallel, threads, quiet)
+    result = aggregate(chosen, out)
+    result["failed"] = [r.name for r in failed]
+    if not quiet:
+        from failmem.eval.report import print_comparison
+
+        print_comparison(result["summary"])
+        print(f"results: {out} ({result['runs']} of {result['planned']} runs finished)")
+    if failed:
+        raise RunsFailed(f"{len(failed)} runs failed: {', '.join(r.name for r in failed)} (their train.log says why)")
+    return result

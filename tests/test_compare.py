@@ -1,0 +1,76 @@
+"""``failmem compare``: runs, resumes and aggregates a comparison end to end (smoke size)."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from failmem.errors import ConfigError
+from failmem.experiments.compare import SPECS, mean_ci, select
+
+
+def cli(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=300)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
+    return proc
+
+
+def test_compare_trains_resumes_and_aggregates(tmp_path):
+    out = tmp_path / "cmp"
+    args = ("compare", "--spec", "smoke", "--out", str(out), "--variants", "memory,memory-L20", "--seeds", "0")
+    first = cli(*args, "--total-steps", "80")
+    assert "2 to train" in first.stdout and "2 of 2 runs finished" in first.stdout
+    # A larger budget extends the finished runs from their checkpoints instead of starting over.
+    second = cli(*args, "--total-steps", "160")
+    assert "0 runs finished, 2 to train" in second.stdout
+    for name in ("memory-s0", "memory-L20-s0"):
+        rows = list(csv.DictReader(open(out / "runs" / name / "progress.csv")))
+        assert [int(r["env_steps"]) for r in rows] == [80, 160]
+        assert "resuming" in (out / "runs" / name / "train.log").read_text()
+    config = json.loads((out / "runs" / "memory-L20-s0" / "config.json").read_text())
+    assert config["memory"]["length"] == 20 and config["threads"] == 1
+    third = cli(*args, "--total-steps", "160")
+    assert "2 runs finished, 0 to train" in third.stdout
+    runs = list(csv.DictReader(open(out / "runs.csv")))
+    assert sorted(r["variant"] for r in runs) == ["memory", "memory-L20"] and all(r["env_steps"] == "160" for r in runs)
+    summary = list(csv.DictReader(open(out / "summary.csv")))
+    assert {"success_ep1", "success_ep1_lo", "NoHit"} <= set(summary[0])
+    curves = list(csv.DictReader(open(out / "learning_curves.csv")))
+    assert {r["variant"] for r in curves} == {"memory", "memory-L20"}
+    during = list(csv.DictReader(open(out / "error_modes_during.csv")))
+    assert sorted({int(r["env_steps"]) for r in during}) == [80, 160]
+    for png in ("learning_curves.png", "success_by_episode.png", "error_modes.png"):
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_compare_bad_input_is_one_line():
+    bad = cli("compare", "--spec", "fig9", check=False)
+    assert bad.returncode == 2 and "--spec must be one of gridworld-cpu, smoke" in bad.stderr
+    with pytest.raises(ConfigError, match="--variants: unknown dqn"):
+        select(SPECS["smoke"], "memory,dqn", None, None)
+    with pytest.raises(ConfigError, match="--seeds must be comma-separated integers"):
+        select(SPECS["smoke"], None, "a,b", None)
+
+
+def test_mean_ci_is_the_t_interval():
+    m, lo, hi = mean_ci([0.2, 0.4, 0.6])
+    assert m == pytest.approx(0.4) and hi - m == pytest.approx(4.303 * 0.2 / 3**0.5, rel=1e-6)
+    assert mean_ci([0.5]) == (0.5, 0.5, 0.5)
+
+
+def test_the_paper_comparison_has_every_agent():
+    names = {v.agent for v in SPECS["gridworld-cpu"].variants}
+    assert names == {
+        "memory",
+        "snail",
+        "snail-cat",
+        "ppo-finetune",
+        "ppo-finetune-attn",
+        "memory-sf",
+        "memory-sf-mix",
+        "rl2",
+    }
+    assert any(v.args == ("--memory.length", "80") for v in SPECS["gridworld-cpu"].variants)
