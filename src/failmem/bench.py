@@ -10,16 +10,18 @@ from failmem.envs.registry import EnvConfig, check_env_name, make_env
 from failmem.errors import ConfigError
 
 
-def bench_env(env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000, seed: int = 0) -> dict:
+def bench_env(
+    env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000, seed: int = 0, workers: int = 0
+) -> dict:
     """Env-steps per second of ``num_envs`` envs under random actions, episodes restarting as in a trial."""
     check_env_name(env)
     if steps < 1:
         raise ConfigError(f"--steps must be positive (got {steps})")
-    cfg = EnvConfig(name=env)
+    cfg = EnvConfig(name=env, workers=workers)
     if env == "gridworld":
         from dataclasses import replace
 
-        cfg = EnvConfig(name=env, gridworld=replace(cfg.gridworld, cell_px=cell_px))
+        cfg = EnvConfig(name=env, gridworld=replace(cfg.gridworld, cell_px=cell_px), workers=workers)
     batch = make_env(cfg, num_envs)
     rng = np.random.default_rng(seed)
     batch.reset(rng.choice(batch.train_tasks, num_envs))
@@ -32,8 +34,11 @@ def bench_env(env: str, cell_px: int = 4, num_envs: int = 64, steps: int = 2000,
         _, _, term, trunc, _ = batch.step(a)
         episodes += int((term | trunc).sum())
     elapsed = time.perf_counter() - start
+    if hasattr(batch, "close"):
+        batch.close()
     return {
         "env": env,
+        "workers": workers,
         "obs_shape": list(batch.single_observation_space.shape),
         "num_envs": num_envs,
         "steps": steps,

@@ -48,6 +48,7 @@ def eval_command(
     device: str = "auto",
     sample: bool = False,
     split: str = "test",
+    workers: int = 0,
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -63,6 +64,7 @@ def eval_command(
         device: auto, cpu or cuda (trained runs).
         sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
         split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
+        workers: subprocesses stepping a scripted agent's envs (miniworld, reacher); 0: this process.
     """
     from failmem.algos.train import evaluate_checkpoint
     from failmem.eval.report import print_table
@@ -82,7 +84,9 @@ def eval_command(
     else:
         if agent not in SCRIPTED_AGENTS:
             raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")
-        summary = evaluate_scripted(agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode")
+        summary = evaluate_scripted(
+            agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode", workers=workers
+        )
     if json_out:
         _print_json(summary)
     else:
@@ -98,6 +102,7 @@ def bench_env_command(
     steps: int = 2000,
     seed: int = 0,
     json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    workers: int = 0,
 ) -> dict:
     """Environment steps per second with random actions (episodes end and restart as in training).
 
@@ -108,15 +113,17 @@ def bench_env_command(
         steps: batched steps to time.
         seed: seed of the actions and tasks.
         json_out: print one JSON object.
+        workers: subprocesses stepping the envs (miniworld, reacher); 0: this process.
     """
     from failmem.bench import bench_env
 
-    result = bench_env(env, cell_px=cell_px, num_envs=num_envs, steps=steps, seed=seed)
+    result = bench_env(env, cell_px=cell_px, num_envs=num_envs, steps=steps, seed=seed, workers=workers)
     if json_out:
         _print_json(result)
     else:
         rate = result["env_steps_per_s"]
-        print(f"{result['env']} obs {result['obs_shape']} x {num_envs} envs: {rate:,.0f} env-steps/s")
+        where = f", {workers} workers" if workers else ""
+        print(f"{result['env']} obs {result['obs_shape']} x {num_envs} envs{where}: {rate:,.0f} env-steps/s")
     return result
 
 

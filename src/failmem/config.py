@@ -20,7 +20,9 @@ from pathlib import Path
 from failmem.algos.finetune import FinetuneConfig
 from failmem.algos.ppo import PPOConfig
 from failmem.envs.gridworld import GridworldConfig
+from failmem.envs.miniworld_boxes import MiniWorldConfig
 from failmem.envs.registry import EnvConfig
+from failmem.envs.ur5_reacher import ReacherConfig
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
@@ -45,9 +47,16 @@ class TrainConfig:
     Its field defaults are the ``cpu`` preset; the other presets override fields (see PRESETS)."""
 
     env: str = "gridworld"
-    """Environment: gridworld (or a name added with failmem.envs.registry.register_env)."""
+    """Environment: gridworld, miniworld, reacher (or a name added with failmem.envs.registry.register_env).
+    The presets adapt to it: ``--env miniworld`` alone gives the CPU preset of the 3D room."""
     gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=2_000))
     """Settings of the 2D gridworld (--env gridworld)."""
+    miniworld: MiniWorldConfig = field(default_factory=MiniWorldConfig)
+    """Settings of the 3D MiniWorld room (--env miniworld)."""
+    reacher: ReacherConfig = field(default_factory=ReacherConfig)
+    """Settings of the UR5 reacher (--env reacher)."""
+    env_workers: int = 0
+    """Subprocesses stepping the MiniWorld / reacher envs (0: in the training process)."""
     agent: str = "memory"
     """Agent: memory (the paper's method), snail, snail-cat, ppo-finetune, ppo-finetune-attn, memory-sf,
     memory-sf-mix or rl2 (``failmem.algos.agents.AGENTS`` describes each)."""
@@ -96,7 +105,13 @@ class TrainConfig:
     @property
     def env_config(self) -> EnvConfig:
         """The environment's name and settings, as the env registry takes them."""
-        return EnvConfig(name=self.env, gridworld=self.gridworld)
+        return EnvConfig(
+            name=self.env,
+            gridworld=self.gridworld,
+            miniworld=self.miniworld,
+            reacher=self.reacher,
+            workers=self.env_workers,
+        )
 
     def resolved_run_dir(self) -> Path:
         return (
@@ -150,11 +165,48 @@ def smoke_preset() -> TrainConfig:
 
 PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
 
+#: Python-stepped envs (64x64 first-person or camera images, milliseconds per step).
+PIXEL_ENVS = ("miniworld", "reacher")
 
-def preset(name: str) -> TrainConfig:
+
+def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
+    """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
+
+    cpu: the DQN CNN with bf16 (IMPALA is 8x dearer), 16 trials per rollout (the envs step at 0.5-2k
+    steps/s), 1M steps; paper: the paper's settings on that env; smoke: tiny, for CI."""
+    if cfg.preset == "smoke":
+        tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8)
+        return dataclasses.replace(
+            cfg,
+            env=env,
+            miniworld=MiniWorldConfig(**tiny),
+            reacher=ReacherConfig(**tiny),
+            model=dataclasses.replace(cfg.model, invert=False),
+            eval=EvalConfig(tasks=8, episodes=3, context="agent"),
+            eval_during_tasks=4,
+        )
+    if cfg.preset == "paper":
+        return dataclasses.replace(cfg, env=env, model=dataclasses.replace(cfg.model, invert=False))
+    return dataclasses.replace(
+        cfg,
+        env=env,
+        total_steps=1_000_000,
+        ppo=PPOConfig(
+            num_trials=16, minibatch_trials=4, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
+        ),
+        model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="on"),
+        eval=EvalConfig(tasks=100, episodes=5, context="agent", batch=100),
+        eval_during_tasks=50,
+        keep_every_steps=250_000,
+    )
+
+
+def preset(name: str, env: str = "gridworld") -> TrainConfig:
+    """The preset ``name`` for ``env`` (the gridworld's, adapted for the 3D room and the arm)."""
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
-    return PRESETS[name]()
+    cfg = PRESETS[name]()
+    return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
 
 
 def validate(cfg: TrainConfig) -> None:
@@ -167,6 +219,12 @@ def validate(cfg: TrainConfig) -> None:
     check_env_name(cfg.env)
     if cfg.env == "gridworld":
         cfg.gridworld.validate()
+    elif cfg.env == "miniworld":
+        cfg.miniworld.validate()
+    elif cfg.env == "reacher":
+        cfg.reacher.validate()
+    if cfg.env_workers < 0:
+        raise ConfigError(f"--env-workers must be zero or positive (got {cfg.env_workers})")
     if cfg.preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {cfg.preset!r})")
     positive = {

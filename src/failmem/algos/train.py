@@ -439,18 +439,18 @@ class RunLog:
 
 
 # -- commands ----------------------------------------------------------------------------------------
-def _preset_from_argv(argv: list[str]) -> str:
+def _flag_from_argv(argv: list[str], flag: str, default: str) -> str:
     for i, arg in enumerate(argv):
-        if arg == "--preset" and i + 1 < len(argv):
+        if arg == flag and i + 1 < len(argv):
             return argv[i + 1]
-        if arg.startswith("--preset="):
+        if arg.startswith(flag + "="):
             return arg.split("=", 1)[1]
-    return "cpu"
+    return default
 
 
 def parse_train_config(argv: list[str], prog: str = "failmem train") -> TrainConfig:
-    """``--preset NAME`` picks the defaults; every other flag overrides a field."""
-    base = preset(_preset_from_argv(argv))
+    """``--preset NAME`` (for ``--env ENV``) picks the defaults; every other flag overrides a field."""
+    base = preset(_flag_from_argv(argv, "--preset", "cpu"), _flag_from_argv(argv, "--env", "gridworld"))
     return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
 
 

@@ -4,7 +4,8 @@ The user's env must accept ``reset(options={"task": task_id})`` and put ``is_suc
 of the step that ends an episode; ``hit`` (index of the object the episode ended on, or -1) is optional
 and enables the error modes. The adapter steps ``num_envs`` copies in this process, restarts finished
 episodes on the same task, and stores the observation itself as the compact state (so the memory bank
-holds raw frames: give the env a compact ``state`` in its info and a ``render_states`` if that is too big).
+holds raw frames: give the env a compact ``state`` in its info, with ``state_space`` and ``render`` here,
+if that is too big; the built-in MiniWorld and PyBullet tasks do).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ class GymTaskAdapter:
         train_tasks, test_tasks: disjoint task ids the env understands.
         num_objects: how many objects an episode can end on (for error modes), or None.
         max_episode_steps: the env's own time limit (its truncation counts as a timeout).
+        state_space: the compact state the env reports as ``info["state"]`` (default: the observation).
+        render: ``(task_ids [M], states [M, ...]) -> observations [M, H, W, C]`` for that compact state.
     """
 
     def __init__(
@@ -36,28 +39,50 @@ class GymTaskAdapter:
         test_tasks: np.ndarray,
         num_objects: int | None = None,
         max_episode_steps: int = 80,
+        state_space=None,
+        render: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     ):
+        if (state_space is None) != (render is None):
+            raise ValueError("give both state_space and render, or neither")
         self.envs = [make_env() for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
-        self.state_space = self.single_observation_space
+        self.state_space = self.single_observation_space if state_space is None else state_space
+        self._render = render
         self.train_tasks = np.asarray(train_tasks, np.int64)
         self.test_tasks = np.asarray(test_tasks, np.int64)
         self.num_objects = num_objects
         self.max_episode_steps = max_episode_steps
         self.task_ids = np.zeros(num_envs, np.int64)
         self.obs = np.zeros((num_envs, *self.single_observation_space.shape), self.single_observation_space.dtype)
+        self.states = (
+            self.obs if render is None else np.zeros((num_envs, *self.state_space.shape), self.state_space.dtype)
+        )
+        self.extra: dict[str, np.ndarray] = {}  # other per-slot arrays the envs report (privileged state)
 
     def _info(self, success: np.ndarray, hit: np.ndarray) -> dict:
-        return {INFO_IS_SUCCESS: success, INFO_HIT: hit, INFO_STATE: self.obs, "task_id": self.task_ids}
+        info = {INFO_IS_SUCCESS: success, INFO_HIT: hit, INFO_STATE: self.states, "task_id": self.task_ids}
+        info.update(self.extra)
+        return info
+
+    def _keep(self, b: int, info: dict) -> None:
+        """Record slot b's compact state and the env's extra info arrays (those with a ``priv_`` prefix)."""
+        if self._render is not None:
+            self.states[b] = info[INFO_STATE]
+        for key, value in info.items():
+            if key.startswith("priv_"):
+                if key not in self.extra:
+                    self.extra[key] = np.zeros((self.num_envs, *np.shape(value)), np.asarray(value).dtype)
+                self.extra[key][b] = value
 
     def reset(self, task_ids: np.ndarray, mask: np.ndarray | None = None):
         task_ids = np.broadcast_to(np.asarray(task_ids, np.int64), (self.num_envs,))
         for b in range(self.num_envs):
             if mask is None or mask[b]:
                 self.task_ids[b] = task_ids[b]
-                self.obs[b], _ = self.envs[b].reset(options={"task": int(task_ids[b])})
+                self.obs[b], info = self.envs[b].reset(options={"task": int(task_ids[b])})
+                self._keep(b, info)
         return self.obs, self._info(np.zeros(self.num_envs, bool), np.full(self.num_envs, -1, np.int64))
 
     def step(self, actions: np.ndarray):
@@ -72,9 +97,16 @@ class GymTaskAdapter:
             success[b] = bool(info.get("is_success", False))
             hit[b] = int(info.get("hit", -1))
             if term or trunc:
-                obs, _ = env.reset(options={"task": int(self.task_ids[b])})
+                obs, info = env.reset(options={"task": int(self.task_ids[b])})
             self.obs[b] = obs
+            self._keep(b, info)
         return self.obs, reward, terminated, truncated, self._info(success, hit)
 
     def render_states(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
-        return np.asarray(states)
+        if self._render is None:
+            return np.asarray(states)
+        return self._render(np.asarray(task_ids), np.asarray(states))
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -12,25 +12,44 @@ from failmem.memory.bank import MemoryBank
 ORACLE_BANK = {"capacity": 8, "length": 6}
 
 
-def evaluate_scripted(agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode") -> dict:
+def evaluate_scripted(
+    agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode", workers: int = 0
+) -> dict:
     """The protocol's summary for the ``oracle`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
-    return evaluate_scripted_cfg(agent, EnvConfig(name=env), tasks, episodes, seed, context)
+    return evaluate_scripted_cfg(agent, EnvConfig(name=env, workers=workers), tasks, episodes, seed, context)
 
 
 def evaluate_scripted_cfg(
-    agent: str, env_cfg: EnvConfig, tasks: int, episodes: int, seed: int = 0, context: str = "episode"
+    agent: str,
+    env_cfg: EnvConfig,
+    tasks: int,
+    episodes: int,
+    seed: int = 0,
+    context: str = "episode",
+    batch: int = 500,
 ) -> dict:
     """The protocol's summary for a scripted agent on the environment ``env_cfg``."""
     env = env_cfg.name
     probe = make_env(env_cfg, 1)
     if agent == "oracle":
-        if env != "gridworld":
-            raise ConfigError(f"--agent oracle supports --env gridworld (got {env!r})")
-        g = env_cfg.gridworld
+        if env == "gridworld":
+            g = env_cfg.gridworld
 
-        def make(n):
-            return GridworldOracle(n, g.size, g.num_blocks)
+            def make(n):
+                return GridworldOracle(n, g.size, g.num_blocks)
+        elif env == "miniworld":
+            from failmem.envs.miniworld_boxes import MiniWorldOracle
+
+            def make(n):
+                return MiniWorldOracle(n, env_cfg.miniworld)
+        elif env == "reacher":
+            from failmem.envs.ur5_reacher import ReacherOracle
+
+            def make(n):
+                return ReacherOracle(n, env_cfg.reacher)
+        else:
+            raise ConfigError(f"--agent oracle supports --env gridworld, miniworld, reacher (got {env!r})")
     else:
 
         def make(n):
@@ -39,7 +58,7 @@ def evaluate_scripted_cfg(
     def env_factory(n):
         return make_env(env_cfg, n)  # gridworld task splits are generated once per process and shared
 
-    cfg = EvalConfig(tasks=tasks, episodes=episodes, context=context)
+    cfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch)
     result = evaluate(env_factory, make, cfg, lambda: [MemoryBank.for_env(probe, **ORACLE_BANK)], probe.test_tasks)
     summary = result.summary()
     summary.update(agent=agent, env=env, context=context, seed=seed)

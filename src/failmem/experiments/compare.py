@@ -350,8 +350,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
     if summary and k:
         fig, ax = plt.subplots(figsize=(7, 4.5))
         episodes = np.arange(1, k + 1)
-        cfg = preset(spec.preset)
-        ref = reference_curve(replace(cfg, env=spec.env).env_config, spec.eval_tasks, k)
+        ref = reference_curve(preset(spec.preset, spec.env).env_config, spec.eval_tasks, k)
         if ref is not None:
             ax.plot(episodes, ref, "k--", label="oracle")
         for row in summary:

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-ENCODERS = ("impala", "small")
+ENCODERS = ("impala", "small", "nature")
 
 
 class ResidualBlock(nn.Module):
@@ -127,6 +127,30 @@ class SmallCNN(Encoder):
         return F.relu(self.fc(x.flatten(1)))
 
 
+class NatureCNN(Encoder):
+    """The DQN CNN (Mnih et al. 2015) for 64x64 images: 8x8/4, 4x4/2, 3x3/1 convolutions, then FC; about
+    8x cheaper than the IMPALA-CNN at 64x64 (the CPU presets of the 3D room and the arm)."""
+
+    def __init__(self, obs_shape: tuple[int, int, int], out_dim: int = 256, **kw):
+        super().__init__(**kw)
+        h, w, c = obs_shape
+        self.convs = nn.Sequential(
+            nn.Conv2d(c, 32, 8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, 3),
+            nn.ReLU(),
+        )
+        with torch.no_grad():
+            n = self.convs(torch.zeros(1, c, h, w)).numel()
+        self.fc = nn.Linear(n, out_dim)
+        self.out_dim = out_dim
+
+    def cnn(self, x):
+        return F.relu(self.fc(self.convs(x).flatten(1)))
+
+
 def make_encoder(
     name: str,
     obs_shape: tuple[int, int, int],
@@ -140,6 +164,8 @@ def make_encoder(
         return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "small":
         return SmallCNN(obs_shape, out_dim=out_dim, coords=coords, bf16=bf16, chunk=chunk, invert=invert)
+    if name == "nature":
+        return NatureCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     from failmem.errors import ConfigError
 
     raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {name!r})")

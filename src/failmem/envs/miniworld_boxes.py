@@ -1,0 +1,362 @@
+"""The 3D MiniWorld room of the paper (section 3.2, Appendix A), on PyPI ``miniworld``.
+
+A 4 m x 4 m room holds 3 boxes of distinct colours (red, green, blue); one of them is the goal. A task is
+the boxes' positions, the agent's start pose and which colour is the goal, all drawn deterministically
+from the task id. Actions: turn left 18 degrees, turn right 18 degrees, move forward 0.3 m, with no random
+drift. The observation is the agent's first-person RGB view, 64x64.
+
+Touching: an episode ends when a forward move would bring the agent's bounding circle (radius 0.4 m)
+into a box's (its half-diagonal), which is where MiniWorld itself stops the agent; that is a real contact,
+unlike MiniWorld's ``near()`` test, which fires about a metre away. +5 for the goal box, -1 for another,
+0 otherwise; an episode also ends after 80 steps (a timeout).
+
+Rendering is headless: importing this module sets ``PYGLET_HEADLESS=true`` (EGL, no X server) unless the
+variable is already set, and renders in the calling thread. The compact state of a step is the agent's
+pose (x, z, heading), so the memory bank renders frames back on read.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from failmem.errors import ConfigError
+
+COLOURS = ("red", "green", "blue")
+TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
+AGENT_RADIUS = 0.4  # MiniWorld's agent
+GL_PACKAGES = "libegl1 libegl-mesa0 libgl1 libopengl0 libglu1-mesa libgl1-mesa-dri"
+
+
+@dataclass(frozen=True)
+class MiniWorldConfig:
+    """The 3D room's rules and task splits (paper 3.2)."""
+
+    room_size: float = 4.0
+    """The room is this many metres square."""
+    num_boxes: int = 3
+    """Boxes, one goal and the rest traps (at most 3 colours)."""
+    box_size: float = 0.6
+    """Edge of each box, metres."""
+    forward_step: float = 0.3
+    """Metres per forward move."""
+    turn_deg: float = 18.0
+    """Degrees per turn."""
+    obs_px: int = 64
+    """The first-person view is obs_px x obs_px RGB."""
+    max_episode_steps: int = 80
+    num_train_tasks: int = 10_000
+    num_test_tasks: int = 1_000
+    layout_seed: int = 0
+
+    def validate(self) -> None:
+        if not 1 <= self.num_boxes <= len(COLOURS):
+            raise ConfigError(f"--miniworld.num-boxes must be between 1 and {len(COLOURS)} (got {self.num_boxes})")
+        for name in ("room_size", "box_size", "forward_step", "turn_deg"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"--miniworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
+        for name in ("obs_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"--miniworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
+
+
+def layout(cfg: MiniWorldConfig, task_id: int) -> dict:
+    """The task's boxes [X, 2] (x, z), agent start (x, z, heading) and goal index, from the task id alone."""
+    rng = np.random.default_rng([cfg.layout_seed, 7, int(task_id)])
+    box_r = cfg.box_size * math.sqrt(2) / 2
+    lo, hi = box_r + 0.05, cfg.room_size - box_r - 0.05
+    boxes: list[np.ndarray] = []
+    while len(boxes) < cfg.num_boxes:  # boxes apart enough for the agent to pass between them
+        p = rng.uniform(lo, hi, 2)
+        if all(np.linalg.norm(p - q) > 2 * box_r + 2 * AGENT_RADIUS + 0.1 for q in boxes):
+            boxes.append(p)
+    lo_a, hi_a = AGENT_RADIUS + 0.05, cfg.room_size - AGENT_RADIUS - 0.05
+    while True:
+        a = rng.uniform(lo_a, hi_a, 2)
+        if all(np.linalg.norm(a - q) > box_r + AGENT_RADIUS + cfg.forward_step for q in boxes):
+            break
+    heading = rng.uniform(0, 2 * math.pi)
+    return {
+        "boxes": np.array(boxes),
+        "agent": np.array([a[0], a[1], heading]),
+        "goal": int(rng.integers(cfg.num_boxes)),
+    }
+
+
+def _headless() -> None:
+    os.environ.setdefault("PYGLET_HEADLESS", "true")
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+
+def _miniworld():
+    """Import miniworld with headless settings, or explain what is missing."""
+    _headless()
+    try:
+        import pyglet
+
+        pyglet.options["debug_gl"] = False
+        import miniworld.miniworld as mw
+        from miniworld.entity import Box
+        from miniworld.params import DEFAULT_PARAMS
+    except ImportError as err:
+        raise ConfigError(f"--env miniworld needs the miniworld package (pip install -e '.[envs]'): {err}") from None
+    except Exception as err:  # pyglet cannot open a GL context
+        raise ConfigError(
+            f"--env miniworld could not open an OpenGL context ({type(err).__name__}: {err}); "
+            f"install the system packages: apt-get install {GL_PACKAGES}"
+        ) from None
+    return mw, Box, DEFAULT_PARAMS
+
+
+class MiniWorldBoxesEnv(gym.Env):
+    """One room; ``reset(options={"task": id})`` puts it on a task (default: keep the current task).
+
+    Info of every step: ``is_success``, ``hit`` (box index or -1), ``state`` (x, z, heading), and the
+    privileged ``priv_agent`` and ``priv_boxes`` (for the scripted oracle only)."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, render_mode: str | None = None, **config):
+        cfg = config.pop("cfg", None) or MiniWorldConfig(**config)
+        cfg.validate()
+        self.cfg, self.render_mode = cfg, render_mode
+        mw, Box, default_params = _miniworld()
+        params = default_params.no_random()
+        params.set("forward_step", cfg.forward_step)
+        params.set("forward_drift", 0.0)
+        params.set("turn_step", cfg.turn_deg)
+        task_env = self
+
+        class Room(mw.MiniWorldEnv):
+            def _gen_world(self):
+                s = cfg.room_size
+                self.add_rect_room(min_x=0, max_x=s, min_z=0, max_z=s)
+                lay = task_env._layout
+                task_env.boxes = []
+                for i, (x, z) in enumerate(lay["boxes"]):
+                    box = Box(color=COLOURS[i], size=cfg.box_size)
+                    self.place_entity(box, pos=np.array([x, 0.0, z]), dir=0.0)
+                    task_env.boxes.append(box)
+                x, z, heading = lay["agent"]
+                self.place_agent(pos=np.array([x, 0.0, z]), dir=float(heading))
+
+        self._task = 0
+        self._layout = layout(cfg, 0)
+        try:
+            self.world = Room(
+                max_episode_steps=10**9,
+                obs_width=cfg.obs_px,
+                obs_height=cfg.obs_px,
+                window_width=64,
+                window_height=64,
+                params=params,
+                domain_rand=False,
+            )
+        except Exception as err:
+            raise ConfigError(
+                f"--env miniworld could not render ({type(err).__name__}: {err}); "
+                f"install the system packages: apt-get install {GL_PACKAGES}"
+            ) from None
+        self.observation_space = spaces.Box(0, 255, (cfg.obs_px, cfg.obs_px, 3), np.uint8)
+        self.action_space = spaces.Discrete(3)
+        self.state_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
+        self.t = 0
+        self._last = None
+
+    # -- task and pose --------------------------------------------------------------------------------
+    def set_task(self, task_id: int) -> None:
+        if task_id != self._task or not hasattr(self, "boxes"):
+            self._task, self._layout = int(task_id), layout(self.cfg, task_id)
+            self.world.reset()
+        self.set_pose(self._layout["agent"])
+
+    def set_pose(self, pose) -> None:
+        agent = self.world.agent
+        agent.pos = np.array([pose[0], 0.0, pose[1]])
+        agent.dir = float(pose[2])
+
+    def pose(self) -> np.ndarray:
+        a = self.world.agent
+        return np.array([a.pos[0], a.pos[2], a.dir], np.float32)
+
+    def _info(self, success=False, hit=-1) -> dict:
+        return {
+            "is_success": success,
+            "hit": hit,
+            "state": self.pose(),
+            "priv_agent": self.pose(),
+            "priv_boxes": self._layout["boxes"].astype(np.float32),
+        }
+
+    # -- gymnasium ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.set_task(self._task if not options or "task" not in options else int(options["task"]))
+        self.t = 0
+        self._last = self.world.render_obs()
+        return self._last, self._info()
+
+    def touched(self) -> int:
+        """The box a forward move from here would run into, or -1."""
+        agent = self.world.agent
+        nxt = agent.pos + agent.dir_vec * self.cfg.forward_step
+        for i, box in enumerate(self.boxes):
+            if np.linalg.norm((nxt - box.pos)[[0, 2]]) < AGENT_RADIUS + box.radius:
+                return i
+        return -1
+
+    def step(self, action):
+        action = int(action)
+        self.t += 1
+        hit = -1
+        if action == FORWARD:
+            hit = self.touched()
+            if hit < 0:
+                self.world.move_agent(self.cfg.forward_step, 0.0)
+        elif action == TURN_LEFT:
+            self.world.turn_agent(self.cfg.turn_deg)
+        elif action == TURN_RIGHT:
+            self.world.turn_agent(-self.cfg.turn_deg)
+        else:
+            raise ValueError(f"action must be 0 (left), 1 (right) or 2 (forward), got {action}")
+        success = hit >= 0 and hit == self._layout["goal"]
+        reward = 0.0 if hit < 0 else (5.0 if success else -1.0)
+        terminated = hit >= 0
+        truncated = not terminated and self.t >= self.cfg.max_episode_steps
+        self._last = self.world.render_obs()
+        return self._last, reward, terminated, truncated, self._info(success, hit)
+
+    def render(self):
+        return self._last
+
+    def render_states(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Views of stored poses: task_ids [M], states [M, 3] -> uint8 [M, H, W, 3] (moves this env)."""
+        out = np.zeros((len(task_ids), *self.observation_space.shape), np.uint8)
+        for i in np.argsort(task_ids, kind="stable"):
+            self.set_task(int(task_ids[i]))
+            self.set_pose(states[i])
+            out[i] = self.world.render_obs()
+        return out
+
+    def close(self):
+        self.world.close()
+
+
+class _Renderer:
+    """The memory bank's renderer: a room of its own, built on first use."""
+
+    def __init__(self, cfg: MiniWorldConfig):
+        self.cfg, self.env = cfg, None
+
+    def __call__(self, task_ids, states):
+        if self.env is None:
+            self.env = MiniWorldBoxesEnv(cfg=self.cfg)
+        return self.env.render_states(task_ids, states)
+
+
+def make_adapter(cfg: MiniWorldConfig, num_envs: int):
+    """``num_envs`` rooms in this process, as a TaskEnv."""
+    from failmem.envs.adapter import GymTaskAdapter
+
+    cfg.validate()
+    train = np.arange(cfg.num_train_tasks, dtype=np.int64)
+    test = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+    return GymTaskAdapter(
+        partial(MiniWorldBoxesEnv, cfg=cfg),
+        num_envs,
+        train,
+        test,
+        num_objects=cfg.num_boxes,
+        max_episode_steps=cfg.max_episode_steps,
+        state_space=spaces.Box(-np.inf, np.inf, (3,), np.float32),
+        render=_Renderer(cfg),
+    )
+
+
+class MiniWorldOracle:
+    """Turns towards and walks to the nearest box not yet failed on, from privileged state.
+
+    Which boxes failed it learns, like the gridworld oracle, from its own record of the context and from
+    the memory bank: the box nearest to the last stored pose of a stored failure."""
+
+    def __init__(self, num_envs: int, cfg: MiniWorldConfig):
+        self.num_envs, self.cfg = num_envs, cfg
+        self.failed = np.zeros((num_envs, cfg.num_boxes), bool)
+        self._bank_failed = np.zeros((num_envs, cfg.num_boxes), bool)
+        self._forget = np.zeros(num_envs, bool)
+        self._boxes = None
+        self._pending = None
+
+    def _mark(self, memory, slots):
+        if self._boxes is None or not memory:
+            return
+        for read in memory:
+            last = read.states[-1]  # [b, N, 3]
+            failed = read.slot_mask & (read.rewards[-1] < 0)
+            for j, b in enumerate(slots):
+                for n in np.flatnonzero(failed[j]):
+                    d = np.linalg.norm(self._boxes[b] - last[j, n, None, :2], axis=-1)
+                    self._bank_failed[b, int(d.argmin())] = True
+
+    def start(self, task_ids, memory):
+        self.failed[:] = False
+        self._bank_failed[:] = False
+        self._pending = (memory, np.arange(self.num_envs))
+
+    def restart(self, mask, memory, keep_context):
+        if keep_context:
+            return
+        slots = np.flatnonzero(mask)
+        self.failed[slots] = False
+        self._bank_failed[slots] = False
+        self._forget[slots] = True
+        self._pending = (memory, slots)
+
+    def observe(self, reward, done):
+        pass
+
+    def _waypoint(self, pos: np.ndarray, boxes: np.ndarray, goal: int) -> np.ndarray:
+        """The target box, or a point beside the first other box that the straight walk would run into."""
+        target = boxes[goal]
+        clear = AGENT_RADIUS + self.cfg.box_size * math.sqrt(2) / 2 + 0.05
+        seg = target - pos
+        length = float(np.linalg.norm(seg))
+        if length < 1e-6:
+            return target
+        u = seg / length
+        for i, box in enumerate(boxes):
+            if i == goal:
+                continue
+            along = float((box - pos) @ u)
+            side = (box - pos) - along * u
+            if 0 < along < length and np.linalg.norm(side) < clear:
+                normal = -side / max(float(np.linalg.norm(side)), 1e-6)  # pass on the side away from the box
+                return box + normal * (clear + 0.2)
+        return target
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        self._boxes = info["priv_boxes"]
+        if self._pending is not None:
+            self._mark(*self._pending)
+            self._pending = None
+        hit = np.asarray(info["hit"])
+        trap = (hit >= 0) & ~np.asarray(info["is_success"]) & ~self._forget
+        self._forget[:] = False
+        self.failed[np.flatnonzero(trap), hit[trap]] = True
+        agent = info["priv_agent"]
+        actions = np.zeros(self.num_envs, np.int64)
+        half = math.radians(self.cfg.turn_deg) / 2
+        for b in range(self.num_envs):
+            tried = self.failed[b] | self._bank_failed[b]
+            d = np.linalg.norm(self._boxes[b] - agent[b, :2], axis=-1) + 100.0 * tried
+            target = self._waypoint(agent[b, :2], self._boxes[b], int(d.argmin()))
+            dx, dz = target[0] - agent[b, 0], target[1] - agent[b, 1]
+            diff = (math.atan2(-dz, dx) - agent[b, 2] + math.pi) % (2 * math.pi) - math.pi
+            actions[b] = TURN_LEFT if diff > half else TURN_RIGHT if diff < -half else FORWARD
+        return actions, {}

@@ -1,0 +1,160 @@
+"""The 3D MiniWorld room and the UR5 reacher: the task protocol, rules, touch detection, oracles, the
+subprocess vector env, and training at smoke size."""
+
+import json
+import math
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import failmem.envs  # noqa: F401  (registers the gymnasium ids)
+from failmem.envs.miniworld_boxes import AGENT_RADIUS, FORWARD, MiniWorldBoxesEnv, MiniWorldConfig, layout
+from failmem.envs.registry import EnvConfig, make_env
+from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, mesh_ur5_urdf
+from failmem.eval.runner import evaluate_scripted_cfg
+
+
+def cli(*args):
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+@pytest.mark.parametrize("name", ["miniworld", "reacher"])
+def test_task_protocol_and_disjoint_splits(name):
+    env = make_env(EnvConfig(name=name), 2)  # make_env runs check_task_env
+    assert env.single_observation_space.shape == (64, 64, 3) and env.num_objects == 3
+    assert not set(env.train_tasks) & set(env.test_tasks)
+    sizes = {"miniworld": (10_000, 1_000), "reacher": (1_000, 200)}[name]
+    assert (len(env.train_tasks), len(env.test_tasks)) == sizes
+    obs, info = env.reset(np.array([3, 3]))
+    assert obs.dtype == np.uint8 and np.array_equal(obs[0], obs[1])  # a task is deterministic by its id
+    again, _ = env.reset(np.array([4, 3]))
+    assert not np.array_equal(again[0], again[1])
+    # The bank's compact state renders back to the observation it came from.
+    for _ in range(5):
+        obs, *_, info = env.step(np.zeros(2, np.int64))
+    assert np.abs(env.render_states(env.task_ids, info["state"]).astype(int) - obs.astype(int)).mean() < 1.0
+
+
+@pytest.mark.parametrize("env_id", ["failmem/MiniWorldBoxes-v0", "failmem/URReacher-v0"])
+def test_gymnasium_check_env(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_miniworld_touch_is_a_real_contact_and_ends_the_episode():
+    env = MiniWorldBoxesEnv()
+    gap = AGENT_RADIUS + env.cfg.box_size * math.sqrt(2) / 2
+
+    def clear_approach(task):  # box 0 has room on its -x side and no other box near that path
+        boxes = layout(env.cfg, task)["boxes"]
+        start = boxes[0] - [gap + 0.31, 0]
+        return start[0] > AGENT_RADIUS + 0.05 and all(np.linalg.norm(b - start) > gap + 0.5 for b in boxes[1:])
+
+    env.reset(options={"task": next(t for t in range(200) if clear_approach(t))})
+    box = env.boxes[0]
+    # Facing the box, 0.31 m short of contact (about 1.1 m between centres): MiniWorld's near() already
+    # fires, but a forward move still fits, so it is no touch.
+    env.set_pose([box.pos[0] - (gap + 0.31), box.pos[2], 0.0])
+    assert env.world.near(env.world.agent, box)
+    _, reward, terminated, _, info = env.step(FORWARD)
+    assert not terminated and info["hit"] == -1 and reward == 0
+    # The next forward move would overlap the box: that is the touch, and the agent stays at contact.
+    _, reward, terminated, _, info = env.step(FORWARD)
+    assert terminated and info["hit"] == 0 and reward in (5.0, -1.0) and info["is_success"] == (reward == 5.0)
+    dist = math.hypot(env.world.agent.pos[0] - box.pos[0], env.world.agent.pos[2] - box.pos[2])
+    assert gap <= dist < gap + 0.02
+
+
+def test_miniworld_actions_and_timeout():
+    cfg = MiniWorldConfig(max_episode_steps=5)
+    env = MiniWorldBoxesEnv(cfg=cfg)
+    _, info = env.reset(options={"task": 1})
+    pose = info["state"]
+    _, _, _, _, info = env.step(0)  # turn left 18 degrees
+    assert info["state"][2] == pytest.approx(pose[2] + math.radians(18), abs=1e-5)
+    assert np.allclose(info["state"][:2], pose[:2])
+    for _ in range(4):
+        _, _, terminated, truncated, info = env.step(0)
+    assert truncated and not terminated and not info["is_success"]
+
+
+def _action(dx, dy, dz):
+    return int(np.flatnonzero(np.isclose(ACTIONS, [dx, dy, dz]).all(1))[0])
+
+
+def test_reacher_moves_by_the_action_and_touches_along_the_segment():
+    env = URReacherEnv()
+    _, info = env.reset(options={"task": 0})
+    tip = info["priv_tip"]
+    _, _, _, _, info = env.step(_action(0.04, 0, 0))
+    assert np.allclose(info["priv_tip"], tip + [0.04, 0, 0], atol=2e-3)
+    # Put the tip just above a ball and move down: the touch ends the episode with the ball's label.
+    ball = info["priv_balls"][1]
+    env.move_tip(ball + [0, 0, 0.11])
+    down = _action(0, 0, -0.04)
+    _, reward, terminated, _, info = env.step(down)
+    assert not terminated
+    _, reward, terminated, _, info = env.step(down)
+    assert terminated and info["hit"] == 1 and reward in (5.0, -1.0)
+
+
+def test_reacher_primitive_arm_matches_the_mesh_model():
+    try:
+        mesh = mesh_ur5_urdf()
+    except Exception:
+        pytest.skip("example-robot-data is not installed")
+    prim = URReacherEnv()
+    ref = URReacherEnv(cfg=ReacherConfig(arm="mesh"))
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-math.pi, math.pi, (50, 6)):
+        prim.set_joints(q)
+        ref.set_joints(q)
+        assert np.allclose(prim.tip(), ref.tip(), atol=1e-4), mesh
+
+
+@pytest.mark.parametrize("name", ["miniworld", "reacher"])
+def test_oracle_reaches_the_optimal_curve(name):
+    summary = evaluate_scripted_cfg("oracle", EnvConfig(name=name), tasks=40, episodes=4, batch=20)
+    s = summary["success_by_episode"]
+    # Optimal [1/3, 2/3, 1, 1]; 40 tasks: a wide binomial band on the first two, near-certainty after.
+    assert 0.1 <= s[0] <= 0.6 and 0.45 <= s[1] <= 0.9 and s[2] >= 0.95 and s[3] >= 0.95
+
+
+def test_subprocess_env_equals_the_in_process_env():
+    cfg = EnvConfig(name="reacher")
+    local = make_env(cfg, 3)
+    remote = make_env(EnvConfig(name="reacher", workers=2), 3)
+    try:
+        tasks = np.array([5, 6, 7])
+        a, ia = local.reset(tasks)
+        b, ib = remote.reset(tasks)
+        assert np.array_equal(a, b)
+        rng = np.random.default_rng(0)
+        for _ in range(25):
+            act = rng.integers(0, 27, 3)
+            a, ra, ta, tra, ia = local.step(act)
+            b, rb, tb, trb, ib = remote.step(act)
+            assert np.array_equal(a, b) and np.array_equal(ra, rb) and np.array_equal(ta, tb)
+            assert np.array_equal(ia["state"], ib["state"]) and np.array_equal(ia["hit"], ib["hit"])
+        assert np.array_equal(local.render_states(tasks, ia["state"]), remote.render_states(tasks, ib["state"]))
+    finally:
+        remote.close()
+
+
+@pytest.mark.parametrize("env", ["miniworld", "reacher"])
+@pytest.mark.parametrize("agent", ["memory", "snail"])
+def test_agents_train_and_evaluate_on_the_pixel_envs(tmp_path, env, agent):
+    run_dir = tmp_path / f"{env}-{agent}"
+    cli("train", "--env", env, "--preset", "smoke", "--agent", agent, "--run-dir", str(run_dir), "--threads", "1")
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["env"] == env and config[env]["num_train_tasks"] == 16
+    saved = json.loads((run_dir / "eval.json").read_text())
+    assert saved["n_tasks"] == 8 and saved["env"] == env
