@@ -198,6 +198,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
         eval=EvalConfig(tasks=100, episodes=5, context="agent", batch=100),
         eval_during_tasks=50,
         keep_every_steps=250_000,
+        env_workers=2 if env == "reacher" else 0,  # measured: docs/performance.md
     )
 
 

@@ -171,9 +171,12 @@ class MiniWorldBoxesEnv(gym.Env):
 
     # -- task and pose --------------------------------------------------------------------------------
     def set_task(self, task_id: int) -> None:
-        if task_id != self._task or not hasattr(self, "boxes"):
+        """Put the room on a task. Every task has the same room, so only the boxes move: MiniWorld's world
+        is built once (its static display list, which all rooms of a process share, never changes)."""
+        if task_id != self._task:
             self._task, self._layout = int(task_id), layout(self.cfg, task_id)
-            self.world.reset()
+            for box, (x, z) in zip(self.boxes, self._layout["boxes"]):
+                box.pos = np.array([x, 0.0, z])
         self.set_pose(self._layout["agent"])
 
     def set_pose(self, pose) -> None:

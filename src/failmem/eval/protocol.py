@@ -142,12 +142,14 @@ def evaluate(env_factory, agent_factory, cfg: EvalConfig, bank_factory, test_tas
     """
     validate(cfg, len(test_tasks))
     tasks = np.asarray(test_tasks[: cfg.tasks])
-    parts = []
+    parts, envs = [], {}  # one env per batch size, reused: Python-stepped envs are slow to build
     for first in range(0, len(tasks), cfg.batch):
         chunk = tasks[first : first + cfg.batch]
+        if len(chunk) not in envs:
+            envs[len(chunk)] = env_factory(len(chunk))
         parts.append(
             evaluate_batch(
-                env_factory(len(chunk)),
+                envs[len(chunk)],
                 agent_factory(len(chunk)),
                 chunk,
                 bank_factory(),
@@ -155,6 +157,9 @@ def evaluate(env_factory, agent_factory, cfg: EvalConfig, bank_factory, test_tas
                 cfg.context,
             )
         )
+    for env in envs.values():
+        if hasattr(env, "close"):
+            env.close()
     return EvalResult(
         *(np.concatenate([getattr(p, f) for p in parts]) for f in ("task_ids", "success", "returns", "lengths", "hit"))
     )

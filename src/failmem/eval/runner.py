@@ -17,7 +17,8 @@ def evaluate_scripted(
 ) -> dict:
     """The protocol's summary for the ``oracle`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
-    return evaluate_scripted_cfg(agent, EnvConfig(name=env, workers=workers), tasks, episodes, seed, context)
+    batch = 500 if env == "gridworld" else 50  # a Python-stepped env costs ~15 MB and a GL context per copy
+    return evaluate_scripted_cfg(agent, EnvConfig(name=env, workers=workers), tasks, episodes, seed, context, batch)
 
 
 def evaluate_scripted_cfg(
