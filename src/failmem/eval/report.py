@@ -42,7 +42,9 @@ def print_comparison(summary: list[dict], console: Console | None = None) -> Non
         console.print("no finished runs yet")
         return
     k = len([key for key in summary[0] if key.startswith("success_ep") and key[10:].isdigit()])
-    table = Table(title="held-out evaluation: mean across seeds ± half of its 95% interval")
+    table = Table(
+        title="held-out evaluation: mean across seeds ± half of its 95% interval (over tasks for a single seed)"
+    )
     for col in ["variant", "seeds"] + [f"ep {i + 1}" for i in range(k)] + list(ERROR_MODES):
         table.add_column(col, justify="right")
     for row in summary:

@@ -11,7 +11,8 @@ The results folder::
     OUT/compare.json                 the spec as run
     OUT/runs/NAME-sSEED/             every run directory (progress.csv, eval_during.csv, eval.json, ...)
     OUT/runs.csv                     one row per finished run: final held-out evaluation
-    OUT/summary.csv                  per variant: mean and 95% interval across seeds
+    OUT/summary.csv                  per variant: mean and 95% interval across seeds (with one seed: the
+                                     Wilson interval over its held-out tasks; column ``interval`` says which)
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
     OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks
     OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
@@ -255,7 +256,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
     summary rows. Unfinished runs enter the curves as far as they got, and the final tables not at all."""
     runs = plan(spec, out)
     k = None
-    run_rows, curves, during = [], {}, {}
+    run_rows, curves, during, task_ci = [], {}, {}, {}
     for run in runs:
         progress = _read_csv(run.run_dir / "progress.csv")
         if progress:
@@ -276,6 +277,9 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             row.update({f"success_ep{i + 1}": s for i, s in enumerate(ev["success_by_episode"])})
             row.update({m: ev["error_modes"][m] for m in ERROR_MODES})
             run_rows.append(row)
+            ci = {f"success_ep{i + 1}": c for i, c in enumerate(ev["success_by_episode_ci95"])}
+            ci.update({m: ev["error_modes_ci95"][m] for m in ERROR_MODES})
+            task_ci[(run.variant.name, run.seed)] = ci
     _write_csv(out / "runs.csv", run_rows)
 
     summary = []
@@ -283,9 +287,11 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
         mine = [r for r in run_rows if r["variant"] == v.name]
         if not mine:
             continue
-        row = {"variant": v.name, "seeds": len(mine)}
+        row = {"variant": v.name, "seeds": len(mine), "interval": "seeds" if len(mine) > 1 else "tasks"}
         for key in [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES):
             m, lo, hi = mean_ci(r[key] for r in mine)
+            if len(mine) == 1:  # one seed: the 95% Wilson interval over its held-out tasks
+                lo, hi = task_ci[(v.name, mine[0]["seed"])][key]
             lo, hi = max(lo, 0.0), min(hi, 1.0)  # proportions
             row.update({key: round(m, 4), f"{key}_lo": round(lo, 4), f"{key}_hi": round(hi, 4)})
         summary.append(row)
