@@ -328,6 +328,10 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
     return {"runs": len(run_rows), "planned": len(runs), "summary": summary}
 
 
+def _seeds(n: int) -> str:
+    return "1 seed" if n == 1 else f"{n} seeds"
+
+
 def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_rows, k) -> None:
     import matplotlib
 
@@ -346,7 +350,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
             if not rows:
                 continue
             x = [r["env_steps"] for r in rows]
-            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({rows[0]['seeds']} seeds)")
+            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({_seeds(rows[0]['seeds'])})")
             ax.fill_between(x, [r["lo"] for r in rows], [r["hi"] for r in rows], color=colours[n], alpha=0.15)
         ax.set(xlabel="env steps", ylabel="training success (ended episodes)", ylim=(0, 1), title="learning curves")
         ax.legend(fontsize=7)
