@@ -371,7 +371,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
                 [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
             ]
             ax.errorbar(
-                episodes, m, yerr=err, color=colours[n], marker="o", capsize=3, label=f"{n} ({row['seeds']} seeds)"
+                episodes, m, yerr=err, color=colours[n], marker="o", capsize=3, label=f"{n} ({_seeds(row['seeds'])})"
             )
         ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
         ax.legend(fontsize=7)
