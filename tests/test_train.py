@@ -219,3 +219,17 @@ def test_presets_parse_and_override():
     cfg = parse_train_config(["--preset", "paper", "--ppo.lr", "1e-3"])
     assert cfg.preset == "paper" and cfg.model.encoder == "impala" and cfg.gridworld.cell_px == 4 and cfg.ppo.lr == 1e-3
     assert parse_train_config([]).preset == "cpu"
+
+
+def test_a_run_directory_in_use_is_refused(tmp_path):
+    import fcntl
+
+    from failmem.errors import ConfigError
+
+    cfg = smoke(tmp_path, "busy")
+    cfg.run_dir.mkdir(parents=True)
+    with open(cfg.run_dir / ".lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as another trainer would hold it
+        with pytest.raises(ConfigError, match="in use by another failmem train"):
+            Trainer(cfg, quiet=True).run()
+    Trainer(cfg, quiet=True).run()  # free again once that process lets go

@@ -233,6 +233,20 @@ class Trainer:
         )
 
     # -- the run --------------------------------------------------------------------------------------
+    def _lock(self) -> None:
+        """Hold an exclusive lock on the run directory for this process's lifetime: two trainers writing
+        one run would corrupt it. The lock dies with the process, so a killed run can be resumed."""
+        import fcntl
+
+        self._lock_file = open(self.run_dir / ".lock", "w")
+        try:
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._lock_file.close()
+            raise ConfigError(
+                f"{self.run_dir} is in use by another failmem train; wait for it or pick another --run-dir"
+            ) from None
+
     def prepare_run_dir(self) -> bool:
         """Create or resume the run directory; returns True if a checkpoint was loaded."""
         cfg = self.cfg
@@ -244,6 +258,7 @@ class Trainer:
                 raise ConfigError(f"{self.run_dir} already holds a run; pick another --run-dir or use --resume auto")
             target = self.run_dir / "checkpoints" / "latest.pt"
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._lock()
         for torn in (self.run_dir / "checkpoints").glob(".*.tmp*"):  # left by a run killed mid-write
             torn.unlink()
         if target is None:
@@ -267,6 +282,16 @@ class Trainer:
 
     def run(self) -> dict:
         """Train to ``total_steps``, then evaluate on the held-out tasks. Returns the evaluation summary."""
+        try:
+            return self._run()
+        finally:
+            if getattr(self, "_lock_file", None) is not None:
+                self._lock_file.close()  # releases the run directory
+                self._lock_file = None
+            if hasattr(self.env, "close"):
+                self.env.close()
+
+    def _run(self) -> dict:
         cfg = self.cfg
         resumed = self.prepare_run_dir()
         log = RunLog(self.run_dir, cfg, quiet=self.quiet, resumed=resumed, start_steps=self.env_steps)
