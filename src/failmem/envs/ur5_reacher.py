@@ -20,9 +20,11 @@ a step is the tip's position and the 6 joint angles.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
+import sys
 import tempfile
 from dataclasses import dataclass
 from functools import partial
@@ -98,12 +100,6 @@ def primitive_ur5_urdf() -> str:
 
 def mesh_ur5_urdf() -> str:
     """Path of the UR5 mesh model shipped by PyPI ``example-robot-data`` (ConfigError if absent)."""
-    try:
-        import example_robot_data  # noqa: F401
-    except ImportError:
-        pass
-    import sys
-
     for root in sys.path:
         path = os.path.join(root, "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf")
         if os.path.isfile(path):
@@ -164,6 +160,20 @@ def segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a + t[:, None] * ab - c, axis=-1)
 
 
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence the process's file descriptor 1 (C-level prints) for the duration."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class URReacherEnv(gym.Env):
     """One arm and table; ``reset(options={"task": id})`` puts it on a task (default: keep the current one).
 
@@ -180,7 +190,8 @@ class URReacherEnv(gym.Env):
         from pybullet_utils import bullet_client
 
         self.pb = pybullet
-        self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with _quiet_stdout():  # PyBullet's C code prints "argv[0]=" on every connect
+            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         c = self.client
         if cfg.arm == "primitive":
             path = os.path.join(tempfile.gettempdir(), f"failmem_ur5_primitive_{os.getpid()}.urdf")
