@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from failmem.models.encoders import ImpalaCNN, SmallCNN
+from failmem.models.encoders import ImpalaCNN, KeypointCNN, SmallCNN
 from failmem.models.memory_reader import MemoryReader
 from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
 from failmem.models.snail import SNAIL, AttentionBlock
@@ -149,3 +149,25 @@ def test_coord_channels_tell_apart_images_that_differ_only_by_position():
     assert enc.conv0.in_channels == 5
     assert torch.equal(enc(x), enc(x + 255))  # only the coordinates are seen: same features
     assert enc.grid[0, 0, 0, 0] == -1 and enc.grid[0, 1, 0, -1] == 1
+
+
+def test_keypoints_are_the_position_of_what_a_channel_detects():
+    """A channel that fires only on black pixels puts its keypoint on the black pixel: moving the pixel
+    moves the keypoint to that pixel's (column, row) in [-1, 1]."""
+    enc = KeypointCNN((16, 16, 3), channels=2, out_dim=8, invert=True)
+    with torch.no_grad():
+        for conv in (enc.conv0, enc.conv1):
+            conv.weight.zero_()
+            conv.bias.zero_()
+        enc.conv0.weight[0, :, 1, 1] = 1.0  # centre tap: inverted black = 1 in every channel -> 3
+        enc.conv0.bias[0] = -2.0  # only black pixels pass the ReLU
+        enc.conv1.weight[0, 0, 1, 1] = 1.0
+        enc.log_temperature.fill_(5.0)  # sharp softmax
+    for row, col in [(0, 0), (3, 12), (15, 7)]:
+        x = torch.full((1, 16, 16, 3), 255, dtype=torch.uint8)
+        x[0, row, col] = 0
+        kp = enc.keypoints(enc.prepare(x))  # [1, 2, 3]
+        assert torch.allclose(kp[0, 0, :2], torch.tensor([col / 7.5 - 1, row / 7.5 - 1]), atol=1e-4)
+        assert kp[0, 0, 2] == 1.0  # the peak: 3 - 2
+    out = enc(torch.randint(0, 255, (4, 16, 16, 3), dtype=torch.uint8))
+    assert out.shape == (4, 8) and torch.isfinite(out).all()

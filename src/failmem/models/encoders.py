@@ -13,7 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-ENCODERS = ("impala", "small", "nature")
+ENCODERS = ("impala", "small", "nature", "keypoints")
 
 
 class ResidualBlock(nn.Module):
@@ -61,10 +61,13 @@ class Encoder(nn.Module):
     def cnn(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
-    def _encode(self, obs: torch.Tensor) -> torch.Tensor:
+    def prepare(self, obs: torch.Tensor) -> torch.Tensor:
+        """uint8 [M, H, W, C] -> the CNN's float input [M, C, H, W] in [0, 1]."""
         x = obs.permute(0, 3, 1, 2).float().div_(255.0)
-        if self.invert:
-            x = 1.0 - x
+        return 1.0 - x if self.invert else x
+
+    def _encode(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.prepare(obs)
         if self.bf16 and x.device.type == "cpu":
             x = x.contiguous(memory_format=torch.channels_last)
             with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -151,6 +154,44 @@ class NatureCNN(Encoder):
         return F.relu(self.fc(self.convs(x).flatten(1)))
 
 
+class KeypointCNN(Encoder):
+    """Where things are: two 3x3 convolutions at full resolution, then a spatial softmax per channel.
+
+    Each of the ``channels`` feature maps becomes a probability map over the image (a softmax over all
+    pixels, with a learned temperature), and the encoder outputs its expected (column, row) in [-1, 1] and
+    its peak activation: a keypoint per channel (Levine et al. 2016, Finn et al. 2016). A channel that
+    fires on black pixels gives the agent's position, one that fires on red gives the red block's; "which
+    way is the block" is then a difference of two inputs of the next layer. The plain CNNs must instead
+    learn that relation position by position through a fully connected layer, which the gridworld's
+    sparse reward teaches slowly: on one-block gridworlds a feedforward PPO steers to the block after
+    150k env steps with this encoder and not after 400k with ``small`` (docs/presets.md).
+
+    Shapes: uint8 [M, H, W, C] -> float [M, out_dim].
+    """
+
+    def __init__(self, obs_shape: tuple[int, int, int], channels: int = 16, out_dim: int = 128, **kw):
+        super().__init__(**kw)
+        h, w, c = obs_shape
+        self.conv0 = nn.Conv2d(c, channels, 3, padding=1)
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        cols = torch.linspace(-1, 1, w).view(1, w).expand(h, w).reshape(-1)
+        rows = torch.linspace(-1, 1, h).view(h, 1).expand(h, w).reshape(-1)
+        self.register_buffer("pixel_xy", torch.stack([cols, rows], 1), persistent=False)  # [H*W, 2]
+        self.log_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
+        self.fc = nn.Linear(3 * channels, out_dim)
+        self.out_dim = out_dim
+
+    def keypoints(self, x: torch.Tensor) -> torch.Tensor:
+        """CNN input [M, C, H, W] -> [M, channels, 3]: each channel's expected (column, row) and its peak."""
+        maps = self.conv1(F.relu(self.conv0(x))).flatten(2)  # [M, ch, H*W]
+        attn = torch.softmax(maps * self.log_temperature.exp(), -1)
+        xy = attn @ self.pixel_xy.to(attn.dtype)  # [M, ch, 2]
+        return torch.cat([xy, maps.amax(-1, keepdim=True)], -1)
+
+    def cnn(self, x):
+        return F.relu(self.fc(self.keypoints(x).flatten(1)))
+
+
 def make_encoder(
     name: str,
     obs_shape: tuple[int, int, int],
@@ -164,6 +205,8 @@ def make_encoder(
         return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "small":
         return SmallCNN(obs_shape, out_dim=out_dim, coords=coords, bf16=bf16, chunk=chunk, invert=invert)
+    if name == "keypoints":
+        return KeypointCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "nature":
         return NatureCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     from failmem.errors import ConfigError

@@ -30,7 +30,8 @@ class ModelConfig:
     """Network sizes (paper Appendix A: IMPALA-CNN, E = 64, 2 + 2 Transformer layers, 4 heads)."""
 
     encoder: str = "small"
-    """Observation CNN: ``impala`` (for 64x64 images) or ``small`` (for low-resolution images)."""
+    """Observation CNN: ``impala`` (the paper's, for 64x64 images), ``nature`` (the DQN CNN, 64x64),
+    ``small`` (low-resolution images) or ``keypoints`` (spatial-softmax keypoints, for top-down views)."""
     cnn_dim: int = 128
     """Width of the CNN's output."""
     coords: bool = False
