@@ -94,3 +94,40 @@ def test_evaluate_policy_fine_tunes_the_finetune_agents(tmp_path, monkeypatch):
     monkeypatch.setattr(FinetuneAgent, "_finetune", lambda self, b: (calls.append(b), original(self, b)))
     evaluate_policy(cfg, net, 16, 3, "episode", env.test_tasks)
     assert len(calls) == 16 * 2  # after episodes 1 and 2 of every task, not after the last
+
+
+def test_finetuning_on_a_successful_episode_makes_its_moves_more_likely(tmp_path):
+    """An episode that reached the goal must be reinforced, not half punished: the episode as a whole and
+    its last move (onto the goal) gain probability in the task's copy (the value at the episode's end is
+    bootstrapped from its start, and the advantages are not centred within the one episode)."""
+    cfg, net = _finetune_setup(tmp_path)
+    with torch.no_grad():  # a value head that has learned the rest of a trial's return: 5 everywhere
+        net.v.weight.zero_()
+        net.v.bias.fill_(5.0)
+    env = make_env(cfg.env_config, 1)
+    obs, info = env.reset(env.test_tasks[:1])
+    agent = FinetuneAgent(net, 1, 80, FinetuneConfig(lr=1e-3, epochs=5), 0.999, 0.95, 0.2)
+    agent.start(None, [])
+    prev_a, prev_r, start = np.array([-1]), np.zeros(1, np.float32), np.array([True])
+    for t in range(6):
+        actions, _ = agent.act(obs.copy(), prev_a, prev_r, start, info)
+        obs, _, _, _, info = env.step(actions)
+        reward = np.array([5.0 if t == 5 else 0.0], np.float32)  # this episode ends at the goal
+        agent.observe(reward, np.array([t == 5]))
+        prev_a, prev_r, start = actions, reward, np.array([False])
+    record = list(agent.record[0])
+    agent._finetune(0)
+
+    def logp(policy):
+        cols = list(zip(*record))
+        o = torch.as_tensor(np.stack(cols[0])[:, None])
+        pa = torch.as_tensor(np.array(cols[1], np.int64)[:, None])
+        pr = torch.as_tensor(np.array(cols[2], np.float32)[:, None])
+        st = torch.as_tensor(np.array(cols[3], bool)[:, None])
+        a = torch.as_tensor(np.array(cols[4], np.int64)[:, None])
+        with torch.no_grad():
+            logits = policy(o, pa, pr, st, [])[0]
+        return torch.log_softmax(logits, -1).gather(-1, a.unsqueeze(-1)).squeeze()
+
+    tuned, plain = logp(agent.own[0].net), logp(net)
+    assert tuned.sum() > plain.sum() and tuned[-1] > plain[-1]

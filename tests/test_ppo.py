@@ -40,6 +40,17 @@ def test_gae_with_lambda_one_is_the_discounted_trial_return_minus_value():
     np.testing.assert_allclose(ret[:, 0].numpy(), disc, rtol=1e-6)
 
 
+def test_gae_bootstraps_the_last_step_from_last_value():
+    """With last_value the end is not terminal: the lambda = 1 return adds gamma^(T-t) * V_end."""
+    r = torch.tensor([[0.0], [0.0], [5.0]])
+    v = torch.tensor([[0.3], [0.1], [-0.2]])
+    _, ret = gae(r, v, gamma=0.5, lam=1.0, last_value=torch.tensor([2.0]))
+    np.testing.assert_allclose(ret[:, 0].numpy(), [0.25 * 5 + 0.125 * 2, 0.5 * 5 + 0.25 * 2, 5 + 0.5 * 2], rtol=1e-6)
+    adv0, _ = gae(r, v, gamma=0.5, lam=0.8)
+    adv1, _ = gae(r, v, gamma=0.5, lam=0.8, last_value=torch.zeros(1))
+    assert torch.equal(adv0, adv1)
+
+
 def _rollout(num_banks_agent="memory", seed=0):
     torch.manual_seed(seed)
     cfg = GridworldConfig(cell_px=1, num_train_tasks=50, num_test_tasks=10, max_episode_steps=10)

@@ -37,6 +37,10 @@ class FinetuneConfig:
     """Weight of the entropy bonus."""
     max_grad_norm: float = 0.5
     """Gradient-norm clipping."""
+    norm_adv: bool = False
+    """Normalise the advantages of the episode (mean 0, std 1). Off by default: centring the advantages
+    of one episode takes away its outcome, so a successful episode would push half of its own moves
+    down (measured: a one-block policy at 0.93 success fell to 0.38 by test episode 5 with it on)."""
 
 
 class FinetuneAgent:
@@ -127,8 +131,12 @@ class FinetuneAgent:
         net.train()
         with torch.no_grad():
             values = net(obs, prev_a, prev_r, start, [])[1]
-        adv, ret = gae(rewards * self.reward_scale, values, self.gamma, self.gae_lambda)
-        if adv.numel() > 1:
+        # The value head learned the rest of a trial's return, and a test episode is not the end of the
+        # task: the next episode restarts it from its start, whose value V(first frame of this episode)
+        # bootstraps the last step. Treating the episode's end as terminal would make every advantage
+        # about -V and push down every move of even a successful episode.
+        adv, ret = gae(rewards * self.reward_scale, values, self.gamma, self.gae_lambda, last_value=values[0])
+        if cfg.norm_adv and adv.numel() > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         for _ in range(cfg.epochs):
             logits, v = net(obs, prev_a, prev_r, start, [])

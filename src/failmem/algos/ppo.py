@@ -57,22 +57,30 @@ class PPOConfig:
     """Rewards are multiplied by this for the value and advantage targets (the policy sees raw rewards)."""
 
 
-def gae(rewards: torch.Tensor, values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    gamma: float,
+    lam: float,
+    last_value: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimates over whole trials.
 
     Args:
         rewards: [T, B].
         values: [T, B], V(s_t) from the rollout.
+        last_value: [B], V of the state after step T-1; None: the end is terminal (V = 0 there).
 
     Returns:
         advantages [T, B] and returns (advantages + values) [T, B], with the trial's end terminal
-        (V after step T-1 is 0) and no other terminal inside the trial.
+        (unless last_value is given) and no other terminal inside the trial.
     """
     t_max = rewards.shape[0]
     adv = torch.zeros_like(rewards)
     last = torch.zeros_like(rewards[0])
+    end_value = torch.zeros_like(values[0]) if last_value is None else last_value
     for t in reversed(range(t_max)):
-        next_value = values[t + 1] if t + 1 < t_max else torch.zeros_like(values[t])
+        next_value = values[t + 1] if t + 1 < t_max else end_value
         delta = rewards[t] + gamma * next_value - values[t]
         last = delta + gamma * lam * last
         adv[t] = last
