@@ -1,0 +1,56 @@
+"""Training rollouts of a run's checkpoint with its weights frozen: how much of the rollout-to-rollout
+swing of the training return is the tasks drawn, and how much is the policy? (a diagnostic)
+
+    python benchmarks/fixed_weight_rollouts.py RUN_DIR [--rollouts 6] [--threads 1]
+
+First it draws fresh tasks for each rollout (as training does, banks as saved, not written); then it
+repeats one draw of tasks. For each rollout it prints the mean trial return and how many of the B trials
+returned more than 5 (more than one goal hit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+from pathlib import Path
+
+import torch
+
+from failmem.algos.agents import NetAgent
+from failmem.algos.train import Trainer, find_checkpoint, load_checkpoint
+from failmem.config import from_dict
+from failmem.trials import run_trials
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--rollouts", type=int, default=6)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = from_dict(json.loads((args.run_dir / "config.json").read_text()))
+    scratch = Path(tempfile.mkdtemp()) / "run"
+    trainer = Trainer(dataclasses.replace(cfg, run_dir=scratch, resume="never"), quiet=True)
+    trainer.load_state_dict(load_checkpoint(find_checkpoint(args.run_dir)))
+    b, t = cfg.ppo.num_trials, cfg.ppo.trial_steps
+
+    def rollout(tasks):
+        memory = [bank.read(tasks, trainer.env.render_states) for bank in trainer.banks]
+        batch = run_trials(trainer.env, NetAgent(trainer.net, b, t, trainer.gen), tasks, t, memory)
+        ret = batch.rewards.sum(0)
+        return {"mean_trial_return": round(float(ret.mean()), 3), "trials_over_5": int((ret > 5).sum())}
+
+    out = {"run": str(args.run_dir), "env_steps": trainer.env_steps, "trials": b, "fresh_tasks": [], "same_tasks": []}
+    for _ in range(args.rollouts):
+        out["fresh_tasks"].append(rollout(trainer.sampler.choice(trainer.env.train_tasks, b)))
+    tasks = trainer.sampler.choice(trainer.env.train_tasks, b)
+    for _ in range(args.rollouts):
+        out["same_tasks"].append(rollout(tasks))
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
