@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -98,9 +100,10 @@ def test_trajectory_embedding_ignores_padded_steps():
     assert torch.isfinite(reader.embed(steps, torch.zeros(5, 2, dtype=torch.bool))).all()  # empty slots
 
 
-@pytest.mark.parametrize("num_banks", [0, 1, 2])
-def test_policy_step_equals_forward(num_banks):
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=12, memory_length=5, num_banks=num_banks)
+@pytest.mark.parametrize("num_banks,encoder", [(0, "small"), (1, "small"), (2, "small"), (1, "keypoints")])
+def test_policy_step_equals_forward(num_banks, encoder):
+    cfg = replace(TINY, encoder=encoder)
+    net = TrialPolicy((16, 16, 3), 4, cfg, trial_len=12, memory_length=5, num_banks=num_banks)
     t, b = 12, 3
     obs = torch.randint(0, 255, (t, b, 16, 16, 3), dtype=torch.uint8)
     prev_a = torch.randint(-1, 4, (t, b))
