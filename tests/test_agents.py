@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from failmem.algos.agents import AGENTS, NetAgent
-from failmem.algos.finetune import FinetuneAgent, FinetuneConfig
+from failmem.algos.finetune import FinetuneAgent, FinetuneConfig, episode_tensors
 from failmem.algos.train import Trainer, evaluate_policy
 from failmem.config import preset
 from failmem.envs.registry import make_env
@@ -119,12 +119,7 @@ def test_finetuning_on_a_successful_episode_makes_its_moves_more_likely(tmp_path
     agent._finetune(0)
 
     def logp(policy):
-        cols = list(zip(*record))
-        o = torch.as_tensor(np.stack(cols[0])[:, None])
-        pa = torch.as_tensor(np.array(cols[1], np.int64)[:, None])
-        pr = torch.as_tensor(np.array(cols[2], np.float32)[:, None])
-        st = torch.as_tensor(np.array(cols[3], bool)[:, None])
-        a = torch.as_tensor(np.array(cols[4], np.int64)[:, None])
+        o, pa, pr, st, a, _ = episode_tensors(record)
         with torch.no_grad():
             logits = policy(o, pa, pr, st, [])[0]
         return torch.log_softmax(logits, -1).gather(-1, a.unsqueeze(-1)).squeeze()

@@ -39,8 +39,22 @@ class FinetuneConfig:
     """Gradient-norm clipping."""
     norm_adv: bool = False
     """Normalise the advantages of the episode (mean 0, std 1). Off by default: centring the advantages
-    of one episode takes away its outcome, so a successful episode would push half of its own moves
-    down (measured: a one-block policy at 0.93 success fell to 0.38 by test episode 5 with it on)."""
+    of one episode takes away its outcome, so even a successful episode pushes some of its own moves down."""
+
+
+def episode_tensors(record: list[tuple], device: torch.device | str = "cpu") -> tuple[torch.Tensor, ...]:
+    """One slot's recorded episode as one-trial tensors: obs [T, 1, H, W, C], previous actions [T, 1],
+    previous rewards [T, 1], episode starts [T, 1] (True at step 0: the episode is the whole context),
+    actions [T, 1] and their log-probabilities at acting time [T, 1]."""
+    cols = list(zip(*record))
+    obs = torch.as_tensor(np.stack(cols[0])[:, None], device=device)
+    prev_a = torch.as_tensor(np.array(cols[1], np.int64)[:, None], device=device)
+    prev_r = torch.as_tensor(np.array(cols[2], np.float32)[:, None], device=device)
+    start = torch.as_tensor(np.array(cols[3], bool)[:, None], device=device)
+    start[0] = True
+    actions = torch.as_tensor(np.array(cols[4], np.int64)[:, None], device=device)
+    old_logp = torch.as_tensor(np.array(cols[5], np.float32)[:, None], device=device)
+    return obs, prev_a, prev_r, start, actions, old_logp
 
 
 class FinetuneAgent:
@@ -118,15 +132,7 @@ class FinetuneAgent:
             self.own[b] = NetAgent(net, 1, self.max_len, self.generator, self.deterministic)
         agent, opt, cfg = self.own[b], self.optimizers[b], self.cfg
         net, device = agent.net, agent.device
-        steps = self.record[b]
-        cols = list(zip(*steps))
-        obs = torch.as_tensor(np.stack(cols[0])[:, None], device=device)
-        prev_a = torch.as_tensor(np.array(cols[1], np.int64)[:, None], device=device)
-        prev_r = torch.as_tensor(np.array(cols[2], np.float32)[:, None], device=device)
-        start = torch.as_tensor(np.array(cols[3], bool)[:, None], device=device)
-        start[0] = True  # the episode is the whole context of the update
-        actions = torch.as_tensor(np.array(cols[4], np.int64)[:, None], device=device)
-        old_logp = torch.as_tensor(np.array(cols[5], np.float32)[:, None], device=device)
+        obs, prev_a, prev_r, start, actions, old_logp = episode_tensors(self.record[b], device)
         rewards = torch.as_tensor(np.array(self.rewards[b], np.float32)[:, None], device=device)
         net.train()
         with torch.no_grad():

@@ -163,8 +163,9 @@ class KeypointCNN(Encoder):
     fires on black pixels gives the agent's position, one that fires on red gives the red block's; "which
     way is the block" is then a difference of two inputs of the next layer. The plain CNNs must instead
     learn that relation position by position through a fully connected layer, which the gridworld's
-    sparse reward teaches slowly: on one-block gridworlds a feedforward PPO steers to the block after
-    150k env steps with this encoder and not after 400k with ``small`` (docs/presets.md).
+    sparse reward teaches slowly: on one-block gridworlds the memoryless agent's training success passes
+    0.9 after 0.21M env steps with this encoder and is 0.23 after 0.4M with ``small``
+    (docs/results/gridworld-cpu-memory.md).
 
     Shapes: uint8 [M, H, W, C] -> float [M, out_dim].
     """
