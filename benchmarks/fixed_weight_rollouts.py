@@ -11,16 +11,13 @@ returned more than 5 (more than one goal hit).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import tempfile
 from pathlib import Path
 
 import torch
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import Trainer, find_checkpoint, load_checkpoint
-from failmem.config import from_dict
+from failmem.algos.train import trainer_from_run
 from failmem.trials import run_trials
 
 
@@ -31,10 +28,8 @@ def main():
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = from_dict(json.loads((args.run_dir / "config.json").read_text()))
-    scratch = Path(tempfile.mkdtemp()) / "run"
-    trainer = Trainer(dataclasses.replace(cfg, run_dir=scratch, resume="never"), quiet=True)
-    trainer.load_state_dict(load_checkpoint(find_checkpoint(args.run_dir)))
+    trainer = trainer_from_run(args.run_dir)
+    cfg = trainer.cfg
     b, t = cfg.ppo.num_trials, cfg.ppo.trial_steps
 
     def rollout(tasks):

@@ -1,10 +1,13 @@
+import dataclasses
+
 import numpy as np
+import pytest
 import torch
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, gae
 from failmem.envs.gridworld import GridworldBatch, GridworldConfig
-from failmem.models.policy import ModelConfig
+from failmem.models.policy import MemoryTensors, ModelConfig
 from failmem.trials import run_trials, write_trials
 
 TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
@@ -79,6 +82,35 @@ def test_first_epoch_ratio_is_one():
     assert stats["ratio_dev"] < 1e-5
     stats = PPO(net, cfg).update(data, gen)
     assert stats["first_ratio_dev"] < 1e-5
+
+
+@pytest.mark.parametrize("context", ["trial", "episode"])
+def test_first_epoch_ratio_is_one_with_banks_written_each_episode(context):
+    """--memory.write episode: each episode reads the bank as its earlier failures left it; the update
+    replays every episode's own snapshot."""
+    torch.manual_seed(0)
+    cfg = GridworldConfig(cell_px=1, num_train_tasks=50, num_test_tasks=10, max_episode_steps=6)
+    env = GridworldBatch(cfg, 4)
+    spec = agent_spec("memory")
+    banks = make_banks(spec, env, 3, 4)
+    net = make_policy(spec, env, TINY, 24, 4, 3, context=context)
+    gen = torch.Generator().manual_seed(0)
+    tasks = np.array([0, 1, 2, 3])
+    batch = run_trials(
+        env, NetAgent(net, 4, 24, gen), tasks, 24, [bank.read(tasks, env.render_states) for bank in banks], banks
+    )
+    by_episode = batch.memory_by_episode
+    assert len(by_episode) >= 3
+    assert not batch.memory[0].slot_mask.any() and by_episode[2][0].slot_mask.any()  # the bank filled in the trial
+    ppo_cfg = PPOConfig(epochs=1, minibatch_trials=2)
+    data = RolloutTensors.from_batch(batch, ppo_cfg, "cpu")
+    assert data.memory[0].visible.shape[:2] == (len(by_episode), 4)
+    _, stats = PPO(net, ppo_cfg).loss(data, torch.tensor([2, 0]))
+    assert stats["ratio_dev"] < 1e-5
+    # Replaying only the start-of-trial snapshot for the whole trial would not reproduce the rollout.
+    fixed = dataclasses.replace(data, memory=[MemoryTensors.from_read(read, "cpu") for read in batch.memory])
+    _, stats_fixed = PPO(net, ppo_cfg).loss(fixed, torch.arange(4))
+    assert stats_fixed["ratio_dev"] > 1e-3
 
 
 def test_update_changes_the_policy_and_stays_finite():

@@ -79,6 +79,38 @@ def test_trial_records_episodes_inside_a_trial(small_cfg, small_tasks):
     assert cut.count(0) == 2
 
 
+def test_banks_written_at_each_episode_end_feed_the_next_episode(small_cfg, small_tasks):
+    """With episode_banks, episode k of a trial starts with the failures of its episodes before k (newest
+    last, the oldest evicted past N), as in the evaluation protocol; the snapshots are recorded."""
+    cfg = dataclasses.replace(small_cfg, max_episode_steps=4)
+    env = GridworldBatch(cfg, 6, small_tasks)
+    tasks = np.arange(6)
+    bank = MemoryBank(3, 2, env.state_space.shape, env.state_space.dtype)
+    batch = run_trials(env, RandomAgent(6, 4, seed=1), tasks, 40, [bank.read(tasks, env.render_states)], [bank])
+    by_episode = batch.memory_by_episode
+    assert len(by_episode) >= 4 and by_episode[0][0] is batch.memory[0]
+    checked = 0
+    failures_per_trial = []
+    for b in range(6):
+        failed = []  # the last step of each of this trial's failures so far
+        for k, (_, _, last, outcome) in enumerate(e for e in batch.episodes() if e[0] == b):
+            snap = by_episode[k][0].index(np.array([b]))
+            assert snap.slot_mask[0].sum() == min(3, len(failed))
+            if failed:  # the newest stored episode is the trial's last failure, its final step last
+                newest, t = snap.slot_mask[0].sum() - 1, failed[-1]
+                assert snap.actions[-1, 0, newest] == batch.actions[t, b]
+                assert snap.rewards[-1, 0, newest] == batch.rewards[t, b]
+                np.testing.assert_array_equal(snap.obs[-1, 0, newest], batch.obs[t, b])
+                checked += 1
+            if outcome in (Outcome.TRAP, Outcome.TIMEOUT):
+                failed.append(last)
+        failures_per_trial.append(len(failed))
+    assert checked > 10
+    # Every failure that ended inside the trial was written once; the oldest were evicted past N = 3.
+    assert bank.num_episodes() == sum(min(3, n) for n in failures_per_trial) < sum(failures_per_trial)
+    assert write_trials(bank, batch, ended=False) == 0
+
+
 def test_wilson_interval_known_values():
     lo, hi = wilson_interval(50, 100)
     assert abs(lo - 0.4038) < 1e-3 and abs(hi - 0.5962) < 1e-3

@@ -38,6 +38,13 @@ class MemoryConfig:
     """L: steps kept per episode (80 keeps whole gridworld episodes)."""
     cut_is_failure: bool = False
     """Offer the episode cut off by the end of a trial to the failure bank too."""
+    write: str = "trial"
+    """When training writes the banks: ``trial`` (the paper, section 2: a trial's failures enter at its end)
+    or ``episode`` (each failure enters when its episode ends and the trial's next episode reads the
+    updated bank, as the evaluation protocol does)."""
+    forget: float = 0.0
+    """Probability that a training trial's task has its bank emptied before the trial, so that training
+    also meets first visits with an empty bank, as every evaluation task does (0: the paper)."""
 
 
 @dataclass
@@ -60,6 +67,9 @@ class TrainConfig:
     agent: str = "memory"
     """Agent: memory (the paper's method), snail, snail-cat, ppo-finetune, ppo-finetune-attn, memory-sf,
     memory-sf-mix or rl2 (``failmem.algos.agents.AGENTS`` describes each)."""
+    train_context: str = "agent"
+    """What the history core sees in training: ``agent`` (the agent's rule: the whole trial for memory,
+    snail, rl2), ``trial`` or ``episode`` (the current episode only, as the memory agents at test time)."""
     preset: str = "cpu"
     """The preset these defaults came from (cpu, paper or smoke)."""
     total_steps: int = 7_500_000
@@ -278,6 +288,17 @@ def validate(cfg: TrainConfig) -> None:
         )
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"--device must be one of auto, cpu, cuda (got {cfg.device!r})")
+    if cfg.train_context not in ("agent", "trial", "episode"):
+        raise ConfigError(f"--train-context must be one of agent, trial, episode (got {cfg.train_context!r})")
+    if cfg.memory.write not in ("trial", "episode"):
+        raise ConfigError(f"--memory.write must be one of trial, episode (got {cfg.memory.write!r})")
+    if cfg.memory.write == "episode" and agent_spec(cfg.agent).memory_input == "concat":
+        raise ConfigError(
+            f"--memory.write episode is not supported by --agent {cfg.agent} (its bank is the start of its context); "
+            "use --memory.write trial"
+        )
+    if not 0 <= cfg.memory.forget <= 1:
+        raise ConfigError(f"--memory.forget must lie in [0, 1] (got {cfg.memory.forget})")
     if cfg.eval.context not in ("episode", "trial", "agent"):
         raise ConfigError(f"--eval.context must be one of agent, episode, trial (got {cfg.eval.context!r})")
 

@@ -53,6 +53,10 @@ class TrialBatch:
         hit: int64 [T, B], object hit by the step, -1 if none.
         extras: what the agent returned per step, each [T, B, ...].
         memory: the bank snapshots the agent started the trials with.
+        memory_by_episode: when the banks were written at every episode's end (``run_trials`` with
+            ``episode_banks``): entry k holds, per bank, the snapshots that the trials' k-th episodes started
+            with (entry 0 is ``memory``; a trial's column of entry k means something only if it reached
+            episode k). Empty when the snapshot was fixed for the whole trial.
     """
 
     task_ids: np.ndarray
@@ -68,6 +72,7 @@ class TrialBatch:
     hit: np.ndarray
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     memory: list[MemoryRead] = field(default_factory=list)
+    memory_by_episode: list[list[MemoryRead]] = field(default_factory=list)
 
     @property
     def num_steps(self) -> int:
@@ -110,12 +115,20 @@ def outcome_of(terminated: np.ndarray, truncated: np.ndarray, success: np.ndarra
 
 
 def run_trials(
-    env: TaskEnv, agent: Agent, task_ids: np.ndarray, num_steps: int, memory: list[MemoryRead]
+    env: TaskEnv,
+    agent: Agent,
+    task_ids: np.ndarray,
+    num_steps: int,
+    memory: list[MemoryRead],
+    episode_banks: list[MemoryBank] | None = None,
 ) -> TrialBatch:
     """Run one trial of ``num_steps`` steps in every slot of ``env``; slot b runs task ``task_ids[b]``.
 
     The agent starts with the given bank snapshots (one per bank it reads) and keeps its context for the
-    whole trial.
+    whole trial. With ``episode_banks`` (the banks those snapshots were read from), every episode that ends
+    inside the trial is offered to them at once and the next episode starts with a fresh snapshot, as in
+    the evaluation protocol; the snapshots are recorded in ``memory_by_episode``. Without, the snapshot is
+    fixed for the trial and writing the banks is the caller's business (:func:`write_trials`).
     """
     b = env.num_envs
     task_ids = np.asarray(task_ids, np.int64)
@@ -140,6 +153,9 @@ def run_trials(
     prev_reward = np.zeros(b, np.float32)
     episode_start = np.ones(b, bool)
     episode_index = np.zeros(b, np.int16)
+    episode_first = np.zeros(b, np.int64)  # first step of each slot's running episode
+    if episode_banks is not None:
+        rec.memory_by_episode = [list(memory)]
     for t in range(t_max):
         rec.obs[t] = obs
         rec.states[t] = info[INFO_STATE]
@@ -157,19 +173,49 @@ def run_trials(
         episode_start = terminated | truncated
         episode_index = episode_index + episode_start
         prev_action, prev_reward = np.asarray(actions, np.int64), reward.astype(np.float32)
+        if episode_banks is not None and episode_start.any():
+            _write_and_reread(env, agent, rec, episode_banks, t, episode_first, episode_start, episode_index, info)
+        episode_first[episode_start] = t + 1
     running = rec.outcome[-1] == Outcome.NONE
     rec.outcome[-1, running] = Outcome.CUT
     return rec
 
 
-def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = False) -> int:
+def _write_and_reread(env, agent, rec, banks, t, episode_first, ended, episode_index, info) -> None:
+    """The episodes of the slots ``ended`` finished at step t: offer them to the banks and, unless the
+    trial is over, start the next episodes with fresh snapshots (recorded in ``rec.memory_by_episode``)."""
+    idx = np.flatnonzero(ended)
+    for i in idx:
+        steps = slice(episode_first[i], t + 1)
+        for bank in banks:
+            bank.add(
+                rec.task_ids[i], rec.states[steps, i], rec.actions[steps, i], rec.rewards[steps, i],
+                bool(info[INFO_IS_SUCCESS][i]),
+            )  # fmt: skip
+    if t + 1 == rec.num_steps:
+        return
+    reads = [bank.read(rec.task_ids[idx], env.render_states) for bank in banks]
+    agent.restart(ended, reads, keep_context=True)
+    by_episode = rec.memory_by_episode
+    for k in np.unique(episode_index[idx]):
+        while len(by_episode) <= k:
+            by_episode.append([read.copy() for read in by_episode[-1]])
+        here = episode_index[idx] == k
+        for snapshot, read in zip(by_episode[k], reads):
+            snapshot.assign(idx[here], read.index(np.flatnonzero(here)))
+
+
+def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = False, ended: bool = True) -> int:
     """Offer every episode of the trials to the bank (at the end of a trial); returns how many entered.
 
-    An episode cut by the trial's end is offered as a failure only if ``cut_is_failure``.
+    An episode cut by the trial's end is offered as a failure only if ``cut_is_failure``; the episodes that
+    ended inside the trial only if ``ended`` (not when ``run_trials`` wrote them already).
     """
     admitted = 0
     for b, first, last, outcome in batch.episodes():
         if outcome == Outcome.CUT and not cut_is_failure:
+            continue
+        if outcome != Outcome.CUT and not ended:
             continue
         steps = slice(first, last + 1)
         admitted += bank.add(

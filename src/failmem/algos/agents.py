@@ -96,8 +96,15 @@ def make_banks(spec: AgentSpec, env, capacity: int, length: int) -> list[MemoryB
 
 
 def make_policy(
-    spec: AgentSpec, env, model: ModelConfig, trial_steps: int, memory_length: int, memory_capacity: int = 8
+    spec: AgentSpec,
+    env,
+    model: ModelConfig,
+    trial_steps: int,
+    memory_length: int,
+    memory_capacity: int = 8,
+    context: str = "agent",
 ) -> TrialPolicy:
+    """The agent's network; ``context`` (trial, episode) overrides the agent's training context."""
     return TrialPolicy(
         env.single_observation_space.shape,
         int(env.single_action_space.n),
@@ -106,7 +113,7 @@ def make_policy(
         memory_length,
         len(spec.banks),
         core=spec.core,
-        context=spec.context,
+        context=spec.context if context == "agent" else context,
         memory_input=spec.memory_input,
         memory_capacity=memory_capacity,
     )

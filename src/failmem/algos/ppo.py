@@ -117,7 +117,14 @@ class RolloutTensors:
             values=values,
             advantages=adv,
             returns=ret,
-            memory=[MemoryTensors.from_read(read, device) for read in batch.memory],
+            memory=(
+                [
+                    MemoryTensors.from_episodes([reads[i] for reads in batch.memory_by_episode], device)
+                    for i in range(len(batch.memory))
+                ]
+                if batch.memory_by_episode
+                else [MemoryTensors.from_read(read, device) for read in batch.memory]
+            ),
         )
 
 

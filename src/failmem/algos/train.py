@@ -128,8 +128,9 @@ class Trainer:
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
         self.net = make_policy(
-            self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity
-        ).to(self.device)
+            self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity,
+            cfg.train_context,
+        ).to(self.device)  # fmt: skip
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and minibatch order
@@ -173,14 +174,22 @@ class Trainer:
 
     # -- one iteration --------------------------------------------------------------------------------
     def collect(self):
-        """One rollout of B trials on sampled training tasks; the banks are read before and written after."""
+        """One rollout of B trials on sampled training tasks; the banks are read before and written after
+        (or at every episode's end, with --memory.write episode)."""
         cfg = self.cfg
         tasks = self.sampler.choice(self.env.train_tasks, cfg.ppo.num_trials)
+        if cfg.memory.forget > 0 and self.banks:
+            for task in tasks[self.sampler.random(len(tasks)) < cfg.memory.forget]:
+                for bank in self.banks:
+                    bank.clear(task)
         memory = [bank.read(tasks, self.env.render_states) for bank in self.banks]
         agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
-        batch = run_trials(self.env, agent, tasks, cfg.ppo.trial_steps, memory)
+        each_episode = cfg.memory.write == "episode" and bool(self.banks)
+        batch = run_trials(
+            self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None
+        )
         for bank in self.banks:
-            write_trials(bank, batch, cut_is_failure=cfg.memory.cut_is_failure)
+            write_trials(bank, batch, cut_is_failure=cfg.memory.cut_is_failure, ended=not each_episode)
         return batch
 
     def lr_now(self) -> float:
@@ -493,6 +502,18 @@ def train_command(argv: list[str], prog: str = "failmem train") -> dict:
     return summary
 
 
+def trainer_from_run(run_dir: Path) -> Trainer:
+    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
+    that roll out a trained agent as training would)."""
+    import tempfile
+
+    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+    scratch = Path(tempfile.mkdtemp()) / "run"
+    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
+    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
+    return trainer
+
+
 def evaluate_checkpoint(
     run_dir: Path,
     tasks: int,
@@ -510,7 +531,9 @@ def evaluate_checkpoint(
     dev = resolve_device(device)
     env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
-    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity).to(dev)
+    net = make_policy(
+        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, cfg.train_context
+    ).to(dev)
     net.load_state_dict(state["model"])
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):

@@ -69,6 +69,72 @@ class MemoryRead:
             None if self.obs is None else self.obs[:, b],
         )
 
+    def copy(self) -> MemoryRead:
+        return MemoryRead(
+            *(a.copy() for a in (self.states, self.actions, self.rewards, self.step_mask, self.slot_mask)),
+            None if self.obs is None else self.obs.copy(),
+        )
+
+    def assign(self, b: np.ndarray, other: MemoryRead) -> None:
+        """Overwrite the snapshot of the tasks b (indices into B) with ``other`` (a read of len(b) tasks)."""
+        for name in ("states", "actions", "rewards", "step_mask"):
+            getattr(self, name)[:, b] = getattr(other, name)
+        self.slot_mask[b] = other.slot_mask
+        if self.obs is not None:
+            self.obs[:, b] = other.obs
+
+
+def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
+    """The snapshots that a trial's episodes read, as one pool of distinct stored episodes per trial.
+
+    With banks written at every episode's end, episode k of trial b reads ``reads[k]`` column b; successive
+    snapshots share most of their stored episodes. The pool keeps each distinct one once, so that the
+    update embeds it once.
+
+    Returns:
+        the pool, a MemoryRead of B trials and P slots (slot_mask: slot holds an episode), and
+        ``visible`` bool [K, B, P]: which pool slots episode k read (as a set; the reader's attention does
+        not depend on the order of the slots).
+    """
+    k, b = len(reads), reads[0].slot_mask.shape[0]
+    keys: list[dict] = [{} for _ in range(b)]
+    where = np.full((k, b, reads[0].num_slots), -1, np.int64)  # pool slot of (k, b, n)
+    source: list[list[tuple[int, int]]] = [[] for _ in range(b)]  # pool slot p of trial b <- (k, n)
+    for e, read in enumerate(reads):
+        for j in range(b):
+            for n in np.flatnonzero(read.slot_mask[j]):
+                key = (read.states[:, j, n].tobytes(), read.actions[:, j, n].tobytes(), read.rewards[:, j, n].tobytes(),
+                       read.step_mask[:, j, n].tobytes())  # fmt: skip
+                if key not in keys[j]:
+                    keys[j][key] = len(source[j])
+                    source[j].append((e, n))
+                where[e, j, n] = keys[j][key]
+    p = max(1, max(len(s) for s in source))
+    first = reads[0]
+    length = first.step_mask.shape[0]
+    pool = MemoryRead(
+        np.zeros((length, b, p, *first.states.shape[3:]), first.states.dtype),
+        np.zeros((length, b, p), first.actions.dtype),
+        np.zeros((length, b, p), first.rewards.dtype),
+        np.zeros((length, b, p), bool),
+        np.zeros((b, p), bool),
+        None if first.obs is None else np.zeros((length, b, p, *first.obs.shape[3:]), first.obs.dtype),
+    )
+    for j in range(b):
+        for slot, (e, n) in enumerate(source[j]):
+            read = reads[e]
+            pool.states[:, j, slot] = read.states[:, j, n]
+            pool.actions[:, j, slot] = read.actions[:, j, n]
+            pool.rewards[:, j, slot] = read.rewards[:, j, n]
+            pool.step_mask[:, j, slot] = read.step_mask[:, j, n]
+            pool.slot_mask[j, slot] = True
+            if pool.obs is not None:
+                pool.obs[:, j, slot] = read.obs[:, j, n]
+    visible = np.zeros((k, b, p), bool)
+    ek, bj, _ = np.nonzero(where >= 0)
+    visible[ek, bj, where[where >= 0]] = True
+    return pool, visible
+
 
 class _TaskBank:
     """The stored episodes of one task: a ring of N slots of L steps."""

@@ -74,7 +74,8 @@ class MemoryReader(nn.Module):
         Args:
             obs_embed: v'_o, [T, B, E] (or [B, E] for one step).
             traj: v_tau, [N, B, E].
-            slot_mask: bool [B, N], True on stored trajectories.
+            slot_mask: bool [B, N], True on stored trajectories; or [T, B, N], the slots each step may
+                read (snapshots by episode: each episode reads its own subset of the trial's pool).
 
         Returns:
             m_o with the shape of obs_embed; exactly 0 for slots whose bank is empty.
@@ -82,15 +83,21 @@ class MemoryReader(nn.Module):
         single = obs_embed.dim() == 2
         if single:
             obs_embed = obs_embed.unsqueeze(0)
-        has_memory = slot_mask.any(1)  # [B]
+        if slot_mask.dim() == 2:
+            slot_mask = slot_mask.unsqueeze(0)  # the same slots for every step
+        has_memory = slot_mask.any(-1)  # [T or 1, B]
         if traj.shape[0] == 0 or not bool(has_memory.any()):
             out = torch.zeros_like(obs_embed)
             return out[0] if single else out
-        pad = ~(slot_mask | ~has_memory[:, None])  # an empty bank attends to its padding, then is zeroed
-        m_d, _ = self.attend(obs_embed, traj, traj, key_padding_mask=pad, need_weights=False)
+        blocked = ~(slot_mask | ~has_memory[..., None])  # an empty bank attends to its padding, then is zeroed
+        if blocked.shape[0] == 1:
+            m_d, _ = self.attend(obs_embed, traj, traj, key_padding_mask=blocked[0], need_weights=False)
+        else:  # per-step masks: [B * heads, T, N], batch-major as MultiheadAttention expects
+            per_step = blocked.transpose(0, 1).repeat_interleave(self.attend.num_heads, 0)
+            m_d, _ = self.attend(obs_embed, traj, traj, attn_mask=per_step, need_weights=False)
         v = obs_embed
         r = torch.sigmoid(self.w_r(m_d) + self.u_r(v))
         z = torch.sigmoid(self.w_z(m_d) + self.u_z(v))
         y = torch.tanh(self.w_g(m_d) + self.u_g(r * v))
-        m_o = ((1 - z) * y + z * v) * has_memory[None, :, None].to(v.dtype)
+        m_o = ((1 - z) * y + z * v) * has_memory[..., None].to(v.dtype)
         return m_o[0] if single else m_o

@@ -14,12 +14,13 @@ Two ways to run it, with the same weights and the same numbers (tested):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from failmem.memory.bank import MemoryRead
+from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_reader import MemoryReader
@@ -71,6 +72,10 @@ class MemoryTensors:
 
     obs uint8 [L, B, N, H, W, C]; actions int64 [L, B, N]; rewards float [L, B, N];
     step_mask bool [L, B, N]; slot_mask bool [B, N].
+
+    Snapshots *by episode* (banks written at every episode's end) are a pool of every stored episode that
+    some episode of the trial read, with ``visible`` bool [K, B, N]: the pool slots that the trial's k-th
+    episode read (see :func:`failmem.memory.bank.pool_by_episode`).
     """
 
     obs: torch.Tensor
@@ -78,6 +83,7 @@ class MemoryTensors:
     rewards: torch.Tensor
     step_mask: torch.Tensor
     slot_mask: torch.Tensor
+    visible: torch.Tensor | None = None
 
     @classmethod
     def from_read(cls, read: MemoryRead, device) -> MemoryTensors:
@@ -89,10 +95,21 @@ class MemoryTensors:
             torch.as_tensor(read.slot_mask, device=device),
         )
 
+    @classmethod
+    def from_episodes(cls, reads: list[MemoryRead], device) -> MemoryTensors:
+        """Snapshots by episode: ``reads[k]`` is what the trials' k-th episodes read."""
+        pool, visible = pool_by_episode(reads)
+        return dataclasses.replace(cls.from_read(pool, device), visible=torch.as_tensor(visible, device=device))
+
     def index(self, b) -> MemoryTensors:
         """The snapshot of a subset of the B slots."""
         return MemoryTensors(
-            self.obs[:, b], self.actions[:, b], self.rewards[:, b], self.step_mask[:, b], self.slot_mask[b]
+            self.obs[:, b],
+            self.actions[:, b],
+            self.rewards[:, b],
+            self.step_mask[:, b],
+            self.slot_mask[b],
+            None if self.visible is None else self.visible[:, b],
         )
 
 
@@ -219,6 +236,18 @@ class TrialPolicy(nn.Module):
             masks.append(mem.slot_mask)
         return trajs, masks
 
+    @staticmethod
+    def _visible_per_step(memory: list[MemoryTensors], masks, episode_start) -> list[torch.Tensor]:
+        """Slot masks [B, N] of fixed snapshots, or [T, B, N] (what each step's episode read) by episode."""
+        out = []
+        for mem, mask in zip(memory, masks):
+            if mem.visible is None:
+                out.append(mask)
+                continue
+            k = (torch.cumsum(episode_start.long(), 0) - 1).clamp(0, mem.visible.shape[0] - 1)  # [T, B]
+            out.append(mem.visible[k, torch.arange(k.shape[1], device=k.device).expand_as(k)])
+        return out
+
     def memory_prefix(self, mem: MemoryTensors) -> tuple[torch.Tensor, torch.Tensor]:
         """SNAIL + CAT: the snapshot as a sequence, oldest episode first: ([N*L, B, E], valid bool [N*L, B]).
 
@@ -256,7 +285,8 @@ class TrialPolicy(nn.Module):
 
         Args:
             obs: uint8 [T, B, H, W, C]; prev_action int [T, B] (-1: none); prev_reward [T, B];
-            episode_start bool [T, B]; memory: one snapshot per bank, fixed for the trial.
+            episode_start bool [T, B]; memory: one snapshot per bank, fixed for the trial or by episode
+            (each episode reads its own; see :class:`MemoryTensors`).
         """
         feats = self.encode_frames(obs)
         x = self._step_inputs(feats, prev_action, prev_reward, episode_start)
@@ -267,6 +297,7 @@ class TrialPolicy(nn.Module):
         segments = torch.cumsum(episode_start.long(), 0) if self.context == "episode" else None
         v_o = self.core(x, segments)
         trajs, masks = self.embed_memory(memory)
+        masks = self._visible_per_step(memory, masks, episode_start)
         return self._heads(feats, v_o, trajs, masks)
 
     # -- one step -------------------------------------------------------------------------------------
@@ -277,7 +308,8 @@ class TrialPolicy(nn.Module):
             self.core.prime(cache, torch.ones(batch, dtype=torch.bool, device=device), *self.memory_prefix(memory[0]))
             return RolloutState(cache, [], [])
         trajs, masks = self.embed_memory(memory)
-        return RolloutState(cache, trajs, masks)
+        # refresh_memory writes into the masks: never into the caller's snapshot (from_read shares memory)
+        return RolloutState(cache, trajs, [m.clone() for m in masks])
 
     def refresh_memory(self, state: RolloutState, mask: torch.Tensor, memory: list[MemoryTensors]) -> None:
         """Replace the bank snapshot of the slots where mask (memory holds those slots only). With
