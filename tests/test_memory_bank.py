@@ -3,6 +3,7 @@ import pytest
 
 from failmem.errors import ConfigError
 from failmem.memory import MemoryBank
+from failmem.memory.bank import pool_by_episode
 
 
 def episode(n, tag):
@@ -126,3 +127,21 @@ def test_paper_scale_fits_in_ram():
             bank.add(task, *episode(6, tag), success=False)
     assert bank.num_episodes() == 320_000
     assert bank.nbytes() < 50e6
+
+
+def test_pool_by_episode_keeps_each_snapshot_as_a_multiset():
+    """Successive snapshots share episodes (stored once in the pool); an episode stored twice stays twice."""
+    bank = MemoryBank(3, 2, (1,), np.int16)
+    ep = lambda v: (np.full((2, 1), v), np.array([0, 1]), np.array([0.0, -1.0]))  # noqa: E731
+    reads = [bank.read([7, 8])]
+    for v in (1, 1, 2, 3):  # task 7 stores 1, 1 (a repeated failure), then 2 and 3 (evicting the 1s)
+        bank.add(7, *ep(v), success=False)
+        reads.append(bank.read([7, 8]))
+    pool, visible = pool_by_episode(reads)
+    assert visible.shape == (5, 2, pool.slot_mask.shape[1])
+    assert visible[:, 0].sum(1).tolist() == [0, 1, 2, 3, 3] and not visible[:, 1].any()
+    assert pool.slot_mask[0].sum() == 4  # 1, the second 1, 2, 3
+    for k, read in enumerate(reads):
+        got = sorted(int(pool.states[-1, 0, p, 0]) for p in np.flatnonzero(visible[k, 0]))
+        want = sorted(int(read.states[-1, 0, n, 0]) for n in np.flatnonzero(read.slot_mask[0]))
+        assert got == want

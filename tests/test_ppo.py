@@ -94,18 +94,23 @@ def test_first_epoch_ratio_is_one_with_banks_written_each_episode(context):
     spec = agent_spec("memory")
     banks = make_banks(spec, env, 3, 4)
     net = make_policy(spec, env, TINY, 24, 4, 3, context=context)
+    with torch.no_grad():
+        net.pi.weight.mul_(30)  # logits as far from uniform as a trained policy's, so the memory read shows
     gen = torch.Generator().manual_seed(0)
     tasks = np.array([0, 1, 2, 3])
+    state = np.zeros((2, *env.state_space.shape), env.state_space.dtype)
+    for a in (0, 0, 1):  # task 3's bank starts with one failure stored twice (two keys of the attention)
+        banks[0].add(3, state, [a, 1], [0.0, -1.0], False)
     batch = run_trials(
         env, NetAgent(net, 4, 24, gen), tasks, 24, [bank.read(tasks, env.render_states) for bank in banks], banks
     )
     by_episode = batch.memory_by_episode
     assert len(by_episode) >= 3
-    assert not batch.memory[0].slot_mask.any() and by_episode[2][0].slot_mask.any()  # the bank filled in the trial
+    assert not batch.memory[0].slot_mask[:3].any() and by_episode[2][0].slot_mask[:3].any()  # filled in the trial
     ppo_cfg = PPOConfig(epochs=1, minibatch_trials=2)
     data = RolloutTensors.from_batch(batch, ppo_cfg, "cpu")
     assert data.memory[0].visible.shape[:2] == (len(by_episode), 4)
-    _, stats = PPO(net, ppo_cfg).loss(data, torch.tensor([2, 0]))
+    _, stats = PPO(net, ppo_cfg).loss(data, torch.tensor([3, 0]))  # minibatch order need not be 0..B-1
     assert stats["ratio_dev"] < 1e-5
     # Replaying only the start-of-trial snapshot for the whole trial would not reproduce the rollout.
     fixed = dataclasses.replace(data, memory=[MemoryTensors.from_read(read, "cpu") for read in batch.memory])

@@ -93,8 +93,8 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
 
     Returns:
         the pool, a MemoryRead of B trials and P slots (slot_mask: slot holds an episode), and
-        ``visible`` bool [K, B, P]: which pool slots episode k read (as a set; the reader's attention does
-        not depend on the order of the slots).
+        ``visible`` bool [K, B, P]: which pool slots episode k read (the reader's attention does not depend
+        on the order of the slots; an episode stored twice is two pool slots).
     """
     k, b = len(reads), reads[0].slot_mask.shape[0]
     keys: list[dict] = [{} for _ in range(b)]
@@ -102,9 +102,13 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
     source: list[list[tuple[int, int]]] = [[] for _ in range(b)]  # pool slot p of trial b <- (k, n)
     for e, read in enumerate(reads):
         for j in range(b):
+            seen: dict = {}
             for n in np.flatnonzero(read.slot_mask[j]):
-                key = (read.states[:, j, n].tobytes(), read.actions[:, j, n].tobytes(), read.rewards[:, j, n].tobytes(),
-                       read.step_mask[:, j, n].tobytes())  # fmt: skip
+                content = (read.states[:, j, n].tobytes(), read.actions[:, j, n].tobytes(),
+                           read.rewards[:, j, n].tobytes(), read.step_mask[:, j, n].tobytes())  # fmt: skip
+                # Two equal stored episodes are two keys of the attention: keep the multiplicity.
+                seen[content] = seen.get(content, -1) + 1
+                key = (content, seen[content])
                 if key not in keys[j]:
                     keys[j][key] = len(source[j])
                     source[j].append((e, n))
