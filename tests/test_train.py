@@ -233,3 +233,27 @@ def test_a_run_directory_in_use_is_refused(tmp_path):
         with pytest.raises(ConfigError, match="in use by another failmem train"):
             Trainer(cfg, quiet=True).run()
     Trainer(cfg, quiet=True).run()  # free again once that process lets go
+
+
+@pytest.mark.parametrize(
+    "agent, want", [("memory", "episode"), ("memory-sf", "episode"), ("snail", "trial"), ("rl2", "trial")]
+)
+def test_train_context_test_trains_each_agent_with_its_evaluation_context(tmp_path, agent, want):
+    trainer = Trainer(smoke(tmp_path, agent=agent, train_context="test"), quiet=True)
+    assert trainer.net.context == want
+
+
+def test_banks_written_each_episode_in_training(tmp_path):
+    """--memory.write episode: a rollout's trials read banks that fill during the trial, and every
+    failure that ended inside a trial is in the bank after it (none written twice)."""
+    base = preset("smoke")
+    cfg = smoke(
+        tmp_path, memory=replace(base.memory, write="episode"), gridworld=replace(base.gridworld, max_episode_steps=6)
+    )
+    trainer = Trainer(cfg, quiet=True)
+    batch = trainer.collect()
+    assert len(batch.memory_by_episode) > 1
+    failures = sum(o in (1, 2) for *_, o in batch.episodes())  # TRAP, TIMEOUT
+    stored = trainer.banks[0].num_episodes()
+    assert 0 < stored <= failures
+    assert trainer.iterate()["first_ratio_dev"] < 1e-5

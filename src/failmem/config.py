@@ -68,8 +68,9 @@ class TrainConfig:
     """Agent: memory (the paper's method), snail, snail-cat, ppo-finetune, ppo-finetune-attn, memory-sf,
     memory-sf-mix or rl2 (``failmem.algos.agents.AGENTS`` describes each)."""
     train_context: str = "agent"
-    """What the history core sees in training: ``agent`` (the agent's rule: the whole trial for memory,
-    snail, rl2), ``trial`` or ``episode`` (the current episode only, as the memory agents at test time)."""
+    """What the history core sees in training: ``agent`` (the agent's training rule: the whole trial for
+    memory, snail, rl2), ``test`` (the agent's test-time rule: the current episode for the memory agents,
+    the trial for snail and rl2), ``trial`` or ``episode``."""
     preset: str = "cpu"
     """The preset these defaults came from (cpu, paper or smoke)."""
     total_steps: int = 7_500_000
@@ -174,6 +175,8 @@ def smoke_preset() -> TrainConfig:
 
 
 PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
+
+TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
 
 #: Python-stepped envs (64x64 first-person or camera images, milliseconds per step).
 PIXEL_ENVS = ("miniworld", "reacher")
@@ -288,8 +291,8 @@ def validate(cfg: TrainConfig) -> None:
         )
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"--device must be one of auto, cpu, cuda (got {cfg.device!r})")
-    if cfg.train_context not in ("agent", "trial", "episode"):
-        raise ConfigError(f"--train-context must be one of agent, trial, episode (got {cfg.train_context!r})")
+    if cfg.train_context not in TRAIN_CONTEXTS:
+        raise ConfigError(f"--train-context must be one of {', '.join(TRAIN_CONTEXTS)} (got {cfg.train_context!r})")
     if cfg.memory.write not in ("trial", "episode"):
         raise ConfigError(f"--memory.write must be one of trial, episode (got {cfg.memory.write!r})")
     if cfg.memory.write == "episode" and agent_spec(cfg.agent).memory_input == "concat":

@@ -104,7 +104,9 @@ def make_policy(
     memory_capacity: int = 8,
     context: str = "agent",
 ) -> TrialPolicy:
-    """The agent's network; ``context`` (trial, episode) overrides the agent's training context."""
+    """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
+    training rule), ``test`` (its test-time rule), ``trial`` or ``episode``."""
+    context = {"agent": spec.context, "test": spec.eval_context}.get(context, context)
     return TrialPolicy(
         env.single_observation_space.shape,
         int(env.single_action_space.n),
@@ -113,7 +115,7 @@ def make_policy(
         memory_length,
         len(spec.banks),
         core=spec.core,
-        context=spec.context if context == "agent" else context,
+        context=context,
         memory_input=spec.memory_input,
         memory_capacity=memory_capacity,
     )

@@ -113,6 +113,11 @@ def eval_context(cfg: TrainConfig) -> str:
     return agent_spec(cfg.agent).eval_context if cfg.eval.context == "agent" else cfg.eval.context
 
 
+def train_context(cfg: TrainConfig) -> str:
+    """The history core's context in training (``--train-context``; ``test`` follows the evaluation's)."""
+    return eval_context(cfg) if cfg.train_context == "test" else cfg.train_context
+
+
 class Trainer:
     """One training run (see the module docstring)."""
 
@@ -129,7 +134,7 @@ class Trainer:
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
         self.net = make_policy(
             self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity,
-            cfg.train_context,
+            train_context(cfg),
         ).to(self.device)  # fmt: skip
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
@@ -532,7 +537,7 @@ def evaluate_checkpoint(
     env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
     net = make_policy(
-        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, cfg.train_context
+        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg)
     ).to(dev)
     net.load_state_dict(state["model"])
     ctx = context or eval_context(cfg)
