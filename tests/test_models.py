@@ -174,3 +174,14 @@ def test_keypoints_are_the_position_of_what_a_channel_detects():
         assert kp[0, 0, 2] == 1.0  # the peak: 3 - 2
     out = enc(torch.randint(0, 255, (4, 16, 16, 3), dtype=torch.uint8))
     assert out.shape == (4, 8) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("grad", [True, False])
+def test_memory_cnn_grad_decides_whether_stored_frames_train_the_cnn(grad):
+    net = TrialPolicy((16, 16, 3), 4, replace(TINY, memory_cnn_grad=grad), trial_len=8, memory_length=5)
+    trajs, _ = net.embed_memory([_memory()])
+    (trajs[0] * torch.randn_like(trajs[0])).sum().backward()  # not .sum(): a LayerNorm's output sums to 0
+    cnn_grads = [p.grad for p in net.encoder.parameters()]
+    assert all(g is not None and g.abs().sum() > 0 for g in cnn_grads) == grad
+    assert all(g is None for g in cnn_grads) == (not grad)
+    assert net.readers[0].query.grad is not None  # the reader itself still learns

@@ -64,6 +64,9 @@ class ModelConfig:
     """bf16 autocast for the CNN on CPU: ``auto`` (on for the IMPALA-CNN, where it measures faster), ``on``, ``off``."""
     chunk: int = 2048
     """At most this many frames per CNN call."""
+    memory_cnn_grad: bool = True
+    """Train the CNN through the stored frames too (--model.no-memory-cnn-grad: the memory reader gets
+    the CNN's features of its frames without a gradient into the CNN, which also saves their backward)."""
 
 
 @dataclass
@@ -222,7 +225,8 @@ class TrialPolicy(nn.Module):
         length, b, n = mem.step_mask.shape
         feats = torch.zeros(length, b, n, self.cfg.cnn_dim, device=mem.step_mask.device)
         if bool(mem.step_mask.any()):
-            feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
+            with torch.set_grad_enabled(torch.is_grad_enabled() and self.cfg.memory_cnn_grad):
+                feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
         return feats
 
     def embed_memory(self, memory: list[MemoryTensors]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
