@@ -6,7 +6,8 @@ Runs training trials of a run's checkpoint, weights frozen, banks as saved and n
 training tasks three ways: with each task's own bank, with an empty bank, and with the bank of another
 task (the snapshots shuffled across trials). Own >> shuffled means the agent reads what is in its bank;
 shuffled ~ own >> empty means it only needs *some* bank (a distribution shift between an empty and a
-filled bank, which the evaluation meets at every first episode). Prints one JSON object: per condition the
+filled bank, which the evaluation meets at every first episode). For an agent without banks it runs the
+"own" condition only, as a reference. Prints one JSON object: per condition the
 mean trial return, the success rate of ended episodes and of the trial's first episode.
 """
 
@@ -42,11 +43,12 @@ def main():
     torch.set_num_threads(args.threads)
     trainer = trainer_from_run(args.run_dir)
     cfg = trainer.cfg
-    if not trainer.banks:
-        raise SystemExit(f"{args.run_dir}: agent {cfg.agent} reads no memory bank")
     b, t = cfg.ppo.num_trials, cfg.ppo.trial_steps
     rng = np.random.default_rng(0)
-    stored = [tid for tid in trainer.env.train_tasks if trainer.banks[0].count(tid) > 0]
+    if trainer.banks:
+        stored = [tid for tid in trainer.env.train_tasks if trainer.banks[0].count(tid) > 0]
+    else:  # an agent without banks: only the "own" condition, for reference
+        stored = list(trainer.env.train_tasks)
     tasks_all = rng.choice(stored, (args.tasks // b, b), replace=False)
 
     def shuffled(read: MemoryRead) -> MemoryRead:
@@ -57,7 +59,8 @@ def main():
         return dataclasses.replace(out, step_mask=np.zeros_like(out.step_mask), slot_mask=np.zeros_like(out.slot_mask))
 
     out = {"run": str(args.run_dir), "env_steps": trainer.env_steps, "tasks": int(tasks_all.size)}
-    for name, change in [("own", lambda r: r), ("empty", empty), ("shuffled", shuffled)]:
+    conditions = [("own", lambda r: r), ("empty", empty), ("shuffled", shuffled)] if trainer.banks else [("own", None)]
+    for name, change in conditions:
         torch.manual_seed(0)
         gen = torch.Generator().manual_seed(0)
         rets, succ, first = [], [], []

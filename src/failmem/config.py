@@ -3,8 +3,9 @@
 ``failmem train --preset NAME`` starts from a preset and every field can be overridden on the command line
 (``failmem train --help`` lists them). Presets:
 
-- ``cpu`` (the default): the gridworld at 16x16x3 pixels with a small CNN, sized to learn on a 2-core CPU
-  in an hour; ``docs/presets.md`` says what differs from the paper and why.
+- ``cpu`` (the default): the gridworld at 16x16x3 pixels with a keypoint encoder, 10,000 training tasks,
+  6M env steps, sized for an hour on a 2-core CPU; ``docs/presets.md`` says what differs from the paper
+  and why.
 - ``paper``: the paper's settings (64x64x3 pixels, IMPALA-CNN, 48 parallel trials, minibatches of 12
   trials, Adam 2.5e-4, gamma 0.999, entropy 0.004, N = 8, L = 6).
 - ``smoke``: a tiny run that checks the whole pipeline in seconds.
@@ -56,7 +57,7 @@ class TrainConfig:
     env: str = "gridworld"
     """Environment: gridworld, miniworld, reacher (or a name added with failmem.envs.registry.register_env).
     The presets adapt to it: ``--env miniworld`` alone gives the CPU preset of the 3D room."""
-    gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=2_000))
+    gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=10_000))
     """Settings of the 2D gridworld (--env gridworld)."""
     miniworld: MiniWorldConfig = field(default_factory=MiniWorldConfig)
     """Settings of the 3D MiniWorld room (--env miniworld)."""
@@ -73,7 +74,7 @@ class TrainConfig:
     the trial for snail and rl2), ``trial`` or ``episode``."""
     preset: str = "cpu"
     """The preset these defaults came from (cpu, paper or smoke)."""
-    total_steps: int = 7_500_000
+    total_steps: int = 6_000_000
     """Env steps to train for (rounded up to whole rollouts)."""
     seed: int = 0
     """Seed of the weights, the task sampler and the action sampler."""
@@ -88,12 +89,12 @@ class TrainConfig:
     """torch CPU threads (0: all cores)."""
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
-            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
+            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.004, reward_scale=0.2, clip_vloss=False
         )
     )
     """PPO over trials."""
     model: ModelConfig = field(
-        default_factory=lambda: ModelConfig(encoder="small", cnn_dim=128, hidden=128, invert=True)
+        default_factory=lambda: ModelConfig(encoder="keypoints", cnn_dim=128, hidden=128, invert=True)
     )
     """Network sizes."""
     memory: MemoryConfig = field(default_factory=MemoryConfig)
@@ -102,7 +103,7 @@ class TrainConfig:
     """Test-time fine-tuning of the ppo-finetune agents (the others ignore it)."""
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(context="agent"))
     """The evaluation at the end of training; context ``agent`` takes the agent's own rule."""
-    eval_every_steps: int = 0
+    eval_every_steps: int = 1_000_000
     """Also evaluate on --eval-during-tasks held-out tasks every this many env steps (0: never)."""
     eval_during_tasks: int = 200
     """Held-out tasks of the evaluations during training."""
@@ -211,6 +212,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
         eval=EvalConfig(tasks=100, episodes=5, context="agent", batch=100),
         eval_during_tasks=50,
         keep_every_steps=250_000,
+        eval_every_steps=250_000,
         env_workers=2 if env == "reacher" else 0,  # measured: docs/performance.md
     )
 

@@ -78,7 +78,10 @@ PAPER_GRIDWORLD = (
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
         PAPER_GRIDWORLD,
-        description="the paper's Figures 3, 4a, 4b and 6 on the gridworld at the CPU preset",
+        total_steps=3_000_000,
+        eval_every_steps=500_000,
+        description="the paper's Figures 3, 4a, 4b and 6 on the gridworld at the CPU preset "
+        "(27 runs of 3M steps: about 12 hours of this 2-core machine, two at a time; resumable)",
     ),
     "smoke": CompareSpec(
         (
