@@ -257,3 +257,16 @@ def test_banks_written_each_episode_in_training(tmp_path):
     stored = trainer.banks[0].num_episodes()
     assert 0 < stored <= failures
     assert trainer.iterate()["first_ratio_dev"] < 1e-5
+
+
+def test_evaluations_during_training_do_not_change_the_training(tmp_path):
+    """--eval-every-steps only observes: the same weights and progress as a run without it."""
+    plain = Trainer(smoke(tmp_path, "plain", total_steps=320, eval_every_steps=0), quiet=True)
+    plain.run()
+    watched = Trainer(smoke(tmp_path, "watched", total_steps=320, eval_every_steps=80), quiet=True)
+    watched.run()
+    assert (tmp_path / "watched" / "eval_during.csv").is_file()
+    a, b = plain.state_dict(), watched.state_dict()
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    assert torch.equal(a["torch_rng"], b["torch_rng"]) and torch.equal(a["generator"], b["generator"])
