@@ -90,7 +90,7 @@ def probe(name: str, cfg: GridworldConfig, steps: int, batch: int, seed: int, re
 
 def probe_run(run_dir: str, frames: int = 2000, seed: int = 0) -> dict:
     from failmem.algos.agents import agent_spec, make_policy
-    from failmem.algos.train import find_checkpoint, load_checkpoint
+    from failmem.algos.train import find_checkpoint, load_checkpoint, train_context
     from failmem.config import from_dict
     from failmem.envs.registry import make_env
     from failmem.models.policy import MemoryTensors
@@ -99,7 +99,9 @@ def probe_run(run_dir: str, frames: int = 2000, seed: int = 0) -> dict:
     cfg = from_dict(state["config"])
     env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
-    net = make_policy(spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity)
+    net = make_policy(
+        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg)
+    )
     net.load_state_dict(state["model"])
     rng = np.random.default_rng(seed)
     obs, good = sample(env, rng.choice(env.test_tasks, frames), rng)

@@ -105,8 +105,9 @@ def make_policy(
     context: str = "agent",
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
-    training rule), ``test`` (its test-time rule), ``trial`` or ``episode``."""
-    context = {"agent": spec.context, "test": spec.eval_context}.get(context, context)
+    training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
+    :func:`failmem.algos.train.train_context`)."""
+    context = spec.context if context == "agent" else context
     return TrialPolicy(
         env.single_observation_space.shape,
         int(env.single_action_space.n),

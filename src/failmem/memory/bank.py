@@ -58,30 +58,27 @@ class MemoryRead:
     def num_slots(self) -> int:
         return self.slot_mask.shape[1]
 
+    #: The arrays laid out [L, B, N, ...] (``obs`` may be None); ``slot_mask`` is [B, N].
+    STEP_ARRAYS = ("states", "actions", "rewards", "step_mask", "obs")
+
+    def map(self, step_fn, slot_fn) -> MemoryRead:
+        """A snapshot whose step arrays are ``step_fn(array)`` and whose slot_mask is ``slot_fn(slot_mask)``."""
+        steps = {f: None if getattr(self, f) is None else step_fn(getattr(self, f)) for f in self.STEP_ARRAYS}
+        return MemoryRead(**steps, slot_mask=slot_fn(self.slot_mask))
+
     def index(self, b: np.ndarray | slice) -> MemoryRead:
         """The snapshot of a subset of the B tasks (axis 1 of step arrays, axis 0 of slot_mask)."""
-        return MemoryRead(
-            self.states[:, b],
-            self.actions[:, b],
-            self.rewards[:, b],
-            self.step_mask[:, b],
-            self.slot_mask[b],
-            None if self.obs is None else self.obs[:, b],
-        )
+        return self.map(lambda a: a[:, b], lambda m: m[b])
 
     def copy(self) -> MemoryRead:
-        return MemoryRead(
-            *(a.copy() for a in (self.states, self.actions, self.rewards, self.step_mask, self.slot_mask)),
-            None if self.obs is None else self.obs.copy(),
-        )
+        return self.map(np.copy, np.copy)
 
     def assign(self, b: np.ndarray, other: MemoryRead) -> None:
         """Overwrite the snapshot of the tasks b (indices into B) with ``other`` (a read of len(b) tasks)."""
-        for name in ("states", "actions", "rewards", "step_mask"):
-            getattr(self, name)[:, b] = getattr(other, name)
+        for f in self.STEP_ARRAYS:
+            if getattr(self, f) is not None:
+                getattr(self, f)[:, b] = getattr(other, f)
         self.slot_mask[b] = other.slot_mask
-        if self.obs is not None:
-            self.obs[:, b] = other.obs
 
 
 def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
@@ -104,8 +101,9 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
         for j in range(b):
             seen: dict = {}
             for n in np.flatnonzero(read.slot_mask[j]):
-                content = (read.states[:, j, n].tobytes(), read.actions[:, j, n].tobytes(),
-                           read.rewards[:, j, n].tobytes(), read.step_mask[:, j, n].tobytes())  # fmt: skip
+                content = tuple(
+                    getattr(read, f)[:, j, n].tobytes() for f in ("states", "actions", "rewards", "step_mask")
+                )
                 # Two equal stored episodes are two keys of the attention: keep the multiplicity.
                 seen[content] = seen.get(content, -1) + 1
                 key = (content, seen[content])
@@ -114,26 +112,13 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
                     source[j].append((e, n))
                 where[e, j, n] = keys[j][key]
     p = max(1, max(len(s) for s in source))
-    first = reads[0]
-    length = first.step_mask.shape[0]
-    pool = MemoryRead(
-        np.zeros((length, b, p, *first.states.shape[3:]), first.states.dtype),
-        np.zeros((length, b, p), first.actions.dtype),
-        np.zeros((length, b, p), first.rewards.dtype),
-        np.zeros((length, b, p), bool),
-        np.zeros((b, p), bool),
-        None if first.obs is None else np.zeros((length, b, p, *first.obs.shape[3:]), first.obs.dtype),
-    )
+    pool = reads[0].map(lambda a: np.zeros((a.shape[0], b, p, *a.shape[3:]), a.dtype), lambda m: np.zeros((b, p), bool))
     for j in range(b):
         for slot, (e, n) in enumerate(source[j]):
-            read = reads[e]
-            pool.states[:, j, slot] = read.states[:, j, n]
-            pool.actions[:, j, slot] = read.actions[:, j, n]
-            pool.rewards[:, j, slot] = read.rewards[:, j, n]
-            pool.step_mask[:, j, slot] = read.step_mask[:, j, n]
+            for f in MemoryRead.STEP_ARRAYS:
+                if getattr(pool, f) is not None:
+                    getattr(pool, f)[:, j, slot] = getattr(reads[e], f)[:, j, n]
             pool.slot_mask[j, slot] = True
-            if pool.obs is not None:
-                pool.obs[:, j, slot] = read.obs[:, j, n]
     visible = np.zeros((k, b, p), bool)
     ek, bj, _ = np.nonzero(where >= 0)
     visible[ek, bj, where[where >= 0]] = True

@@ -241,14 +241,15 @@ class TrialPolicy(nn.Module):
         return trajs, masks
 
     @staticmethod
-    def _visible_per_step(memory: list[MemoryTensors], masks, episode_start) -> list[torch.Tensor]:
-        """Slot masks [B, N] of fixed snapshots, or [T, B, N] (what each step's episode read) by episode."""
+    def _visible_per_step(memory: list[MemoryTensors], masks, episode_number) -> list[torch.Tensor]:
+        """Slot masks [B, N] of fixed snapshots, or [T, B, N] (what each step's episode read) by episode.
+        ``episode_number`` [T, B]: 1 + the index of each step's episode within its trial."""
         out = []
         for mem, mask in zip(memory, masks):
             if mem.visible is None:
                 out.append(mask)
                 continue
-            k = (torch.cumsum(episode_start.long(), 0) - 1).clamp(0, mem.visible.shape[0] - 1)  # [T, B]
+            k = (episode_number - 1).clamp(0, mem.visible.shape[0] - 1)  # [T, B]
             out.append(mem.visible[k, torch.arange(k.shape[1], device=k.device).expand_as(k)])
         return out
 
@@ -298,10 +299,10 @@ class TrialPolicy(nn.Module):
             prefix, valid = self.memory_prefix(memory[0])
             v_o = self.core(torch.cat([prefix, x]), prefix_valid=valid)[prefix.shape[0] :]
             return self._heads(feats, v_o, [], [])
-        segments = torch.cumsum(episode_start.long(), 0) if self.context == "episode" else None
-        v_o = self.core(x, segments)
+        episode_number = torch.cumsum(episode_start.long(), 0)  # [T, B], 1 for the trial's first episode
+        v_o = self.core(x, episode_number if self.context == "episode" else None)
         trajs, masks = self.embed_memory(memory)
-        masks = self._visible_per_step(memory, masks, episode_start)
+        masks = self._visible_per_step(memory, masks, episode_number)
         return self._heads(feats, v_o, trajs, masks)
 
     # -- one step -------------------------------------------------------------------------------------
