@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from failmem.errors import ConfigError
-from failmem.experiments.compare import SPECS, mean_ci, select
+from failmem.experiments.compare import SPECS, aggregate, mean_ci, select
 
 
 def cli(*args, check=True):
@@ -74,3 +74,16 @@ def test_the_paper_comparison_has_every_agent():
         "rl2",
     }
     assert any(v.args == ("--memory.length", "80") for v in SPECS["gridworld-cpu"].variants)
+
+
+def test_a_run_still_training_enters_the_curve_as_far_as_it_got(tmp_path):
+    spec = select(SPECS["smoke"], "memory", "0,1", None)
+    for seed, values in ((0, [0.1, 0.3, 0.5]), (1, [0.3, 0.5])):
+        run = tmp_path / "runs" / f"memory-s{seed}"
+        run.mkdir(parents=True)
+        rows = "".join(f"{80 * (i + 1)},{v}\n" for i, v in enumerate(values))
+        (run / "progress.csv").write_text("env_steps,train_success\n" + rows)
+    aggregate(spec, tmp_path, window=1)
+    curve = list(csv.DictReader(open(tmp_path / "learning_curves.csv")))
+    assert [(int(r["env_steps"]), int(r["seeds"])) for r in curve] == [(80, 2), (160, 2), (240, 1)]
+    assert [float(r["train_success"]) for r in curve] == pytest.approx([0.2, 0.4, 0.5])

@@ -79,9 +79,10 @@ SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
         PAPER_GRIDWORLD,
         total_steps=3_000_000,
-        eval_every_steps=500_000,
+        eval_every_steps=1_000_000,
         description="the paper's Figures 3, 4a, 4b and 6 on the gridworld at the CPU preset "
-        "(27 runs of 3M steps: about 12 hours of this 2-core machine, two at a time; resumable)",
+        "(27 runs of 3M steps, held-out error modes at 1M, 2M and 3M: about 12 hours of this 2-core "
+        "machine, two at a time; resumable)",
     ),
     "smoke": CompareSpec(
         (
@@ -256,7 +257,8 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
 
 def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
     """Write runs.csv, summary.csv, learning_curves.csv, error_modes_during.csv and the plots; return the
-    summary rows. Unfinished runs enter the curves as far as they got, and the final tables not at all."""
+    summary rows. Unfinished runs enter the curves as far as they got (column ``seeds`` counts the runs at each
+    step), and the final tables not at all."""
     runs = plan(spec, out)
     k = None
     run_rows, curves, during, task_ci = [], {}, {}, {}
@@ -302,15 +304,17 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
 
     curve_rows = []
     for name, per_seed in curves.items():
-        n = min(len(s) for s, _ in per_seed)
-        for i in range(n):
-            m, lo, hi = mean_ci(y[i] for _, y in per_seed)
+        longest = max(per_seed, key=lambda c: len(c[0]))[0]
+        for i, step in enumerate(longest):
+            # Every run logs at the same env steps; a run still training enters as far as it got.
+            reached = [y[i] for s, y in per_seed if len(s) > i]
+            m, lo, hi = mean_ci(reached)
             lo, hi = max(lo, 0.0), min(hi, 1.0)
             curve_rows.append(
                 {
                     "variant": name,
-                    "env_steps": int(per_seed[0][0][i]),
-                    "seeds": len(per_seed),
+                    "env_steps": int(step),
+                    "seeds": len(reached),
                     "train_success": round(m, 4),
                     "lo": round(lo, 4),
                     "hi": round(hi, 4),
@@ -353,7 +357,8 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
             if not rows:
                 continue
             x = [r["env_steps"] for r in rows]
-            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({_seeds(rows[0]['seeds'])})")
+            seeds = max(r["seeds"] for r in rows)
+            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({_seeds(seeds)})")
             ax.fill_between(x, [r["lo"] for r in rows], [r["hi"] for r in rows], color=colours[n], alpha=0.15)
         ax.set(xlabel="env steps", ylabel="training success (ended episodes)", ylim=(0, 1), title="learning curves")
         ax.legend(fontsize=7)
