@@ -38,6 +38,10 @@ def test_compare_trains_resumes_and_aggregates(tmp_path):
     assert sorted(r["variant"] for r in runs) == ["memory", "memory-L20"] and all(r["env_steps"] == "160" for r in runs)
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert {"success_ep1", "success_ep1_lo", "NoHit"} <= set(summary[0])
+    table = (out / "summary.md").read_text().splitlines()
+    assert table[0].startswith("| variant | seeds | ep 1 |") and len(table) == 2 + len(summary)
+    first = next(r for r in summary if r["variant"] == "memory")
+    assert f"{float(first['success_ep1']):.3f} [{float(first['success_ep1_lo']):.3f}," in "".join(table)
     curves = list(csv.DictReader(open(out / "learning_curves.csv")))
     assert {r["variant"] for r in curves} == {"memory", "memory-L20"}
     during = list(csv.DictReader(open(out / "error_modes_during.csv")))

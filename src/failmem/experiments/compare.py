@@ -13,6 +13,7 @@ The results folder::
     OUT/runs.csv                     one row per finished run: final held-out evaluation
     OUT/summary.csv                  per variant: mean and 95% interval across seeds (with one seed: the
                                      Wilson interval over its held-out tasks; column ``interval`` says which)
+    OUT/summary.md                   the same as a Markdown table
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
     OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks
     OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
@@ -301,6 +302,8 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             row.update({key: round(m, 4), f"{key}_lo": round(lo, 4), f"{key}_hi": round(hi, 4)})
         summary.append(row)
     _write_csv(out / "summary.csv", summary)
+    if summary:
+        (out / "summary.md").write_text(summary_markdown(summary, k))
 
     curve_rows = []
     for name, per_seed in curves.items():
@@ -333,6 +336,18 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
     _write_csv(out / "error_modes_during.csv", during_rows)
     plot_comparison(spec, out, summary, curve_rows, during_rows, k)
     return {"runs": len(run_rows), "planned": len(runs), "summary": summary}
+
+
+def summary_markdown(summary: list[dict], k: int) -> str:
+    """summary.csv as a Markdown table: mean [95% interval] per column (over seeds, or over tasks for one)."""
+    keys = [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES)
+    head = ["variant", "seeds"] + [f"ep {i + 1}" for i in range(k)] + list(ERROR_MODES)
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in summary:
+        cells = [row["variant"], str(row["seeds"])]
+        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _seeds(n: int) -> str:
