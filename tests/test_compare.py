@@ -91,3 +91,17 @@ def test_a_run_still_training_enters_the_curve_as_far_as_it_got(tmp_path):
     curve = list(csv.DictReader(open(tmp_path / "learning_curves.csv")))
     assert [(int(r["env_steps"]), int(r["seeds"])) for r in curve] == [(80, 2), (160, 2), (240, 1)]
     assert [float(r["train_success"]) for r in curve] == pytest.approx([0.2, 0.4, 0.5])
+
+
+def test_the_final_evaluation_ends_the_error_mode_curve(tmp_path):
+    spec = select(SPECS["smoke"], "memory", "0", 240)
+    run = tmp_path / "runs" / "memory-s0"
+    run.mkdir(parents=True)
+    (run / "eval_during.csv").write_text("env_steps,Success,EndDiff,EndSame,NoHit\n80,0.1,0.2,0.3,0.4\n")
+    modes = {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2}
+    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.5], "success_by_episode_ci95": [[0.3, 0.7]]}
+    ev.update(error_modes=modes, error_modes_ci95={m: [0.0, 1.0] for m in modes})
+    (run / "eval.json").write_text(json.dumps(ev))
+    aggregate(spec, tmp_path)
+    during = list(csv.DictReader(open(tmp_path / "error_modes_during.csv")))
+    assert [(int(r["env_steps"]), float(r["Success"])) for r in during] == [(80, 0.1), (240, 0.5)]

@@ -15,7 +15,8 @@ The results folder::
                                      Wilson interval over its held-out tasks; column ``interval`` says which)
     OUT/summary.md                   the same as a Markdown table
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
-    OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks
+    OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks (the
+                                     evaluations during training, then each finished run's final one)
     OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
 """
 
@@ -269,10 +270,14 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             steps = np.array([int(r["env_steps"]) for r in progress])
             succ = _smooth(np.array([float(r["train_success"]) for r in progress]), window)
             curves.setdefault(run.variant.name, []).append((steps, succ))
+        seen = set()
         for r in _read_csv(run.run_dir / "eval_during.csv"):
             during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
+            seen.add(int(r["env_steps"]))
         if run.done(spec.total_steps):
             ev = json.loads((run.run_dir / "eval.json").read_text())
+            if ev["env_steps"] > max(seen, default=0):  # the final evaluation ends the error-mode curve
+                during.setdefault(run.variant.name, {}).setdefault(ev["env_steps"], []).append(ev["error_modes"])
             k = len(ev["success_by_episode"])
             row = {
                 "variant": run.variant.name,
