@@ -416,7 +416,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
                         [r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n
                     )
             ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
-        axes[0].set_ylabel(f"fraction of {spec.eval_during_tasks} held-out tasks")
+        axes[0].set_ylabel(f"held-out tasks ({spec.eval_during_tasks}; final: {spec.eval_tasks})")
         axes[-1].legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(out / "error_modes.png", dpi=120)
