@@ -270,13 +270,12 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             steps = np.array([int(r["env_steps"]) for r in progress])
             succ = _smooth(np.array([float(r["train_success"]) for r in progress]), window)
             curves.setdefault(run.variant.name, []).append((steps, succ))
-        seen = set()
-        for r in _read_csv(run.run_dir / "eval_during.csv"):
+        evals = _read_csv(run.run_dir / "eval_during.csv")
+        for r in evals:
             during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
-            seen.add(int(r["env_steps"]))
         if run.done(spec.total_steps):
             ev = json.loads((run.run_dir / "eval.json").read_text())
-            if ev["env_steps"] > max(seen, default=0):  # the final evaluation ends the error-mode curve
+            if ev["env_steps"] > max((int(r["env_steps"]) for r in evals), default=0):  # the curve's last point
                 during.setdefault(run.variant.name, {}).setdefault(ev["env_steps"], []).append(ev["error_modes"])
             k = len(ev["success_by_episode"])
             row = {
