@@ -10,6 +10,20 @@ ERROR_MODES = ("Success", "EndDiff", "EndSame", "NoHit")
 Z95 = 1.959963984540054
 
 
+def summary_columns(k: int) -> list[tuple[str, str]]:
+    """The columns of a comparison table, as (key, heading): success in test episodes 1..K, then the error
+    modes. One list for summary.csv, summary.md and the printed table."""
+    return [(f"success_ep{i + 1}", f"ep {i + 1}") for i in range(k)] + [(m, m) for m in ERROR_MODES]
+
+
+def flat_scores(report: dict) -> tuple[dict, dict]:
+    """An evaluation report (``summarize``) flattened to the summary columns: (values, 95% intervals)."""
+    keys = [key for key, _ in summary_columns(len(report["success_by_episode"]))]
+    values = list(report["success_by_episode"]) + [report["error_modes"][m] for m in ERROR_MODES]
+    cis = list(report["success_by_episode_ci95"]) + [report["error_modes_ci95"][m] for m in ERROR_MODES]
+    return dict(zip(keys, values)), dict(zip(keys, (tuple(c) for c in cis)))
+
+
 def wilson_interval(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion."""
     if n == 0:

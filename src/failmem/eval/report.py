@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from failmem.eval.metrics import ERROR_MODES
+from failmem.eval.metrics import ERROR_MODES, summary_columns
 
 
 def print_table(summary: dict, title: str | None = None, console: Console | None = None) -> None:
@@ -42,14 +42,15 @@ def print_comparison(summary: list[dict], console: Console | None = None) -> Non
         console.print("no finished runs yet")
         return
     k = len([key for key in summary[0] if key.startswith("success_ep") and key[10:].isdigit()])
+    columns = summary_columns(k)
     table = Table(
         title="held-out evaluation: mean across seeds ± half of its 95% interval (over tasks for a single seed)"
     )
-    for col in ["variant", "seeds"] + [f"ep {i + 1}" for i in range(k)] + list(ERROR_MODES):
+    for col in ["variant", "seeds"] + [heading for _, heading in columns]:
         table.add_column(col, justify="right")
     for row in summary:
         cells = [row["variant"], str(row["seeds"])]
-        for key in [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES):
+        for key, _ in columns:
             cells.append(f"{row[key]:.2f}±{(row[key + '_hi'] - row[key + '_lo']) / 2:.2f}")
         table.add_row(*cells)
     console.print(table)

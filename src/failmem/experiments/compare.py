@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from failmem.errors import ConfigError, RunsFailed
-from failmem.eval.metrics import ERROR_MODES
+from failmem.eval.metrics import ERROR_MODES, flat_scores, summary_columns
 
 
 @dataclass(frozen=True)
@@ -278,17 +278,14 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             if ev["env_steps"] > max((int(r["env_steps"]) for r in evals), default=0):  # the curve's last point
                 during.setdefault(run.variant.name, {}).setdefault(ev["env_steps"], []).append(ev["error_modes"])
             k = len(ev["success_by_episode"])
+            values, ci = flat_scores(ev)
             row = {
                 "variant": run.variant.name,
                 "seed": run.seed,
                 "env_steps": ev["env_steps"],
                 "n_tasks": ev["n_tasks"],
             }
-            row.update({f"success_ep{i + 1}": s for i, s in enumerate(ev["success_by_episode"])})
-            row.update({m: ev["error_modes"][m] for m in ERROR_MODES})
-            run_rows.append(row)
-            ci = {f"success_ep{i + 1}": c for i, c in enumerate(ev["success_by_episode_ci95"])}
-            ci.update({m: ev["error_modes_ci95"][m] for m in ERROR_MODES})
+            run_rows.append(row | values)
             task_ci[(run.variant.name, run.seed)] = ci
     _write_csv(out / "runs.csv", run_rows)
 
@@ -298,7 +295,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
         if not mine:
             continue
         row = {"variant": v.name, "seeds": len(mine), "interval": "seeds" if len(mine) > 1 else "tasks"}
-        for key in [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES):
+        for key, _ in summary_columns(k):
             m, lo, hi = mean_ci(r[key] for r in mine)
             if len(mine) == 1:  # one seed: the 95% Wilson interval over its held-out tasks
                 lo, hi = task_ci[(v.name, mine[0]["seed"])][key]
@@ -344,12 +341,12 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
 
 def summary_markdown(summary: list[dict], k: int) -> str:
     """summary.csv as a Markdown table: mean [95% interval] per column (over seeds, or over tasks for one)."""
-    keys = [f"success_ep{i + 1}" for i in range(k)] + list(ERROR_MODES)
-    head = ["variant", "seeds"] + [f"ep {i + 1}" for i in range(k)] + list(ERROR_MODES)
+    columns = summary_columns(k)
+    head = ["variant", "seeds"] + [heading for _, heading in columns]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for row in summary:
         cells = [row["variant"], str(row["seeds"])]
-        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key in keys]
+        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key, _ in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
