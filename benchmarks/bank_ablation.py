@@ -6,8 +6,9 @@ Runs training trials of a run's checkpoint, weights frozen, banks as saved and n
 training tasks three ways: with each task's own bank, with an empty bank, and with the bank of another
 task (the snapshots shuffled across trials). Own >> shuffled means the agent reads what is in its bank;
 shuffled ~ own >> empty means it only needs *some* bank (a distribution shift between an empty and a
-filled bank, which the evaluation meets at every first episode). For an agent without banks it runs the
-"own" condition only, as a reference. Prints one JSON object: per condition the
+filled bank, which the evaluation meets at every first episode). An agent with several banks (Memory
+S&F) also runs with each bank emptied alone (``empty_failures_bank``, ``empty_successes_bank``). For an
+agent without banks it runs the "own" condition only, as a reference. Prints one JSON object: per condition the
 mean trial return, the success rate of ended episodes and of the trial's first episode.
 """
 
@@ -59,13 +60,22 @@ def main():
         return dataclasses.replace(out, step_mask=np.zeros_like(out.step_mask), slot_mask=np.zeros_like(out.slot_mask))
 
     out = {"run": str(args.run_dir), "env_steps": trainer.env_steps, "tasks": int(tasks_all.size)}
-    conditions = [("own", lambda r: r), ("empty", empty), ("shuffled", shuffled)] if trainer.banks else [("own", None)]
-    for name, change in conditions:
+    keep = lambda r: r  # noqa: E731
+    n_banks = len(trainer.banks)
+    # Per condition, one change per bank. With several banks (Memory S&F), also each bank emptied alone.
+    conditions = [("own", [keep] * n_banks), ("empty", [empty] * n_banks), ("shuffled", [shuffled] * n_banks)]
+    if n_banks > 1:
+        for i, bank in enumerate(trainer.banks):
+            conditions.append((f"empty_{bank.admit}_bank", [empty if j == i else keep for j in range(n_banks)]))
+    if not n_banks:
+        conditions = [("own", [])]
+    for name, changes in conditions:
         torch.manual_seed(0)
         gen = torch.Generator().manual_seed(0)
         rets, succ, first = [], [], []
         for tasks in tasks_all:
-            memory = [change(bank.read(tasks, trainer.env.render_states)) for bank in trainer.banks]
+            reads = [bank.read(tasks, trainer.env.render_states) for bank in trainer.banks]
+            memory = [change(read) for change, read in zip(changes, reads)]
             batch = run_trials(trainer.env, NetAgent(trainer.net, b, t, gen), tasks, t, memory)
             rets.append(batch.trial_return())
             succ.append(batch.success_rate())
