@@ -367,7 +367,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
     names = [v.name for v in spec.variants]
     colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
     if curve_rows:
-        fig, ax = plt.subplots(figsize=(7, 4.5))
+        fig, ax = plt.subplots(figsize=(8.5, 4.5))
         for n in names:
             rows = [r for r in curve_rows if r["variant"] == n]
             if not rows:
@@ -377,17 +377,19 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
             ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({_seeds(seeds)})")
             ax.fill_between(x, [r["lo"] for r in rows], [r["hi"] for r in rows], color=colours[n], alpha=0.15)
         ax.set(xlabel="env steps", ylabel="training success (ended episodes)", ylim=(0, 1), title="learning curves")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
         fig.tight_layout()
         fig.savefig(out / "learning_curves.png", dpi=120)
         plt.close(fig)
     if summary and k:
-        fig, ax = plt.subplots(figsize=(7, 4.5))
+        fig, ax = plt.subplots(figsize=(8.5, 4.5))
         episodes = np.arange(1, k + 1)
+        # Each variant's points a little to the side of the episode, so that the intervals do not hide each other.
+        dodge = np.linspace(-0.2, 0.2, len(summary)) if len(summary) > 1 else np.zeros(1)
         ref = reference_curve(preset(spec.preset, spec.env).env_config, spec.eval_tasks, k)
         if ref is not None:
             ax.plot(episodes, ref, "k--", label="oracle")
-        for row in summary:
+        for row, dx in zip(summary, dodge):
             n = row["variant"]
             m = [row[f"success_ep{i}"] for i in episodes]
             err = [
@@ -395,15 +397,21 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
                 [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
             ]
             ax.errorbar(
-                episodes, m, yerr=err, color=colours[n], marker="o", capsize=3, label=f"{n} ({_seeds(row['seeds'])})"
+                episodes + dx,
+                m,
+                yerr=err,
+                color=colours[n],
+                marker="o",
+                capsize=3,
+                label=f"{n} ({_seeds(row['seeds'])})",
             )
         ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
         fig.tight_layout()
         fig.savefig(out / "success_by_episode.png", dpi=120)
         plt.close(fig)
     if during_rows:
-        fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(14, 3.6), sharey=True)
+        fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(15.5, 3.6), sharey=True)
         for ax, mode in zip(axes, ERROR_MODES):
             for n in names:
                 rows = [r for r in during_rows if r["variant"] == n]
@@ -413,7 +421,7 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
                     )
             ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
         axes[0].set_ylabel(f"held-out tasks ({spec.eval_during_tasks}; final: {spec.eval_tasks})")
-        axes[-1].legend(fontsize=7)
+        axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
         fig.tight_layout()
         fig.savefig(out / "error_modes.png", dpi=120)
         plt.close(fig)
