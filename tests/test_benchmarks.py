@@ -1,0 +1,28 @@
+"""The diagnostics the results documents quote run on a real run directory."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*args):
+    proc = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout
+
+
+def test_bank_ablation_runs_every_condition_on_a_two_bank_agent(tmp_path):
+    run_dir = tmp_path / "sf"
+    run("-m", "failmem.cli", "train", "--preset", "smoke", "--agent", "memory-sf", "--run-dir", str(run_dir))
+    out = json.loads(run("benchmarks/bank_ablation.py", str(run_dir), "--tasks", "8").splitlines()[-1])
+    conditions = ["own", "empty", "shuffled", "empty_failures_bank", "empty_successes_bank"]
+    assert [k for k in out if k in conditions] == conditions
+    for name in conditions:
+        assert set(out[name]) == {"trial_return", "success", "first_episode_success"}
+        assert 0 <= out[name]["success"] <= 1 and 0 <= out[name]["first_episode_success"] <= 1
+    # Frozen weights, banks not written, seeded trials: a second run reports the same figures.
+    again = json.loads(run("benchmarks/bank_ablation.py", str(run_dir), "--tasks", "8").splitlines()[-1])
+    assert again == out
