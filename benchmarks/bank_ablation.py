@@ -60,15 +60,18 @@ def main():
         return dataclasses.replace(out, step_mask=np.zeros_like(out.step_mask), slot_mask=np.zeros_like(out.slot_mask))
 
     out = {"run": str(args.run_dir), "env_steps": trainer.env_steps, "tasks": int(tasks_all.size)}
-    keep = lambda r: r  # noqa: E731
-    n_banks = len(trainer.banks)
+
+    def keep(read: MemoryRead) -> MemoryRead:
+        return read
+
     # Per condition, one change per bank. With several banks (Memory S&F), also each bank emptied alone.
-    conditions = [("own", [keep] * n_banks), ("empty", [empty] * n_banks), ("shuffled", [shuffled] * n_banks)]
+    n_banks = len(trainer.banks)
+    conditions = [("own", [keep] * n_banks)]
+    if n_banks:
+        conditions += [("empty", [empty] * n_banks), ("shuffled", [shuffled] * n_banks)]
     if n_banks > 1:
         for i, bank in enumerate(trainer.banks):
             conditions.append((f"empty_{bank.admit}_bank", [empty if j == i else keep for j in range(n_banks)]))
-    if not n_banks:
-        conditions = [("own", [])]
     for name, changes in conditions:
         torch.manual_seed(0)
         gen = torch.Generator().manual_seed(0)
