@@ -42,6 +42,7 @@ def test_compare_trains_resumes_and_aggregates(tmp_path):
     assert table[0].startswith("| variant | seeds | ep 1 |") and len(table) == 2 + len(summary)
     first = next(r for r in summary if r["variant"] == "memory")
     assert f"{float(first['success_ep1']):.3f} [{float(first['success_ep1_lo']):.3f}," in "".join(table)
+    assert (out / "runs.md").read_text().count("memory-L20-s0 |") == 2  # the final table and the one over training
     curves = list(csv.DictReader(open(out / "learning_curves.csv")))
     assert {r["variant"] for r in curves} == {"memory", "memory-L20"}
     during = list(csv.DictReader(open(out / "error_modes_during.csv")))
@@ -105,3 +106,21 @@ def test_the_final_evaluation_ends_the_error_mode_curve(tmp_path):
     aggregate(spec, tmp_path)
     during = list(csv.DictReader(open(tmp_path / "error_modes_during.csv")))
     assert [(int(r["env_steps"]), float(r["Success"])) for r in during] == [(80, 0.1), (240, 0.5)]
+
+
+def test_runs_md_has_each_run_and_its_later_success(tmp_path):
+    spec = select(SPECS["smoke"], "memory", "0", 240)
+    run = tmp_path / "runs" / "memory-s0"
+    run.mkdir(parents=True)
+    (run / "eval_during.csv").write_text("env_steps,Success,EndDiff,EndSame,NoHit\n80,0.1,0.2,0.3,0.4\n")
+    modes = {"Success": 0.625, "EndDiff": 0.125, "EndSame": 0.125, "NoHit": 0.125}
+    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.25, 0.5]}
+    ev.update(success_by_episode_ci95=[[0.1, 0.5], [0.3, 0.7]], error_modes=modes)
+    ev["error_modes_ci95"] = {m: [0.0, 1.0] for m in modes}
+    (run / "eval.json").write_text(json.dumps(ev))
+    aggregate(spec, tmp_path)
+    lines = (tmp_path / "runs.md").read_text().splitlines()
+    assert lines[0].endswith("| later success after a failed ep 1 |")
+    # (Success - ep 1) / (1 - ep 1) = (0.625 - 0.25) / 0.75
+    assert lines[2] == "| memory-s0 | 0.250 | 0.500 | 0.625 | 0.125 | 0.125 | 0.125 | 0.500 |"
+    assert "| run | 80 | 240 |" in lines and lines[-1] == "| memory-s0 | 0.100 | 0.625 |"

@@ -14,6 +14,8 @@ The results folder::
     OUT/summary.csv                  per variant: mean and 95% interval across seeds (with one seed: the
                                      Wilson interval over its held-out tasks; column ``interval`` says which)
     OUT/summary.md                   the same as a Markdown table
+    OUT/runs.md                      per run: the final evaluation, the later success after a failed first
+                                     test episode, and held-out Success at every evaluation during training
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
     OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks (the
                                      evaluations during training, then each finished run's final one)
@@ -263,7 +265,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
     step), and the final tables not at all."""
     runs = plan(spec, out)
     k = None
-    run_rows, curves, during, task_ci = [], {}, {}, {}
+    run_rows, curves, during, task_ci, held_out = [], {}, {}, {}, {}
     for run in runs:
         progress = _read_csv(run.run_dir / "progress.csv")
         if progress:
@@ -273,6 +275,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
         evals = _read_csv(run.run_dir / "eval_during.csv")
         for r in evals:
             during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
+            held_out.setdefault((run.variant.name, run.seed), {})[int(r["env_steps"])] = float(r["Success"])
         if run.done(spec.total_steps):
             ev = json.loads((run.run_dir / "eval.json").read_text())
             if ev["env_steps"] > max((int(r["env_steps"]) for r in evals), default=0):  # the curve's last point
@@ -287,7 +290,10 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             }
             run_rows.append(row | values)
             task_ci[(run.variant.name, run.seed)] = ci
+            held_out.setdefault((run.variant.name, run.seed), {})[ev["env_steps"]] = values["Success"]
     _write_csv(out / "runs.csv", run_rows)
+    if run_rows:
+        (out / "runs.md").write_text(runs_markdown(run_rows, held_out, k, [v.name for v in spec.variants]))
 
     summary = []
     for v in spec.variants:
@@ -348,6 +354,42 @@ def summary_markdown(summary: list[dict], k: int) -> str:
         cells = [row["variant"], str(row["seeds"])]
         cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key, _ in columns]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def runs_markdown(
+    run_rows: list[dict], held_out: dict[tuple[str, int], dict[int, float]], k: int, variants: list[str]
+) -> str:
+    """runs.csv as a Markdown table, and each run's held-out Success at every evaluation; by variant, then seed.
+
+    Args:
+        run_rows: runs.csv's rows (finished runs).
+        held_out: (variant, seed) -> env step -> Success (the evaluations during training, then the final one).
+        k: test episodes per task.
+        variants: the spec's variant names, in the order of the tables.
+    """
+    rank = {name: i for i, name in enumerate(variants)}
+    run_rows = sorted(run_rows, key=lambda r: (rank[r["variant"]], r["seed"]))
+    columns = summary_columns(k)
+    head = ["run"] + [heading for _, heading in columns] + ["later success after a failed ep 1"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in run_rows:
+        first, success = row["success_ep1"], row["Success"]
+        later = f"{(success - first) / (1 - first):.3f}" if first < 1 else "-"  # (Success - ep 1) / (1 - ep 1)
+        cells = [f"{row['variant']}-s{row['seed']}"] + [f"{row[key]:.3f}" for key, _ in columns] + [later]
+        lines.append("| " + " | ".join(cells) + " |")
+    steps = sorted({step for by_step in held_out.values() for step in by_step})
+    lines += [
+        "",
+        "Held-out Success at each evaluation (env steps; during training on `--eval-during-tasks` tasks, "
+        "`eval_during.csv`; the final one on `--eval.tasks`, `eval.json`):",
+        "",
+        "| run | " + " | ".join(f"{step:,}" for step in steps) + " |",
+        "|" + " --- |" * (len(steps) + 1),
+    ]
+    for (variant, seed), by_step in sorted(held_out.items(), key=lambda item: (rank[item[0][0]], item[0][1])):
+        cells = [f"{by_step[s]:.3f}" if s in by_step else "" for s in steps]
+        lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
