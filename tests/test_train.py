@@ -270,3 +270,25 @@ def test_evaluations_during_training_do_not_change_the_training(tmp_path):
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert torch.equal(a["torch_rng"], b["torch_rng"]) and torch.equal(a["generator"], b["generator"])
+
+
+def test_run_logs_continue_the_checkpoint_they_resume(tmp_path):
+    """Rows a killed run logged past its last checkpoint are dropped on resume, and a run started again
+    without a checkpoint starts its logs over: no env step is logged twice."""
+
+    def logged(name):
+        return [int(r["env_steps"]) for r in csv.DictReader(open(tmp_path / "run" / name))]
+
+    Trainer(smoke(tmp_path, total_steps=160, eval_every_steps=80), quiet=True).run()
+    for name in ("progress.csv", "eval_during.csv"):  # what a run killed after logging step 240 leaves
+        rows = list(csv.DictReader(open(tmp_path / "run" / name)))
+        with open(tmp_path / "run" / name, "a", newline="") as f:
+            csv.DictWriter(f, list(rows[-1])).writerow(rows[-1] | {"env_steps": "240"})
+    Trainer(smoke(tmp_path, total_steps=320, eval_every_steps=80), quiet=True).run()
+    assert logged("progress.csv") == logged("eval_during.csv") == [80, 160, 240, 320]
+
+    for path in (tmp_path / "run" / "checkpoints").iterdir():  # killed before its first checkpoint
+        path.unlink()
+    Trainer(smoke(tmp_path, total_steps=160, eval_every_steps=80), quiet=True).run()
+    assert logged("progress.csv") == logged("eval_during.csv") == [80, 160]
+    assert json.loads((tmp_path / "run" / "eval.json").read_text())["env_steps"] == 160

@@ -384,6 +384,22 @@ def evaluate_policy(
     return result.summary()
 
 
+def _truncate_csv(path: Path, steps: int, fields: list[str] | None = None) -> None:
+    """Keep the rows of a run log up to env step ``steps``, under ``fields`` (default: the file's own); with
+    none left, remove the file (its header is written again with the first new row)."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if int(r["env_steps"]) <= steps]
+        fields = fields or reader.fieldnames
+    if not rows:
+        path.unlink()
+        return
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
 class RunLog:
     """progress.csv, TensorBoard and the console (a rich progress bar on a terminal, plain lines otherwise)."""
 
@@ -392,14 +408,19 @@ class RunLog:
 
         self.cfg, self.quiet = cfg, quiet
         self.path = run_dir / "progress.csv"
-        if resumed and self.path.exists():
-            self._truncate_after(start_steps)
+        self.eval_path = run_dir / "eval_during.csv"
+        # The logs continue the checkpoint being resumed: rows a killed run wrote after it are dropped (they
+        # are written again), and a run started without a checkpoint starts them over.
+        for path, fields in ((self.path, PROGRESS_FIELDS), (self.eval_path, None)):
+            if path.exists():
+                _truncate_csv(path, start_steps if resumed else -1, fields)
+        if not resumed:
+            (run_dir / "eval.json").unlink(missing_ok=True)
         new = not self.path.exists()
         self.file = open(self.path, "a", newline="")
         self.csv = csv.DictWriter(self.file, PROGRESS_FIELDS, extrasaction="ignore")
         if new:
             self.csv.writeheader()
-        self.eval_path = run_dir / "eval_during.csv"
         self.tb = SummaryWriter(str(run_dir / "tb"))
         self.tty = sys.stdout.isatty() and not quiet
         self.last_line = 0.0
@@ -423,15 +444,6 @@ class RunLog:
                 f"in {run_dir} at env step {start_steps:,}",
                 flush=True,
             )
-
-    def _truncate_after(self, steps: int) -> None:
-        """Drop rows written after the checkpoint being resumed (a killed run may have logged past it)."""
-        with open(self.path, newline="") as f:
-            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= steps]
-        with open(self.path, "w", newline="") as f:
-            w = csv.DictWriter(f, PROGRESS_FIELDS, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
 
     def progress(self, row: dict) -> None:
         self.csv.writerow(row)
