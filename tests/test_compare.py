@@ -22,7 +22,8 @@ def test_compare_trains_resumes_and_aggregates(tmp_path):
     out = tmp_path / "cmp"
     args = ("compare", "--spec", "smoke", "--out", str(out), "--variants", "memory,memory-L20", "--seeds", "0")
     first = cli(*args, "--total-steps", "80")
-    assert "2 to train" in first.stdout and "2 of 2 runs finished" in first.stdout
+    # The tables cover the folder's whole spec (3 variants x 2 seeds), not only the runs this call trained.
+    assert "2 to train" in first.stdout and "2 of 6 runs finished" in first.stdout
     # A larger budget extends the finished runs from their checkpoints instead of starting over.
     second = cli(*args, "--total-steps", "160")
     assert "0 runs finished, 2 to train" in second.stdout
@@ -124,3 +125,22 @@ def test_runs_md_has_each_run_and_its_later_success(tmp_path):
     # (Success - ep 1) / (1 - ep 1) = (0.625 - 0.25) / 0.75
     assert lines[2] == "| memory-s0 | 0.250 | 0.500 | 0.625 | 0.125 | 0.125 | 0.125 | 0.500 |"
     assert "| run | 80 | 240 |" in lines and lines[-1] == "| memory-s0 | 0.100 | 0.625 |"
+
+
+def test_a_subset_aggregates_the_whole_folder_and_finished_only_leaves_training_runs_out(tmp_path):
+    for name, steps in (("memory-s0", 240), ("snail-s1", 80)):  # one finished run, one still training
+        run = tmp_path / "runs" / name
+        run.mkdir(parents=True)
+        (run / "progress.csv").write_text(
+            "env_steps,train_success\n" + "".join(f"{s},0.5\n" for s in range(80, steps + 1, 80))
+        )
+    modes = {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2}
+    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.5], "success_by_episode_ci95": [[0.3, 0.7]]}
+    ev.update(error_modes=modes, error_modes_ci95={m: [0.0, 1.0] for m in modes})
+    (tmp_path / "runs" / "memory-s0" / "eval.json").write_text(json.dumps(ev))
+    args = ("compare", "--spec", "smoke", "--out", str(tmp_path), "--total-steps", "240", "--aggregate-only")
+    assert "1 of 6 runs finished" in cli(*args, "--variants", "snail", "--seeds", "1").stdout
+    assert {r["variant"] for r in csv.DictReader(open(tmp_path / "learning_curves.csv"))} == {"memory", "snail"}
+    assert json.loads((tmp_path / "compare.json").read_text())["seeds"] == [0, 1]
+    cli(*args, "--finished-only")
+    assert {r["variant"] for r in csv.DictReader(open(tmp_path / "learning_curves.csv"))} == {"memory"}

@@ -259,11 +259,12 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
-def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
+def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: bool = False) -> dict:
     """Write runs.csv, summary.csv, learning_curves.csv, error_modes_during.csv and the plots; return the
     summary rows. Unfinished runs enter the curves as far as they got (column ``seeds`` counts the runs at each
-    step), and the final tables not at all."""
-    runs = plan(spec, out)
+    step; none with ``finished_only``), and the final tables not at all."""
+    planned = plan(spec, out)
+    runs = [run for run in planned if run.done(spec.total_steps)] if finished_only else planned
     k = None
     run_rows, curves, during, task_ci, held_out = [], {}, {}, {}, {}
     for run in runs:
@@ -342,7 +343,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20) -> dict:
             during_rows.append(row)
     _write_csv(out / "error_modes_during.csv", during_rows)
     plot_comparison(spec, out, summary, curve_rows, during_rows, k)
-    return {"runs": len(run_rows), "planned": len(runs), "summary": summary}
+    return {"runs": len(run_rows), "planned": len(planned), "summary": summary}
 
 
 def summary_markdown(summary: list[dict], k: int) -> str:
@@ -478,6 +479,7 @@ def compare_command(
     parallel: int = 2,
     threads: int = 1,
     aggregate_only: bool = False,
+    finished_only: bool = False,
     quiet: bool = False,
 ) -> dict:
     """Train agents x seeds side by side and aggregate their results into one folder (resumable).
@@ -491,18 +493,24 @@ def compare_command(
         parallel: runs trained at once.
         threads: torch threads per run.
         aggregate_only: only rebuild the tables and plots from what the runs have written.
+        finished_only: leave the runs still training out of the curves too, so that the folder can be rebuilt
+            from its finished runs alone (what to commit while some runs are still training).
         quiet: no progress lines.
+
+    The tables and plots cover every run of the spec in the folder (its variants, and its seeds with
+    ``seeds``), not only the ones trained by this call.
     """
     if spec not in SPECS:
         raise ConfigError(f"--spec must be one of {', '.join(SPECS)} (got {spec!r})")
     if parallel < 1 or threads < 1:
         raise ConfigError(f"--parallel and --threads must be positive (got {parallel}, {threads})")
     chosen = select(SPECS[spec], variants, seeds, total_steps)
+    whole = replace(chosen, variants=SPECS[spec].variants, seeds=tuple(sorted({*SPECS[spec].seeds, *chosen.seeds})))
     out = Path(out) if out is not None else Path("runs") / f"compare-{spec}"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "compare.json").write_text(json.dumps({"spec": spec, **asdict(chosen)}, indent=2, default=str))
+    (out / "compare.json").write_text(json.dumps({"spec": spec, **asdict(whole)}, indent=2, default=str))
     failed = [] if aggregate_only else run_all(chosen, out, parallel, threads, quiet)
-    result = aggregate(chosen, out)
+    result = aggregate(whole, out, finished_only=finished_only)
     result["failed"] = [r.name for r in failed]
     if not quiet:
         from failmem.eval.report import print_comparison
