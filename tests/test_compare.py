@@ -18,6 +18,14 @@ def cli(*args, check=True):
     return proc
 
 
+def write_eval(run, success_by_episode, modes, env_steps=240):
+    """A finished run's eval.json on 16 tasks (the intervals do not matter here)."""
+    ev = {"env_steps": env_steps, "n_tasks": 16, "success_by_episode": success_by_episode}
+    ev["success_by_episode_ci95"] = [[0.0, 1.0]] * len(success_by_episode)
+    ev.update(error_modes=modes, error_modes_ci95={m: [0.0, 1.0] for m in modes})
+    (run / "eval.json").write_text(json.dumps(ev))
+
+
 def test_compare_trains_resumes_and_aggregates(tmp_path):
     out = tmp_path / "cmp"
     args = ("compare", "--spec", "smoke", "--out", str(out), "--variants", "memory,memory-L20", "--seeds", "0")
@@ -100,10 +108,7 @@ def test_the_final_evaluation_ends_the_error_mode_curve(tmp_path):
     run = tmp_path / "runs" / "memory-s0"
     run.mkdir(parents=True)
     (run / "eval_during.csv").write_text("env_steps,Success,EndDiff,EndSame,NoHit\n80,0.1,0.2,0.3,0.4\n")
-    modes = {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2}
-    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.5], "success_by_episode_ci95": [[0.3, 0.7]]}
-    ev.update(error_modes=modes, error_modes_ci95={m: [0.0, 1.0] for m in modes})
-    (run / "eval.json").write_text(json.dumps(ev))
+    write_eval(run, [0.5], {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2})
     aggregate(spec, tmp_path)
     during = list(csv.DictReader(open(tmp_path / "error_modes_during.csv")))
     assert [(int(r["env_steps"]), float(r["Success"])) for r in during] == [(80, 0.1), (240, 0.5)]
@@ -114,11 +119,7 @@ def test_runs_md_has_each_run_and_its_later_success(tmp_path):
     run = tmp_path / "runs" / "memory-s0"
     run.mkdir(parents=True)
     (run / "eval_during.csv").write_text("env_steps,Success,EndDiff,EndSame,NoHit\n80,0.1,0.2,0.3,0.4\n")
-    modes = {"Success": 0.625, "EndDiff": 0.125, "EndSame": 0.125, "NoHit": 0.125}
-    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.25, 0.5]}
-    ev.update(success_by_episode_ci95=[[0.1, 0.5], [0.3, 0.7]], error_modes=modes)
-    ev["error_modes_ci95"] = {m: [0.0, 1.0] for m in modes}
-    (run / "eval.json").write_text(json.dumps(ev))
+    write_eval(run, [0.25, 0.5], {"Success": 0.625, "EndDiff": 0.125, "EndSame": 0.125, "NoHit": 0.125})
     aggregate(spec, tmp_path)
     lines = (tmp_path / "runs.md").read_text().splitlines()
     assert lines[0].endswith("| later success after a failed ep 1 |")
@@ -134,10 +135,7 @@ def test_a_subset_aggregates_the_whole_folder_and_finished_only_leaves_training_
         (run / "progress.csv").write_text(
             "env_steps,train_success\n" + "".join(f"{s},0.5\n" for s in range(80, steps + 1, 80))
         )
-    modes = {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2}
-    ev = {"env_steps": 240, "n_tasks": 16, "success_by_episode": [0.5], "success_by_episode_ci95": [[0.3, 0.7]]}
-    ev.update(error_modes=modes, error_modes_ci95={m: [0.0, 1.0] for m in modes})
-    (tmp_path / "runs" / "memory-s0" / "eval.json").write_text(json.dumps(ev))
+    write_eval(tmp_path / "runs" / "memory-s0", [0.5], {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2})
     args = ("compare", "--spec", "smoke", "--out", str(tmp_path), "--total-steps", "240", "--aggregate-only")
     assert "1 of 6 runs finished" in cli(*args, "--variants", "snail", "--seeds", "1").stdout
     assert {r["variant"] for r in csv.DictReader(open(tmp_path / "learning_curves.csv"))} == {"memory", "snail"}
