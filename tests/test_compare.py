@@ -51,7 +51,8 @@ def test_compare_trains_resumes_and_aggregates(tmp_path):
     assert table[0].startswith("| variant | seeds | ep 1 |") and len(table) == 2 + len(summary)
     first = next(r for r in summary if r["variant"] == "memory")
     assert f"{float(first['success_ep1']):.3f} [{float(first['success_ep1_lo']):.3f}," in "".join(table)
-    assert (out / "runs.md").read_text().count("memory-L20-s0 |") == 2  # the final table and the one over training
+    # The final evaluation, held-out Success over training, and the end of training.
+    assert (out / "runs.md").read_text().count("memory-L20-s0 |") == 3
     curves = list(csv.DictReader(open(out / "learning_curves.csv")))
     assert {r["variant"] for r in curves} == {"memory", "memory-L20"}
     during = list(csv.DictReader(open(out / "error_modes_during.csv")))
@@ -126,6 +127,22 @@ def test_runs_md_has_each_run_and_its_later_success(tmp_path):
     # (Success - ep 1) / (1 - ep 1) = (0.625 - 0.25) / 0.75
     assert lines[2] == "| memory-s0 | 0.250 | 0.500 | 0.625 | 0.125 | 0.125 | 0.125 | 0.500 |"
     assert "| run | 80 | 240 |" in lines and lines[-1] == "| memory-s0 | 0.100 | 0.625 |"
+
+
+def test_runs_md_reports_the_end_of_training_from_progress_csv(tmp_path):
+    spec = select(SPECS["smoke"], "memory", "0", 240)
+    run = tmp_path / "runs" / "memory-s0"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text(
+        "env_steps,train_success,trial_return,entropy,approx_kl,explained_variance\n"
+        "80,0.9,9.0,9.0,0.9,0.9\n160,0.2,1.0,1.2,0.001,0.5\n240,0.4,3.0,1.0,0.003,-0.1\n"
+    )
+    write_eval(run, [0.5], {"Success": 0.5, "EndDiff": 0.1, "EndSame": 0.2, "NoHit": 0.2})
+    aggregate(spec, tmp_path, window=2)  # the first row is outside the window
+    lines = (tmp_path / "runs.md").read_text().splitlines()
+    assert "mean of the last 2 rollouts" in lines[-5]
+    assert lines[-3] == "| run | train_success | trial_return | entropy | approx_kl | explained_variance |"
+    assert lines[-1] == "| memory-s0 | 0.300 | 2.00 | 1.100 | 0.0020 | 0.20 |"
 
 
 def test_a_subset_aggregates_the_whole_folder_and_finished_only_leaves_training_runs_out(tmp_path):

@@ -15,7 +15,8 @@ The results folder::
                                      Wilson interval over its held-out tasks; column ``interval`` says which)
     OUT/summary.md                   the same as a Markdown table
     OUT/runs.md                      per run: the final evaluation, the later success after a failed first
-                                     test episode, and held-out Success at every evaluation during training
+                                     test episode, held-out Success at every evaluation during training, and
+                                     the training statistics of its last ``window`` rollouts (progress.csv)
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
     OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks (the
                                      evaluations during training, then each finished run's final one)
@@ -266,9 +267,10 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     planned = plan(spec, out)
     runs = [run for run in planned if run.done(spec.total_steps)] if finished_only else planned
     k = None
-    run_rows, curves, during, task_ci, held_out = [], {}, {}, {}, {}
+    run_rows, curves, during, task_ci, held_out, training = [], {}, {}, {}, {}, {}
     for run in runs:
         progress = _read_csv(run.run_dir / "progress.csv")
+        training[(run.variant.name, run.seed)] = training_end(progress, window)
         if progress:
             steps = np.array([int(r["env_steps"]) for r in progress])
             succ = _smooth(np.array([float(r["train_success"]) for r in progress]), window)
@@ -294,7 +296,8 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             held_out.setdefault((run.variant.name, run.seed), {})[ev["env_steps"]] = values["Success"]
     _write_csv(out / "runs.csv", run_rows)
     if run_rows:
-        (out / "runs.md").write_text(runs_markdown(run_rows, held_out, k, [v.name for v in spec.variants]))
+        names = [v.name for v in spec.variants]
+        (out / "runs.md").write_text(runs_markdown(run_rows, held_out, k, names, training, window))
 
     summary = []
     for v in spec.variants:
@@ -346,6 +349,27 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     return {"runs": len(run_rows), "planned": len(planned), "summary": summary}
 
 
+TRAINING_COLUMNS = {
+    "train_success": ".3f",
+    "trial_return": ".2f",
+    "entropy": ".3f",
+    "approx_kl": ".4f",
+    "explained_variance": ".2f",
+}
+"""The progress.csv columns that runs.md reports at the end of training (their mean over the last rollouts),
+with their number formats."""
+
+
+def training_end(progress: list[dict], window: int) -> dict[str, float]:
+    """The mean of each of TRAINING_COLUMNS over the last ``window`` rows of a run's progress.csv (a column
+    the file lacks is left out), and ``env_steps`` of its last row."""
+    last = progress[-window:]
+    if not last:
+        return {}
+    means = {key: float(np.mean([float(r[key]) for r in last])) for key in TRAINING_COLUMNS if key in last[0]}
+    return {"env_steps": int(last[-1]["env_steps"])} | means
+
+
 def summary_markdown(summary: list[dict], k: int) -> str:
     """summary.csv as a Markdown table: mean [95% interval] per column (over seeds, or over tasks for one)."""
     columns = summary_columns(k)
@@ -359,15 +383,23 @@ def summary_markdown(summary: list[dict], k: int) -> str:
 
 
 def runs_markdown(
-    run_rows: list[dict], held_out: dict[tuple[str, int], dict[int, float]], k: int, variants: list[str]
+    run_rows: list[dict],
+    held_out: dict[tuple[str, int], dict[int, float]],
+    k: int,
+    variants: list[str],
+    training: dict[tuple[str, int], dict[str, float]] | None = None,
+    window: int = 20,
 ) -> str:
-    """runs.csv as a Markdown table, and each run's held-out Success at every evaluation; by variant, then seed.
+    """runs.csv as a Markdown table, each run's held-out Success at every evaluation, and (with ``training``)
+    each finished run's training statistics at its end; by variant, then seed.
 
     Args:
         run_rows: runs.csv's rows (finished runs).
         held_out: (variant, seed) -> env step -> Success (the evaluations during training, then the final one).
         k: test episodes per task.
         variants: the spec's variant names, in the order of the tables.
+        training: (variant, seed) -> :func:`training_end` of its progress.csv.
+        window: the rollouts ``training`` averages over (for the table's heading).
     """
     rank = {name: i for i, name in enumerate(variants)}
     run_rows = sorted(run_rows, key=lambda r: (rank[r["variant"]], r["seed"]))
@@ -391,6 +423,20 @@ def runs_markdown(
     for (variant, seed), by_step in sorted(held_out.items(), key=lambda item: (rank[item[0][0]], item[0][1])):
         cells = [f"{by_step[s]:.3f}" if s in by_step else "" for s in steps]
         lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
+    ended = [(r["variant"], r["seed"]) for r in run_rows if (training or {}).get((r["variant"], r["seed"]))]
+    if ended:
+        lines += [
+            "",
+            f"Training at the end (`progress.csv`, mean of the last {window} rollouts; training success is over "
+            "the episodes that ended inside a trial):",
+            "",
+            "| run | " + " | ".join(TRAINING_COLUMNS) + " |",
+            "|" + " --- |" * (len(TRAINING_COLUMNS) + 1),
+        ]
+        for variant, seed in ended:
+            stats = training[(variant, seed)]
+            cells = [format(stats[key], fmt) if key in stats else "" for key, fmt in TRAINING_COLUMNS.items()]
+            lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
