@@ -33,15 +33,14 @@ def print_table(summary: dict, title: str | None = None, console: Console | None
     console.print(modes)
 
 
-def print_comparison(summary: list[dict], console: Console | None = None) -> None:
-    """One row per variant: success by test episode and the error modes, means across seeds."""
+def print_comparison(summary: list[dict], k: int, console: Console | None = None) -> None:
+    """One row per variant: success by each of the ``k`` test episodes and the error modes, means across seeds."""
     console = console or Console()
     if not console.is_terminal:
         console.width = max(console.width, 140)
     if not summary:
         console.print("no finished runs yet")
         return
-    k = len([key for key in summary[0] if key.startswith("success_ep") and key[10:].isdigit()])
     columns = summary_columns(k)
     table = Table(
         title="held-out evaluation: mean across seeds ± half of its 95% interval (over tasks for a single seed)"

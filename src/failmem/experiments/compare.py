@@ -262,8 +262,9 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
 
 def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: bool = False) -> dict:
     """Write runs.csv, summary.csv, learning_curves.csv, error_modes_during.csv and the plots; return the
-    summary rows. Unfinished runs enter the curves as far as they got (column ``seeds`` counts the runs at each
-    step; none with ``finished_only``), and the final tables not at all."""
+    summary rows and ``k``, the test episodes per task (None before a run has finished). Unfinished runs enter
+    the curves as far as they got (column ``seeds`` counts the runs at each step; none with ``finished_only``),
+    and the final tables not at all."""
     planned = plan(spec, out)
     runs = [run for run in planned if run.done(spec.total_steps)] if finished_only else planned
     k = None
@@ -346,7 +347,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             during_rows.append(row)
     _write_csv(out / "error_modes_during.csv", during_rows)
     plot_comparison(spec, out, summary, curve_rows, during_rows, k)
-    return {"runs": len(run_rows), "planned": len(planned), "summary": summary}
+    return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
 
 
 TRAINING_COLUMNS = {
@@ -561,7 +562,7 @@ def compare_command(
     if not quiet:
         from failmem.eval.report import print_comparison
 
-        print_comparison(result["summary"])
+        print_comparison(result["summary"], result["k"])
         print(f"results: {out} ({result['runs']} of {result['planned']} runs finished)")
     if failed:
         raise RunsFailed(f"{len(failed)} runs failed: {', '.join(r.name for r in failed)} (their train.log says why)")
