@@ -58,7 +58,7 @@ def test_smoke_train_then_eval_through_the_cli(tmp_path):
     assert set(ckpt["model"]) and all(isinstance(v, torch.Tensor) for v in ckpt["model"].values())
     assert {"optimizer", "banks", "sampler", "generator", "torch_rng", "config", "version"} <= set(ckpt)
     saved = json.loads((run_dir / "eval.json").read_text())
-    assert {"success_by_episode", "return_by_episode", "error_modes", "n_tasks"} <= set(saved) and saved[
+    assert {"success_by_episode", "return_by_episode", "error_modes", "n_tasks", "wall_s"} <= set(saved) and saved[
         "n_tasks"
     ] == 16
     again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--json").stdout)

@@ -353,7 +353,9 @@ def evaluate_policy(
     seed: int = 0,
 ) -> dict:
     """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
-    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``."""
+    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``.
+    The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included)."""
+    start = time.perf_counter()
     greedy = cfg.eval.greedy if greedy is None else greedy
     spec = agent_spec(cfg.agent)
     ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
@@ -381,7 +383,7 @@ def evaluate_policy(
         )
     finally:
         net.train(was_training)
-    return result.summary()
+    return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
 
 
 def _truncate_csv(path: Path, steps: int, fields: list[str] | None = None) -> None:

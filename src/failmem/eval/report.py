@@ -23,6 +23,8 @@ def print_table(summary: dict, title: str | None = None, console: Console | None
             f"{summary['return_by_episode'][k]:+.2f}",
             f"{summary['length_by_episode'][k]:.1f}",
         )
+    if "wall_s" in summary:
+        table.caption = f"{summary['n_tasks']} tasks x {summary['episodes']} episodes in {summary['wall_s']:.1f} s"
     console.print(table)
     modes = Table(title="error modes (fraction of tasks)")
     for col in ("mode", "fraction", "95% CI"):
