@@ -26,3 +26,12 @@ def test_bank_ablation_runs_every_condition_on_a_two_bank_agent(tmp_path):
     # Frozen weights, banks not written, seeded trials: a second run reports the same figures.
     again = json.loads(run("benchmarks/bank_ablation.py", str(run_dir), "--tasks", "8").splitlines()[-1])
     assert again == out
+
+
+def test_profile_eval_splits_a_finetune_evaluation_into_fine_tuning_and_acting(tmp_path):
+    run_dir = tmp_path / "ft"
+    run("-m", "failmem.cli", "train", "--preset", "smoke", "--agent", "ppo-finetune", "--run-dir", str(run_dir))
+    out = json.loads(run("benchmarks/profile_eval.py", str(run_dir), "--tasks", "4", "--top", "40").splitlines()[-1])
+    assert out["agent"] == "ppo-finetune" and out["tasks"] == 4
+    fine_tune, act = out["top"]["finetune:_finetune"]["share"], out["top"]["finetune:act"]["share"]
+    assert 0 < fine_tune < 1 and 0 < act < 1 and fine_tune + act <= 1.01
