@@ -29,7 +29,7 @@ def test_every_agent_trains_and_evaluates_through_the_cli(tmp_path, agent):
     run_dir = tmp_path / agent
     cli("train", "--preset", "smoke", "--agent", agent, "--run-dir", str(run_dir), "--threads", "1")
     saved = json.loads((run_dir / "eval.json").read_text())
-    again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--json").stdout)
+    again = json.loads(cli("eval", str(run_dir), "--tasks", "16", "--episodes", "3", "--threads", "1", "--json").stdout)
     assert again["agent"] == agent and again["context"] == AGENTS[agent].eval_context
     assert again["success_by_episode"] == saved["success_by_episode"]  # greedy evaluation is deterministic
     config = json.loads((run_dir / "config.json").read_text())

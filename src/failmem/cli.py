@@ -49,6 +49,7 @@ def eval_command(
     sample: bool = False,
     split: str = "test",
     workers: int = 0,
+    threads: int = 0,
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -65,11 +66,18 @@ def eval_command(
         sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
         split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
         workers: subprocesses stepping a scripted agent's envs (miniworld, reacher); 0: this process.
+        threads: torch CPU threads (1 beside a training run); 0: torch's default.
     """
+    import torch
+
     from failmem.algos.train import evaluate_checkpoint
     from failmem.eval.report import print_table
     from failmem.eval.runner import evaluate_scripted
 
+    if threads < 0:
+        raise ConfigError(f"--threads must be 0 (torch's default) or positive (got {threads})")
+    if threads:
+        torch.set_num_threads(threads)
     if run_dir is not None:
         summary = evaluate_checkpoint(
             run_dir,
