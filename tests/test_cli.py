@@ -60,7 +60,7 @@ def test_bench_env_json():
         (["eval", "--tasks", "501"], "--tasks must be between 1 and 500"),
         (["eval", "--episodes", "0"], "--episodes must be positive"),
         (["eval", "--context", "forever"], "--context must be one of episode, trial"),
-        (["eval", "--threads", "-1"], "--threads must be 0 (torch's default) or positive"),
+        (["eval", "--threads", "-1"], "--threads must be zero or positive"),
         (["bench", "env", "--num-envs", "0"], "--num-envs must be positive"),
         (["bench", "env", "--cell-px", "0"], "--gridworld.cell-px must be positive"),
         (["bench"], "bench needs a target"),

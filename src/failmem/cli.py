@@ -66,7 +66,7 @@ def eval_command(
         sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
         split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
         workers: subprocesses stepping a scripted agent's envs (miniworld, reacher); 0: this process.
-        threads: torch CPU threads (1 beside a training run); 0: torch's default.
+        threads: torch CPU threads (0: all cores; 1 beside a training run), as for failmem train.
     """
     import torch
 
@@ -75,7 +75,7 @@ def eval_command(
     from failmem.eval.runner import evaluate_scripted
 
     if threads < 0:
-        raise ConfigError(f"--threads must be 0 (torch's default) or positive (got {threads})")
+        raise ConfigError(f"--threads must be zero or positive (got {threads})")
     if threads:
         torch.set_num_threads(threads)
     if run_dir is not None:

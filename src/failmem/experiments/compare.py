@@ -363,12 +363,9 @@ with their number formats."""
 
 def training_end(progress: list[dict], window: int) -> dict[str, float]:
     """The mean of each of TRAINING_COLUMNS over the last ``window`` rows of a run's progress.csv (a column
-    the file lacks is left out), and ``env_steps`` of its last row."""
+    the file lacks is left out; empty for an empty file)."""
     last = progress[-window:]
-    if not last:
-        return {}
-    means = {key: float(np.mean([float(r[key]) for r in last])) for key in TRAINING_COLUMNS if key in last[0]}
-    return {"env_steps": int(last[-1]["env_steps"])} | means
+    return {key: float(np.mean([float(r[key]) for r in last])) for key in TRAINING_COLUMNS if last and key in last[0]}
 
 
 def summary_markdown(summary: list[dict], k: int) -> str:
@@ -388,11 +385,11 @@ def runs_markdown(
     held_out: dict[tuple[str, int], dict[int, float]],
     k: int,
     variants: list[str],
-    training: dict[tuple[str, int], dict[str, float]] | None = None,
-    window: int = 20,
+    training: dict[tuple[str, int], dict[str, float]],
+    window: int,
 ) -> str:
-    """runs.csv as a Markdown table, each run's held-out Success at every evaluation, and (with ``training``)
-    each finished run's training statistics at its end; by variant, then seed.
+    """runs.csv as a Markdown table, each run's held-out Success at every evaluation, and each finished run's
+    training statistics at its end; by variant, then seed.
 
     Args:
         run_rows: runs.csv's rows (finished runs).
@@ -424,7 +421,7 @@ def runs_markdown(
     for (variant, seed), by_step in sorted(held_out.items(), key=lambda item: (rank[item[0][0]], item[0][1])):
         cells = [f"{by_step[s]:.3f}" if s in by_step else "" for s in steps]
         lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
-    ended = [(r["variant"], r["seed"]) for r in run_rows if (training or {}).get((r["variant"], r["seed"]))]
+    ended = [(r["variant"], r["seed"]) for r in run_rows if training.get((r["variant"], r["seed"]))]
     if ended:
         lines += [
             "",
