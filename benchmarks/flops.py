@@ -43,7 +43,7 @@ def main():
     cfg = parse_train_config(["--preset", args.preset, "--agent", args.agent])
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
-        fill_banks(trainer)  # a full bank for every task, as late in training
+        fill_banks(trainer, 1)  # a full bank for every task of the rollout, as late in training
         batch = trainer.collect()
         data = RolloutTensors.from_batch(batch, cfg.ppo, "cpu")
         with FlopCounterMode(display=False) as rollout_counter:

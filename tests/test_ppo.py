@@ -113,7 +113,12 @@ def test_first_epoch_ratio_is_one_with_banks_written_each_episode(context):
     _, stats = PPO(net, ppo_cfg).loss(data, torch.tensor([3, 0]))  # minibatch order need not be 0..B-1
     assert stats["ratio_dev"] < 1e-5
     # Replaying only the start-of-trial snapshot for the whole trial would not reproduce the rollout.
-    fixed = dataclasses.replace(data, memory=[MemoryTensors.from_read(read, "cpu") for read in batch.memory])
+    fixed = dataclasses.replace(
+        data,
+        obs=torch.as_tensor(batch.obs),
+        frames=None,
+        memory=[MemoryTensors.from_read(read, "cpu") for read in batch.memory],
+    )
     _, stats_fixed = PPO(net, ppo_cfg).loss(fixed, torch.arange(4))
     assert stats_fixed["ratio_dev"] > 1e-3
 

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from failmem.envs.base import INFO_STATE
 from failmem.envs.registry import EnvConfig, check_env_name, make_env
 from failmem.errors import ConfigError
 
@@ -48,17 +49,46 @@ def bench_env(
     }
 
 
-def fill_banks(trainer) -> None:
-    """Fill every training task's banks to capacity with episodes of L steps (as late in training, when the
-    memory reader has the most to encode)."""
+def upcoming_tasks(trainer, rollouts: int) -> np.ndarray:
+    """The training tasks that the trainer's next ``rollouts`` calls of ``collect`` will sample (drawn from a
+    copy of its task sampler, the same draws in the same order)."""
+    rng = np.random.Generator(type(trainer.sampler.bit_generator)())
+    rng.bit_generator.state = trainer.sampler.bit_generator.state
+    b, forget = trainer.cfg.ppo.num_trials, trainer.cfg.memory.forget
+    tasks = []
+    for _ in range(rollouts):
+        tasks.append(rng.choice(trainer.env.train_tasks, b))
+        if forget > 0 and trainer.banks:
+            rng.random(b)
+    return np.unique(np.concatenate(tasks))
+
+
+def fill_banks(trainer, rollouts: int, seed: int = 0) -> None:
+    """Fill the banks of the tasks of the trainer's next ``rollouts`` rollouts to capacity (the steady state
+    of a long run, when the memory reader has the most to encode). Each stored episode is L consecutive
+    steps of a random-action walk on its task, so the stored frames repeat as a wandering agent's do (the
+    update encodes each distinct frame once: a bank of identical frames would flatter it)."""
     env, mem = trainer.env, trainer.cfg.memory
-    states = np.zeros((mem.length, *env.state_space.shape), env.state_space.dtype)
-    actions, rewards = np.zeros(mem.length, np.int64), np.full(mem.length, -1.0, np.float32)
-    for bank in trainer.banks:
-        success = bank.admit == "successes"
-        for task in env.train_tasks:
-            for _ in range(mem.capacity):
-                bank.add(task, states, actions, rewards, success=success)
+    rng = np.random.default_rng(seed)
+    tasks = upcoming_tasks(trainer, rollouts)
+    walk = mem.capacity * mem.length
+    for start in range(0, len(tasks), env.num_envs):
+        chunk = tasks[start : start + env.num_envs]
+        slots = np.resize(chunk, env.num_envs)  # pad a last partial chunk with repeats
+        _, info = env.reset(slots)
+        states = np.empty((walk, env.num_envs, *env.state_space.shape), env.state_space.dtype)
+        for t in range(walk):
+            states[t] = info[INFO_STATE]
+            _, _, _, _, info = env.step(rng.integers(0, env.single_action_space.n, env.num_envs))
+        actions = rng.integers(0, env.single_action_space.n, mem.length)
+        rewards = np.zeros(mem.length, np.float32)
+        rewards[-1] = -1.0
+        for i, task in enumerate(chunk):
+            for bank in trainer.banks:
+                success = bank.admit == "successes"
+                for k in range(mem.capacity):
+                    window = states[k * mem.length : (k + 1) * mem.length, i]
+                    bank.add(task, window, actions, rewards, success=success)
 
 
 def bench_train(cfg, rollouts: int = 5, full_banks: bool = True) -> dict:
@@ -77,7 +107,7 @@ def bench_train(cfg, rollouts: int = 5, full_banks: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
         if full_banks:
-            fill_banks(trainer)
+            fill_banks(trainer, rollouts + 1)
         trainer.iterate()  # warm-up: allocations, first-call overheads
         rows = [trainer.iterate() for _ in range(rollouts)]
     rollout_s = sum(r["rollout_s"] for r in rows)

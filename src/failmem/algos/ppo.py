@@ -9,13 +9,16 @@ exactly the context and the bank snapshot that the rollout saw, and the first ep
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from failmem.models.policy import MemoryTensors, TrialPolicy
+from failmem.memory.bank import MemoryRead, pool_by_episode
+from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
 from failmem.trials import TrialBatch
 
 
@@ -89,7 +92,13 @@ def gae(
 
 @dataclass
 class RolloutTensors:
-    """A :class:`TrialBatch` on the learner's device, with the PPO targets. Everything is [T, B, ...]."""
+    """A :class:`TrialBatch` on the learner's device, with the PPO targets. Everything is [T, B, ...].
+
+    With ``frames`` (uint8 [U, H, W, C], the rollout's distinct frames: the trials' observations and the
+    banks' stored steps), ``obs`` is int64 [T, B] and each snapshot's ``obs`` int64 [L, B, N], indices
+    into it (-1 where no step is stored), so that each minibatch encodes each distinct frame once. Without,
+    they are the uint8 images themselves.
+    """
 
     obs: torch.Tensor
     prev_actions: torch.Tensor
@@ -101,14 +110,26 @@ class RolloutTensors:
     advantages: torch.Tensor
     returns: torch.Tensor
     memory: list[MemoryTensors]
+    frames: torch.Tensor | None = None
 
     @classmethod
-    def from_batch(cls, batch: TrialBatch, cfg: PPOConfig, device) -> RolloutTensors:
+    def from_batch(cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
         adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
+        if batch.memory_by_episode:
+            reads, visible = [], []
+            for i in range(len(batch.memory)):
+                pool, vis = pool_by_episode([r[i] for r in batch.memory_by_episode])
+                reads.append(pool)
+                visible.append(vis)
+        else:
+            reads, visible = list(batch.memory), [None] * len(batch.memory)
+        obs, frames = batch.obs, None
+        if share_frames:
+            obs, reads, frames = _share_frames(batch.obs, reads)
         return cls(
-            obs=t(batch.obs),
+            obs=t(obs),
             prev_actions=t(batch.prev_actions),
             prev_rewards=t(batch.prev_rewards),
             episode_start=t(batch.episode_start),
@@ -117,15 +138,29 @@ class RolloutTensors:
             values=values,
             advantages=adv,
             returns=ret,
-            memory=(
-                [
-                    MemoryTensors.from_episodes([reads[i] for reads in batch.memory_by_episode], device)
-                    for i in range(len(batch.memory))
-                ]
-                if batch.memory_by_episode
-                else [MemoryTensors.from_read(read, device) for read in batch.memory]
-            ),
+            memory=[MemoryTensors.from_read(r, device, vis) for r, vis in zip(reads, visible)],
+            frames=None if frames is None else t(frames),
         )
+
+
+def _share_frames(obs: np.ndarray, reads: list[MemoryRead]):
+    """(obs ids int64 [T, B], the reads with ``obs`` as ids int64 [L, B, N] (-1: no step), the distinct
+    frames uint8 [U, H, W, C]) of a rollout's observations uint8 [T, B, H, W, C] and bank snapshots."""
+    frame_shape = obs.shape[2:]
+    parts = [obs.reshape(-1, *frame_shape)] + [r.obs[r.step_mask] for r in reads if r.obs is not None]
+    table, ids = unique_frames(np.concatenate(parts))
+    sizes = np.cumsum([len(p) for p in parts])[:-1]
+    pieces = np.split(ids, sizes)
+    out, k = [], 1
+    for r in reads:
+        if r.obs is None:
+            out.append(r)
+            continue
+        mem_ids = np.full(r.step_mask.shape, -1, np.int64)
+        mem_ids[r.step_mask] = pieces[k]
+        k += 1
+        out.append(dataclasses.replace(r, obs=mem_ids))
+    return pieces[0].reshape(obs.shape[:2]), out, table
 
 
 class PPO:
@@ -148,6 +183,7 @@ class PPO:
             data.prev_rewards[:, idx],
             data.episode_start[:, idx],
             [m.index(idx) for m in data.memory],
+            frames=data.frames,
         )
         logp_all = F.log_softmax(logits, -1)
         logp = logp_all.gather(-1, data.actions[:, idx].unsqueeze(-1)).squeeze(-1)

@@ -62,15 +62,15 @@ class Encoder(nn.Module):
         raise NotImplementedError
 
     def prepare(self, obs: torch.Tensor) -> torch.Tensor:
-        """uint8 [M, H, W, C] -> the CNN's float input [M, C, H, W] in [0, 1]."""
-        x = obs.permute(0, 3, 1, 2).float().div_(255.0)
-        return 1.0 - x if self.invert else x
+        """uint8 [M, H, W, C] -> the CNN's float input [M, C, H, W] in [0, 1], in channels_last memory
+        (the envs' own layout: the permute is free, and the conversion reads the frames in order)."""
+        x = obs.permute(0, 3, 1, 2).to(torch.float32)  # keeps the channels_last strides
+        return torch.rsub(x, 1.0, alpha=1 / 255.0) if self.invert else x.mul_(1 / 255.0)
 
     def _encode(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.prepare(obs)
-        if self.bf16 and x.device.type == "cpu":
-            x = x.contiguous(memory_format=torch.channels_last)
-            with torch.autocast("cpu", dtype=torch.bfloat16):
+        if self.bf16:
+            with torch.autocast(x.device.type, dtype=torch.bfloat16):
                 return self.cnn(x).float()
         return self.cnn(x)
 
@@ -184,13 +184,57 @@ class KeypointCNN(Encoder):
 
     def keypoints(self, x: torch.Tensor) -> torch.Tensor:
         """CNN input [M, C, H, W] -> [M, channels, 3]: each channel's expected (column, row) and its peak."""
-        maps = self.conv1(F.relu(self.conv0(x))).flatten(2)  # [M, ch, H*W]
-        attn = torch.softmax(maps * self.log_temperature.exp(), -1)
-        xy = attn @ self.pixel_xy.to(attn.dtype)  # [M, ch, 2]
-        return torch.cat([xy, maps.amax(-1, keepdim=True)], -1)
+        maps = self.conv1(F.relu(self.conv0(x)))  # [M, ch, H, W], channels_last, bf16 under autocast
+        maps = maps.to(torch.float32, memory_format=torch.contiguous_format).flatten(2)  # [M, ch, H*W], one copy
+        return spatial_softmax(maps, self.log_temperature, self.pixel_xy)
 
     def cnn(self, x):
         return F.relu(self.fc(self.keypoints(x).flatten(1)))
+
+
+def spatial_softmax_reference(maps: torch.Tensor, log_temperature: torch.Tensor, pixel_xy: torch.Tensor):
+    """The keypoints of :class:`KeypointCNN` in plain autograd ops (the definition; tests compare with it).
+
+    maps [M, ch, P], log_temperature [], pixel_xy [P, 2] -> [M, ch, 3]: the expected (column, row) under
+    softmax(maps * exp(log_temperature)) over the P pixels, and max(maps)."""
+    attn = torch.softmax(maps * log_temperature.exp(), -1)
+    return torch.cat([attn @ pixel_xy, maps.amax(-1, keepdim=True)], -1)
+
+
+class _SpatialSoftmax(torch.autograd.Function):
+    """:func:`spatial_softmax_reference` with a hand-written backward: about 5 passes over the [M, ch, P]
+    maps instead of autograd's 15 or so, and no [M*ch, 2] x [2, P] matmul. With a = softmax(s),
+    s = maps * tau, xy = sum_p a_p xy_p and incoming gradients (g_x, g_y, g_peak):
+
+        ds_p = a_p * (g_x (x_p - x) + g_y (y_p - y))      dmaps = tau * ds + g_peak * onehot(argmax)
+        d log_tau = sum_p ds_p * s_p
+    """
+
+    @staticmethod
+    def forward(ctx, maps, log_temperature, pixel_xy):
+        tau = log_temperature.exp()
+        attn = torch.softmax(maps * tau, -1)
+        xy = attn @ pixel_xy  # [M, ch, 2]
+        peak, where = maps.max(-1)
+        ctx.save_for_backward(maps, attn, xy, where, tau, pixel_xy)
+        return torch.cat([xy, peak.unsqueeze(-1)], -1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        maps, attn, xy, where, tau, pixel_xy = ctx.saved_tensors
+        g_xy, g_peak = grad[..., :2], grad[..., 2]
+        # [g_x, g_y, -(g_x x + g_y y)] @ [[x_p], [y_p], [1]]: one matmul (broadcast products are slower)
+        lhs = torch.cat([g_xy, -(g_xy * xy).sum(-1, keepdim=True)], -1).reshape(-1, 3)
+        rhs = torch.cat([pixel_xy.T, pixel_xy.new_ones(1, pixel_xy.shape[0])])
+        ds = (lhs @ rhs).view_as(maps).mul_(attn)  # [M, ch, P]
+        g_log_temperature = (tau * torch.dot(ds.reshape(-1), maps.reshape(-1))).reshape(tau.shape)
+        ds.mul_(tau).scatter_add_(-1, where.unsqueeze(-1), g_peak.unsqueeze(-1))
+        return ds, g_log_temperature, None
+
+
+def spatial_softmax(maps: torch.Tensor, log_temperature: torch.Tensor, pixel_xy: torch.Tensor) -> torch.Tensor:
+    """Keypoints of feature maps: [M, ch, P] -> [M, ch, 3] (see :func:`spatial_softmax_reference`)."""
+    return _SpatialSoftmax.apply(maps, log_temperature, pixel_xy.to(maps.dtype))
 
 
 def make_encoder(

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -89,13 +90,15 @@ class MemoryTensors:
     visible: torch.Tensor | None = None
 
     @classmethod
-    def from_read(cls, read: MemoryRead, device) -> MemoryTensors:
+    def from_read(cls, read: MemoryRead, device, visible=None) -> MemoryTensors:
+        """``visible``: bool [K, B, N] for a pool of snapshots by episode (:func:`pool_by_episode`)."""
         return cls(
             torch.as_tensor(read.obs, device=device),
             torch.as_tensor(read.actions, device=device),
             torch.as_tensor(read.rewards, device=device),
             torch.as_tensor(read.step_mask, device=device),
             torch.as_tensor(read.slot_mask, device=device),
+            None if visible is None else torch.as_tensor(visible, device=device),
         )
 
     @classmethod
@@ -114,6 +117,17 @@ class MemoryTensors:
             self.slot_mask[b],
             None if self.visible is None else self.visible[:, b],
         )
+
+
+def unique_frames(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct frames of uint8 [M, H, W, C], compared byte for byte: (table uint8 [U, H, W, C],
+    ids int64 [M]) with ``table[ids] == frames``."""
+    flat = np.ascontiguousarray(frames).reshape(len(frames), -1)
+    if len(flat) == 0:
+        return frames[:0], np.zeros(0, np.int64)
+    keys = flat.view(np.dtype((np.void, flat.shape[1]))).ravel()
+    _, first, ids = np.unique(keys, return_index=True, return_inverse=True)
+    return frames[first], ids.reshape(-1).astype(np.int64)
 
 
 @dataclass
@@ -220,21 +234,42 @@ class TrialPolicy(nn.Module):
         lead = obs.shape[:-3]
         return self.encoder(obs.reshape(-1, *obs.shape[-3:])).reshape(*lead, -1)
 
-    def _memory_feats(self, mem: MemoryTensors) -> torch.Tensor:
-        """CNN features [L, B, N, cnn_dim] of a snapshot; only stored steps go through the CNN."""
+    def _memory_feats(self, mem: MemoryTensors, stored: torch.Tensor | None = None) -> torch.Tensor:
+        """CNN features [L, B, N, cnn_dim] of a snapshot; only stored steps go through the CNN (or, given
+        ``stored`` [K, cnn_dim], the features of its K stored steps in ``step_mask`` order, they are used)."""
         length, b, n = mem.step_mask.shape
-        feats = torch.zeros(length, b, n, self.cfg.cnn_dim, device=mem.step_mask.device)
-        if bool(mem.step_mask.any()):
+        if stored is None:
             with torch.set_grad_enabled(torch.is_grad_enabled() and self.cfg.memory_cnn_grad):
-                feats[mem.step_mask] = self.encoder(mem.obs[mem.step_mask])
+                stored = self.encoder(mem.obs[mem.step_mask])
+        elif not self.cfg.memory_cnn_grad:
+            stored = stored.detach()
+        feats = stored.new_zeros(length, b, n, self.cfg.cnn_dim)
+        feats[mem.step_mask] = stored
         return feats
 
-    def embed_memory(self, memory: list[MemoryTensors]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """v_tau [N, B, E] and slot_mask [B, N] for each bank read by a memory reader."""
+    def encode_by_id(
+        self, table: torch.Tensor, obs_ids: torch.Tensor, memory: list[MemoryTensors]
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Each distinct frame once: ``table`` uint8 [U, H, W, C] holds the frames, ``obs_ids`` int [T, B]
+        and every snapshot's ``obs`` int [L, B, N] index it. Returns the context's features [T, B, cnn_dim]
+        and, per snapshot, the features [K, cnn_dim] of its stored steps (``step_mask`` order). The numbers
+        equal encoding every frame where it occurs; the gradient of a frame used twice is the sum."""
+        parts = [obs_ids.reshape(-1)] + [m.obs[m.step_mask] for m in memory]
+        used, where = torch.unique(torch.cat(parts), return_inverse=True)
+        feats = self.encoder(table[used])[where]
+        out = list(feats.split([len(p) for p in parts]))
+        return out[0].reshape(*obs_ids.shape, -1), out[1:]
+
+    def embed_memory(
+        self, memory: list[MemoryTensors], stored: list[torch.Tensor] | None = None
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """v_tau [N, B, E] and slot_mask [B, N] for each bank read by a memory reader (``stored``: the
+        features of each snapshot's stored steps, see :meth:`encode_by_id`)."""
         trajs, masks = [], []
-        for reader, mem in zip(self.readers if self.num_readers else [], memory):
+        for i, (reader, mem) in enumerate(zip(self.readers if self.num_readers else [], memory)):
             length, b, n = mem.step_mask.shape
-            steps = self.memory_phi(self._memory_feats(mem), mem.actions, mem.rewards)  # [L, B, N, E]
+            feats = self._memory_feats(mem, None if stored is None else stored[i])
+            steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
             v = reader.embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
             trajs.append(v.reshape(b, n, -1).transpose(0, 1))
             masks.append(mem.slot_mask)
@@ -253,7 +288,9 @@ class TrialPolicy(nn.Module):
             out.append(mem.visible[k, torch.arange(k.shape[1], device=k.device).expand_as(k)])
         return out
 
-    def memory_prefix(self, mem: MemoryTensors) -> tuple[torch.Tensor, torch.Tensor]:
+    def memory_prefix(
+        self, mem: MemoryTensors, stored: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """SNAIL + CAT: the snapshot as a sequence, oldest episode first: ([N*L, B, E], valid bool [N*L, B]).
 
         Each stored step is Phi(frame, action, reward, first step of its episode, from memory = 1)."""
@@ -261,7 +298,7 @@ class TrialPolicy(nn.Module):
         before = torch.zeros_like(mem.step_mask)
         before[1:] = mem.step_mask[:-1]
         first = mem.step_mask & ~before  # right-aligned: the first stored step of each episode
-        x = self.phi(self._memory_feats(mem), mem.actions, mem.rewards, first, torch.ones_like(first))
+        x = self.phi(self._memory_feats(mem, stored), mem.actions, mem.rewards, first, torch.ones_like(first))
         x = x.permute(2, 0, 1, 3).reshape(n * length, b, -1)
         return x, mem.step_mask.permute(2, 0, 1).reshape(n * length, b)
 
@@ -285,23 +322,29 @@ class TrialPolicy(nn.Module):
         return self.pi(h), self.v(h).squeeze(-1)
 
     # -- whole trials ---------------------------------------------------------------------------------
-    def forward(self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors]):
+    def forward(self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors], frames=None):
         """Logits [T, B, A] and values [T, B] for whole trials.
 
         Args:
             obs: uint8 [T, B, H, W, C]; prev_action int [T, B] (-1: none); prev_reward [T, B];
             episode_start bool [T, B]; memory: one snapshot per bank, fixed for the trial or by episode
             (each episode reads its own; see :class:`MemoryTensors`).
+            frames: None, or uint8 [U, H, W, C] distinct frames; then ``obs`` is int [T, B] and each
+                snapshot's ``obs`` int [L, B, N], indices into it, and each distinct frame goes through
+                the CNN once (:meth:`encode_by_id`; the PPO update, see :func:`unique_frames`).
         """
-        feats = self.encode_frames(obs)
+        if frames is None:
+            feats, stored = self.encode_frames(obs), None
+        else:
+            feats, stored = self.encode_by_id(frames, obs, memory[: 1 if self.concat else self.num_readers])
         x = self._step_inputs(feats, prev_action, prev_reward, episode_start)
         if self.concat:
-            prefix, valid = self.memory_prefix(memory[0])
+            prefix, valid = self.memory_prefix(memory[0], None if stored is None else stored[0])
             v_o = self.core(torch.cat([prefix, x]), prefix_valid=valid)[prefix.shape[0] :]
             return self._heads(feats, v_o, [], [])
         episode_number = torch.cumsum(episode_start.long(), 0)  # [T, B], 1 for the trial's first episode
         v_o = self.core(x, episode_number if self.context == "episode" else None)
-        trajs, masks = self.embed_memory(memory)
+        trajs, masks = self.embed_memory(memory, stored)
         masks = self._visible_per_step(memory, masks, episode_number)
         return self._heads(feats, v_o, trajs, masks)
 
