@@ -7,6 +7,7 @@ rollout or memory snapshot can be encoded without a large peak of activation mem
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -39,12 +40,30 @@ class ImpalaStage(nn.Module):
         return self.res1(self.res0(x))
 
 
+@functools.cache
+def _native_bf16(device_type: str, index: int | None) -> bool:
+    if device_type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device_type == "cpu":
+        cpu = getattr(torch, "cpu", None)
+        checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+        return any(getattr(cpu, name, lambda: False)() for name in checks)
+    return False
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 in hardware (a CUDA GPU with bf16, a CPU with AVX-512 BF16 or AMX)."""
+    return _native_bf16(device.type, device.index)
+
+
 class Encoder(nn.Module):
     """Base class: uint8 [M, H, W, C] -> float [M, out_dim], with optional bf16 autocast on CPU.
 
     Args:
-        bf16: run the convolutions under bf16 autocast with channels_last memory (faster on CPUs with
-            AMX/AVX-512 BF16, see docs/performance.md); the output is cast back to float32.
+        bf16: run the convolutions under bf16 autocast (channels_last memory; faster on CPUs with
+            AMX/AVX-512 BF16 and on GPUs, see docs/performance.md); the output is cast back to float32.
+            ``True``/``False``, or ``"auto"``: on where the device computes bf16 natively
+            (:func:`native_bf16`), off elsewhere (emulated bf16 is slower than fp32).
         chunk: at most this many frames per CNN call (0: no limit).
         invert: feed 1 - x/255 instead of x/255, so that a bright background (the gridworld's white
             floor) is 0 and only the objects drive the first convolution. On the gridworld this is the
@@ -69,7 +88,7 @@ class Encoder(nn.Module):
 
     def _encode(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.prepare(obs)
-        if self.bf16:
+        if self.bf16 is True or (self.bf16 == "auto" and native_bf16(x.device)):
             with torch.autocast(x.device.type, dtype=torch.bfloat16):
                 return self.cnn(x).float()
         return self.cnn(x)
@@ -241,7 +260,7 @@ def make_encoder(
     name: str,
     obs_shape: tuple[int, int, int],
     out_dim: int,
-    bf16: bool,
+    bf16: bool | str,
     chunk: int,
     coords: bool = False,
     invert: bool = False,

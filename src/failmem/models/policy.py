@@ -25,6 +25,7 @@ from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_reader import MemoryReader
+from failmem.models.snail import DenseBlock
 
 
 @dataclass
@@ -62,7 +63,8 @@ class ModelConfig:
     hidden: int = 128
     """Width of the policy and value MLPs."""
     bf16: str = "auto"
-    """bf16 autocast for the CNN on CPU: ``auto`` (on for the IMPALA-CNN, where it measures faster), ``on``, ``off``."""
+    """bf16 autocast for the CNN: ``auto`` (on for the impala, nature and keypoints encoders where the device
+    computes bf16 natively, where it measures faster; off for ``small``), ``on``, ``off``."""
     chunk: int = 2048
     """At most this many frames per CNN call."""
     memory_cnn_grad: bool = True
@@ -185,7 +187,7 @@ class TrialPolicy(nn.Module):
             raise ValueError(f"memory_input must be reader or concat (got {memory_input!r})")
         if memory_input == "concat" and (num_banks != 1 or core not in ("snail", "attn")):
             raise ValueError("memory_input=concat needs exactly one bank and a SNAIL core")
-        bf16 = cfg.bf16 == "on" or (cfg.bf16 == "auto" and cfg.encoder == "impala")
+        bf16 = {"on": True, "off": False}.get(cfg.bf16, "auto" if cfg.encoder != "small" else False)
         self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
         self.core_name, self.context, self.memory_input = core, context, memory_input
         self.concat = memory_input == "concat"
@@ -227,6 +229,8 @@ class TrialPolicy(nn.Module):
                     nn.init.orthogonal_(m.weight, gain)
                     if m.bias is not None:
                         nn.init.zeros_(m.bias)
+                elif isinstance(m, DenseBlock):
+                    m.init_orthogonal(gain)
 
     # -- pieces ---------------------------------------------------------------------------------------
     def encode_frames(self, obs: torch.Tensor) -> torch.Tensor:

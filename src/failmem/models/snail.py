@@ -27,31 +27,61 @@ import math
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 class DenseBlock(nn.Module):
     """A causal convolution of kernel 2 and dilation d with a gated activation; output concatenated.
 
     y_t = tanh(W_f [x_{t-d}, x_t]) * sigmoid(W_g [x_{t-d}, x_t]);  out_t = [x_t, y_t]  (x_{t<0} = 0).
+
+    One matmul computes both taps, ``[P x_t, N x_t + b]``, and the past tap is delayed after the
+    projection (P x_{t-d} is the delayed P x_t, zero before the start, as that tap has no bias): one
+    matmul per layer, and the cache keeps the 2 * filters projected channels, not the input's.
     """
 
     def __init__(self, in_ch: int, filters: int, dilation: int):
         super().__init__()
-        self.dilation, self.in_ch, self.out_ch = dilation, in_ch, in_ch + filters
-        self.past = nn.Linear(in_ch, 2 * filters, bias=False)  # weight on x_{t-d}
-        self.now = nn.Linear(in_ch, 2 * filters)  # weight on x_t
+        self.dilation, self.in_ch, self.out_ch, self.filters = dilation, in_ch, in_ch + filters, filters
+        past, now = nn.Linear(in_ch, 2 * filters, bias=False), nn.Linear(in_ch, 2 * filters)
+        self.weight = nn.Parameter(torch.cat([past.weight.detach(), now.weight.detach()]))  # [P; N] [4F, C]
+        self.bias = nn.Parameter(now.bias.detach().clone())  # b, of the current tap [2F]
+        self._register_load_state_dict_pre_hook(self._merge_taps)
+
+    @staticmethod
+    def _merge_taps(state_dict, prefix, *args) -> None:
+        """Checkpoints of failmem 0.1 before the taps shared one matmul (``past``, ``now`` linear layers)."""
+        if prefix + "past.weight" in state_dict:
+            past, now = state_dict.pop(prefix + "past.weight"), state_dict.pop(prefix + "now.weight")
+            state_dict[prefix + "weight"] = torch.cat([past, now])
+            state_dict[prefix + "bias"] = state_dict.pop(prefix + "now.bias")
+
+    def init_orthogonal(self, gain: float = 1.0) -> None:
+        """Each tap's weight orthogonal (as two separate linear layers would be), the bias 0."""
+        with torch.no_grad():
+            for part in self.weight.split(2 * self.filters):
+                nn.init.orthogonal_(part, gain)
+            self.bias.zero_()
 
     def _gate(self, z):
         f, g = z.chunk(2, -1)
         return torch.tanh(f) * torch.sigmoid(g)
 
-    def forward(self, x, segments=None):
-        """x [T, B, C] -> [T, B, C + filters]; segments int [T, B] or None (x_{t-d} = 0 across a segment start)."""
+    def taps(self, x):
+        """x [..., C] -> (P x [..., 2F], N x + b [..., 2F])."""
+        return F.linear(x, self.weight, F.pad(self.bias, (2 * self.filters, 0))).split(2 * self.filters, -1)
+
+    def forward(self, x, segments=None, record: list | None = None):
+        """x [T, B, C] -> [T, B, C + filters]; segments int [T, B] or None (x_{t-d} = 0 across a segment start).
+        ``record``: append the past tap P x [T, B, 2F] (what the cache keeps)."""
         d = self.dilation
-        past = self.shifted(x, d)
+        past, now = self.taps(x)
+        if record is not None:
+            record.append(past)
+        past = self.shifted(past, d)
         if segments is not None:
             past = past * (self.shifted(segments, d, fill=-1) == segments).unsqueeze(-1).to(x.dtype)
-        return torch.cat([x, self._gate(self.past(past) + self.now(x))], -1)
+        return torch.cat([x, self._gate(past + now)], -1)
 
     @staticmethod
     def shifted(x, d: int, fill=0):
@@ -61,10 +91,11 @@ class DenseBlock(nn.Module):
         return torch.cat([torch.full((d, *x.shape[1:]), fill, dtype=x.dtype, device=x.device), x[:-d]])
 
     def step(self, x, buf, t: int):
-        """x [B, C] at global step t; buf [d, B, C] ring of the last d inputs (updated in place)."""
+        """x [B, C] at global step t; buf [d, B, 2F] ring of the last d past taps P x (updated in place)."""
         slot = t % self.dilation
-        out = torch.cat([x, self._gate(self.past(buf[slot]) + self.now(x))], -1)
-        buf[slot] = x
+        past, now = self.taps(x)
+        out = torch.cat([x, self._gate(buf[slot] + now)], -1)
+        buf[slot] = past
         return out
 
 
@@ -81,11 +112,9 @@ class TCBlock(nn.Module):
             ch += filters
         self.out_ch = ch
 
-    def forward(self, x, segments=None, inputs: list | None = None):
+    def forward(self, x, segments=None, record: list | None = None):
         for layer in self.layers:
-            if inputs is not None:
-                inputs.append(x)
-            x = layer(x, segments)
+            x = layer(x, segments, record)
         return x
 
 
@@ -228,18 +257,18 @@ class SNAIL(nn.Module):
         for (pk, pv), (k, v) in zip(cache.prefix, record["kv"]):
             pk[:, mask], pv[:, mask] = k, v
         cache.prefix_valid[:, mask] = valid
-        # Dense layer with dilation d at global step t + j (j < d) reads the prefix's input at P - d + j.
-        for buf, inputs in zip(cache.conv, record["conv"]):
+        # Dense layer with dilation d at global step t + j (j < d) reads the prefix's past tap at P - d + j.
+        for buf, taps in zip(cache.conv, record["conv"]):
             d = buf.shape[0]
             for j in range(d):
-                src = inputs[p - d + j] if p - d + j >= 0 else torch.zeros_like(inputs[0])
+                src = taps[p - d + j] if p - d + j >= 0 else torch.zeros_like(taps[0])
                 buf[(cache.t + j) % d, mask] = src
 
 
 class SnailCache:
     """Incremental state of a :class:`SNAIL` for B slots, on a global step clock.
 
-    ``conv[i]`` [d_i, B, C_i] is a ring of the last d_i inputs of dense layer i (zeros before a slot's
+    ``conv[i]`` [d_i, B, 2F] is a ring of the last d_i past taps of dense layer i (zeros before a slot's
     context starts, which is exactly the zero padding of the full pass); ``keys[j]``/``values[j]``
     [max_len, B, *] hold attention block j's keys and values by global step; ``start`` [B] is the global
     step at which each slot's context began. ``reset(mask)`` starts a new context in some slots.
@@ -251,7 +280,7 @@ class SnailCache:
         for block in snail.blocks:
             if isinstance(block, TCBlock):
                 for layer in block.layers:
-                    self.conv.append(torch.zeros(layer.dilation, batch, layer.in_ch, device=device, dtype=dtype))
+                    self.conv.append(torch.zeros(layer.dilation, batch, 2 * layer.filters, device=device, dtype=dtype))
             else:
                 self.keys.append(torch.zeros(max_len, batch, block.key_size, device=device, dtype=dtype))
                 self.values.append(torch.zeros(max_len, batch, block.value_size, device=device, dtype=dtype))
