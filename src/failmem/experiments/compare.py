@@ -89,6 +89,14 @@ SPECS: dict[str, CompareSpec] = {
         "(27 runs of 3M steps, held-out error modes at 1M, 2M and 3M: about 12 hours of this 2-core "
         "machine, two at a time; resumable)",
     ),
+    "gridworld-cpu-speed": CompareSpec(
+        (Variant("memory", "memory"), Variant("snail", "snail")),
+        total_steps=3_000_000,
+        eval_every_steps=1_000_000,
+        description="the learning check of the faster training loop (docs/performance.md): the memory agent "
+        "with 3 seeds and SNAIL with seed 0 at the CPU preset, 3M steps, against gridworld-cpu's runs "
+        "(run with --variants memory --seeds 0,1,2 and --variants snail --seeds 0)",
+    ),
     "smoke": CompareSpec(
         (
             Variant("memory", "memory"),
