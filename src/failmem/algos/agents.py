@@ -178,11 +178,13 @@ class NetAgent:
             torch.as_tensor(episode_start, device=d),
             self.state,
         )
-        logp_all = torch.log_softmax(logits.float(), -1)
+        # One device-to-host copy per step; the action is chosen on the CPU with a CPU generator (the same
+        # actions on every device, and resumable).
+        out = torch.cat([torch.log_softmax(logits.float(), -1), value.float().unsqueeze(-1)], -1).cpu()
+        logp_all, value = out[:, :-1], out[:, -1]
         if self.deterministic:
             action = logp_all.argmax(-1)
         else:
-            # Sampled on the CPU with a CPU generator: the same actions on every device, and resumable.
-            action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.generator).squeeze(-1).to(d)
+            action = torch.multinomial(logp_all.exp(), 1, generator=self.generator).squeeze(-1)
         logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-        return action.cpu().numpy(), {"logprob": logp.cpu().numpy(), "value": value.float().cpu().numpy()}
+        return action.numpy(), {"logprob": logp.numpy(), "value": value.numpy()}

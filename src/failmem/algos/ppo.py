@@ -9,6 +9,7 @@ exactly the context and the bank snapshot that the rollout saw, and the first ep
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -211,42 +212,65 @@ class PPO:
         else:
             v_loss = 0.5 * ((values - ret) ** 2).mean()
         loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
-        with torch.no_grad():
+        with torch.no_grad():  # 0-dim tensors: read once per update, no host sync per minibatch
             stats = {
-                "policy_loss": pg_loss.item(),
-                "value_loss": v_loss.item(),
-                "entropy": entropy.item(),
-                "approx_kl": ((ratio - 1) - log_ratio).mean().item(),
-                "clipfrac": ((ratio - 1).abs() > cfg.clip).float().mean().item(),
-                "ratio_dev": (ratio - 1).abs().max().item(),
+                "policy_loss": pg_loss.detach(),
+                "value_loss": v_loss.detach(),
+                "entropy": entropy.detach(),
+                "approx_kl": ((ratio - 1) - log_ratio).mean(),
+                "clipfrac": ((ratio - 1).abs() > cfg.clip).float().mean(),
+                "ratio_dev": (ratio - 1).abs().max(),
             }
         return loss, stats
 
     def update(self, data: RolloutTensors, gen: torch.Generator) -> dict:
         """``epochs`` passes of minibatches of whole trials. Returns mean stats, plus ``first_ratio_dev``:
-        max |ratio - 1| on the first minibatch (0 up to rounding when the rollout is replayed exactly)."""
+        max |ratio - 1| on the first minibatch (0 up to rounding when the rollout is replayed exactly).
+
+        The statistics stay on the device until the end (one host sync per update, none per minibatch).
+        A non-finite loss anywhere restores the weights and the optimizer to their state before the update
+        and raises FloatingPointError."""
         cfg = self.cfg
         b = data.actions.shape[1]
         mb = min(cfg.minibatch_trials, b)
-        sums: dict[str, float] = {}
-        count, first_dev = 0, None
+        before = _snapshot(self.net, self.optimizer)
+        rows, finite = [], torch.ones((), dtype=torch.bool, device=data.actions.device)
         for _ in range(cfg.epochs):
             order = torch.randperm(b, generator=gen)
             for start in range(0, b, mb):
                 loss, stats = self.loss(data, order[start : start + mb].to(data.actions.device))
-                if not torch.isfinite(loss):
-                    raise FloatingPointError("the PPO loss is not finite")
-                if first_dev is None:
-                    first_dev = stats["ratio_dev"]
+                finite &= torch.isfinite(loss)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                stats["grad_norm"] = float(nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm))
+                stats["grad_norm"] = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
-                for k, v in stats.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                count += 1
-        out = {k: v / count for k, v in sums.items()}
-        out["first_ratio_dev"] = first_dev
+                rows.append(torch.stack([v.float() for v in stats.values()]))
+        keys = list(stats)
+        table = torch.stack(rows)  # [minibatches, stats]
         var_y = data.returns.var()
-        out["explained_variance"] = float(1 - (data.returns - data.values).var() / var_y) if var_y > 0 else float("nan")
+        explained = 1 - (data.returns - data.values).var() / var_y
+        means, first, ev, ok, var_ok = (
+            table.mean(0).tolist(),
+            table[0].tolist(),
+            explained.item(),
+            bool(finite),
+            bool(var_y > 0),
+        )
+        if not ok:
+            _restore(self.net, self.optimizer, before)
+            raise FloatingPointError("the PPO loss is not finite")
+        out = dict(zip(keys, means))
+        out["first_ratio_dev"] = first[keys.index("ratio_dev")]
+        out["explained_variance"] = ev if var_ok else float("nan")
         return out
+
+
+def _snapshot(net: nn.Module, optimizer: torch.optim.Optimizer):
+    """Copies of the weights and the optimizer state (restored if an update diverges)."""
+    return {k: v.detach().clone() for k, v in net.state_dict().items()}, copy.deepcopy(optimizer.state_dict())
+
+
+def _restore(net: nn.Module, optimizer: torch.optim.Optimizer, snapshot) -> None:
+    weights, opt_state = snapshot
+    net.load_state_dict(weights)
+    optimizer.load_state_dict(opt_state)

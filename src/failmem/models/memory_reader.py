@@ -86,7 +86,7 @@ class MemoryReader(nn.Module):
         if slot_mask.dim() == 2:
             slot_mask = slot_mask.unsqueeze(0)  # the same slots for every step
         has_memory = slot_mask.any(-1)  # [T or 1, B]
-        if traj.shape[0] == 0 or not bool(has_memory.any()):
+        if traj.shape[0] == 0:  # (an all-empty bank needs no branch, so no host sync: its m_o is zeroed below)
             out = torch.zeros_like(obs_embed)
             return out[0] if single else out
         blocked = ~(slot_mask | ~has_memory[..., None])  # an empty bank attends to its padding, then is zeroed
