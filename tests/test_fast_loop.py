@@ -186,3 +186,32 @@ def test_bench_banks_are_filled_for_the_tasks_the_rollouts_sample():
     read = bank.read(tasks[:1], trainer.env.render_states)
     frames = read.obs[read.step_mask]
     assert len(np.unique(frames.reshape(len(frames), -1), axis=0)) > 1  # a walk, not one frame repeated
+
+
+def test_thread_tuner_leaves_a_contended_core_and_comes_back():
+    from failmem.algos.threads import ThreadTuner
+
+    saved = torch.get_num_threads()
+    try:
+        tuner = ThreadTuner(max_threads=2, probe_every=10)
+        assert tuner.current == 2 and torch.get_num_threads() == 2
+        for _ in range(5):
+            assert tuner.observe(2000.0) == 2  # steady: no probe
+        assert tuner.observe(50.0) == 1  # another process took a core: try one thread
+        assert tuner.observe(1400.0) == 1  # one thread measured faster than the contended two: keep it
+        for _ in range(8):
+            assert tuner.observe(1400.0) == 1
+        assert tuner.observe(1400.0) == 2  # the periodic probe tries two threads again ...
+        assert tuner.observe(2100.0) == 2  # ... the core is free again: back to two
+        assert torch.get_num_threads() == 2
+        for _ in range(8):
+            assert tuner.observe(2100.0) == 2
+        assert tuner.observe(2100.0) == 1  # the next periodic probe, 10 rollouts after the last
+        assert tuner.observe(1400.0) == 2  # two threads were faster: back, nothing lost but one rollout
+    finally:
+        torch.set_num_threads(saved)
+
+
+def test_a_fixed_thread_count_has_no_tuner(tmp_path):
+    trainer = Trainer(replace(preset("smoke"), run_dir=tmp_path / "run", threads=1), quiet=True)
+    assert trainer.tuner is None

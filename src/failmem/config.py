@@ -86,7 +86,8 @@ class TrainConfig:
     device: str = "auto"
     """auto (cuda if available), cpu or cuda."""
     threads: int = 0
-    """torch CPU threads (0: all cores)."""
+    """torch CPU threads; 0: start on every core and adapt to the machine's load rollout by rollout
+    (:mod:`failmem.algos.threads`; a fixed count also fixes the arithmetic's rounding)."""
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
             num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.004, reward_scale=0.2, clip_vloss=False

@@ -32,6 +32,7 @@ import failmem
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.finetune import FinetuneAgent
 from failmem.algos.ppo import PPO, RolloutTensors
+from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, from_dict, preset, to_dict, validate
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, TrainingDiverged
@@ -60,6 +61,7 @@ PROGRESS_FIELDS = [
     "rollout_s",
     "update_s",
     "env_steps_per_s",
+    "threads",
 ]
 
 
@@ -128,6 +130,7 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
+        self.tuner = None if cfg.threads else ThreadTuner()  # --threads 0: adapt to the machine's load
         torch.manual_seed(cfg.seed)
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
@@ -236,6 +239,7 @@ class Trainer:
             "rollout_s": t1 - t0,
             "update_s": t2 - t1,
             "env_steps_per_s": steps / (t2 - t0),
+            "threads": torch.get_num_threads(),
         }
         row.update({k: stats[k] for k in PROGRESS_FIELDS if k in stats})
         return row
@@ -314,6 +318,8 @@ class Trainer:
             while self.env_steps < cfg.total_steps:
                 row = self.iterate()
                 log.progress(row)
+                if self.tuner is not None:
+                    self.tuner.observe(row["env_steps_per_s"])
                 if cfg.eval_every_steps and self.env_steps - self._last_eval >= cfg.eval_every_steps:
                     self._last_eval = self.env_steps
                     log.eval_during(self.env_steps, self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes))
