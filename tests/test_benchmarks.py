@@ -35,3 +35,24 @@ def test_profile_eval_splits_a_finetune_evaluation_into_fine_tuning_and_acting(t
     assert out["agent"] == "ppo-finetune" and out["tasks"] == 4
     fine_tune, act = out["top"]["finetune:_finetune"]["share"], out["top"]["finetune:act"]["share"]
     assert 0 < fine_tune < 1 and 0 < act < 1 and fine_tune + act <= 1.01
+
+
+def test_speedup_times_another_commit_beside_this_tree():
+    out = json.loads(
+        run("benchmarks/speedup.py", "--base", "HEAD", "--configs", "memory:smoke", "--repeats", "1", "--rollouts", "1")
+        .strip()
+        .splitlines()[-1]
+    )
+    (row,) = out["results"]
+    assert row["agent"] == "memory" and row["preset"] == "smoke"
+    assert len(row["base_runs"]) == len(row["new_runs"]) == 1 and row["speedup"] > 0
+
+
+def test_contention_trains_alone_and_beside_a_busy_process():
+    out = json.loads(
+        run("benchmarks/contention.py", "--threads", "1", "--steps", "320", "--extra", "--preset smoke")
+        .strip()
+        .splitlines()[-1]
+    )
+    (row,) = out["results"]
+    assert row["threads"] == 1 and row["alone"]["threads_used"] == [1] and row["kept"] > 0

@@ -193,8 +193,11 @@ def test_thread_tuner_leaves_a_contended_core_and_comes_back():
 
     saved = torch.get_num_threads()
     try:
-        tuner = ThreadTuner(max_threads=2, probe_every=10)
+        tuner = ThreadTuner(max_threads=2, probe_every=10, first_probe=2)
         assert tuner.current == 2 and torch.get_num_threads() == 2
+        assert tuner.observe(2000.0) == 2
+        assert tuner.observe(2000.0) == 1  # the first probe, early in the run
+        assert tuner.observe(1400.0) == 2  # two threads are faster here
         for _ in range(5):
             assert tuner.observe(2000.0) == 2  # steady: no probe
         assert tuner.observe(50.0) == 1  # another process took a core: try one thread

@@ -35,15 +35,24 @@ class ThreadTuner:
             change both ways).
         slow: a rollout below this fraction of the median of the last ones at its count starts a probe.
         window: rollouts kept per count for the medians.
+        first_probe: the first probe comes after this many rollouts (a run started beside a busy process
+            is slow from its first rollout, with nothing faster to compare with).
     """
 
-    def __init__(self, max_threads: int | None = None, probe_every: int = 25, slow: float = 0.6, window: int = 5):
+    def __init__(
+        self,
+        max_threads: int | None = None,
+        probe_every: int = 25,
+        slow: float = 0.6,
+        window: int = 5,
+        first_probe: int = 2,
+    ):
         self.max_threads = max(1, max_threads or cores())
         self.candidates = sorted({1, self.max_threads})
         self.probe_every, self.slow, self.window = probe_every, slow, window
         self.current = self.max_threads
         self.speeds: dict[int, list[float]] = {n: [] for n in self.candidates}
-        self.since_probe = 0
+        self.since_probe = probe_every - first_probe
         self.probing: list[int] = []  # counts still to measure in the running probe
         self.switches = 0
         torch.set_num_threads(self.current)
