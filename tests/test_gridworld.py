@@ -154,20 +154,20 @@ def test_info_has_privileged_state(small_cfg, small_tasks):
     np.testing.assert_array_equal(info["block_pos"], lay.blocks[[3, 4, 5]])
     np.testing.assert_array_equal(info["goal"], lay.goal[[3, 4, 5]])
     np.testing.assert_array_equal(info["task_id"], [3, 4, 5])
-    np.testing.assert_array_equal(info["episode"], [0, 0, 0])
+    np.testing.assert_array_equal(info["episode_index"], [0, 0, 0])
     env.blocks[0] = [[0, 0], [0, 1], [1, 0]]  # make slot 0's next move end its episode: a block next to it
     env.pos[0] = [1, 1]
     _, _, term, trunc, info = env.step(np.array([0, 0, 0]))  # left from (1, 1) onto (1, 0)
-    assert term[0] and info["episode"].tolist() == (term | trunc).astype(int).tolist()
+    assert term[0] and info["episode_index"].tolist() == (term | trunc).astype(int).tolist()
     single = gym.make("failmem/Gridworld-v0", num_train_tasks=50, num_test_tasks=10).unwrapped
     _, info = single.reset(options={"task": 7})
     assert (
         info["task_id"] == 7
-        and info["episode"] == 0
+        and info["episode_index"] == 0
         and {"agent_pos", "block_pos", "goal", "hit", "is_success"} <= set(info)
     )
     _, info = single.reset(options={"task": 7})
-    assert info["episode"] == 1
+    assert info["episode_index"] == 1
 
 
 def test_moves_table():

@@ -6,7 +6,7 @@ ends with one line on stderr that names the option and the allowed values, and e
 
 from __future__ import annotations
 
-import json
+import contextlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -14,6 +14,7 @@ from typing import Annotated
 
 import tyro
 
+from failmem.console import emit_json, json_stdout
 from failmem.errors import ConfigError, RunsFailed, TrainingDiverged
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
@@ -26,10 +27,6 @@ commands:
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
 
 failmem COMMAND --help lists the options of a command."""
-
-
-def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=None if not sys.stdout.isatty() else 2))
 
 
 # -- eval --------------------------------------------------------------------------------------------
@@ -96,7 +93,7 @@ def eval_command(
             agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode", workers=workers
         )
     if json_out:
-        _print_json(summary)
+        emit_json(summary)
     else:
         print_table(summary)
     return summary
@@ -127,7 +124,7 @@ def bench_env_command(
 
     result = bench_env(env, cell_px=cell_px, num_envs=num_envs, steps=steps, seed=seed, workers=workers)
     if json_out:
-        _print_json(result)
+        emit_json(result)
     else:
         rate = result["env_steps_per_s"]
         where = f", {workers} workers" if workers else ""
@@ -170,8 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    quiet = json_stdout() if "--json" in rest else contextlib.nullcontext()
     try:
-        commands[name](rest, f"failmem {name}")
+        with quiet:
+            commands[name](rest, f"failmem {name}")
     except ConfigError as err:
         print(f"failmem {name}: error: {err}", file=sys.stderr)
         return 2

@@ -598,7 +598,9 @@ def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> d
     cfg = parse_train_config(argv, prog)
     result = bench_train(cfg, rollouts)
     if json_out:
-        print(json.dumps(result))
+        from failmem.console import emit_json
+
+        emit_json(result)
     else:
         print(
             f"{cfg.agent} / {cfg.preset}: {result['env_steps_per_s']:,.0f} env-steps/s "

@@ -279,7 +279,7 @@ class GridworldBatch:
             INFO_HIT: hit,
             INFO_STATE: self.pos,
             "task_id": self.task_ids,
-            "episode": self.episode,
+            "episode_index": self.episode,
             "agent_pos": self.pos,
             "block_pos": self.blocks,
             "goal": self.goal,
@@ -334,7 +334,7 @@ class GridworldEnv(gym.Env):
     ``reset(options={"task": id})`` selects a task (any id, train or test); without it a training task is
     sampled from the env's RNG. Unlike the batch, this env does not restart by itself: call ``reset``
     after an episode ends, as gymnasium expects (the step that ends it returns the episode's last frame).
-    The info dict carries ``is_success``, ``hit``, ``task_id``, ``episode`` (index of the episode since
+    The info dict carries ``is_success``, ``hit``, ``task_id``, ``episode_index`` (index of the episode since
     the task was set) and the privileged state ``agent_pos``, ``block_pos`` and ``goal``.
     """
 
@@ -346,6 +346,7 @@ class GridworldEnv(gym.Env):
         self.observation_space = self.batch.single_observation_space
         self.action_space = self.batch.single_action_space
         self.render_mode = render_mode
+        self.train_tasks, self.test_tasks = self.batch.train_tasks, self.batch.test_tasks
         self._episode = 0
         self._task = -1
 
@@ -354,7 +355,7 @@ class GridworldEnv(gym.Env):
             "is_success": bool(info[INFO_IS_SUCCESS][0]),
             "hit": int(info[INFO_HIT][0]),
             "task_id": int(self.batch.task_ids[0]),
-            "episode": self._episode,
+            "episode_index": self._episode,
             "agent_pos": self.batch.pos[0].copy(),
             "block_pos": self.batch.blocks[0].copy(),
             "goal": int(self.batch.goal[0]),

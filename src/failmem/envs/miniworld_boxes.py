@@ -126,6 +126,8 @@ class MiniWorldBoxesEnv(gym.Env):
         cfg = config.pop("cfg", None) or MiniWorldConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
+        self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)  # as the batched env's splits
+        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
         mw, Box, default_params = _miniworld()
         params = default_params.no_random()
         params.set("forward_step", cfg.forward_step)

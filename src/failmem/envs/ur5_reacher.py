@@ -186,6 +186,8 @@ class URReacherEnv(gym.Env):
         cfg = config.pop("cfg", None) or ReacherConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
+        self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)  # as the batched env's splits
+        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
         import pybullet
         from pybullet_utils import bullet_client
 

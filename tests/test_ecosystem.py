@@ -1,0 +1,181 @@
+"""failmem among gymnasium, Stable-Baselines3 and CleanRL habits: registration on import, the standard
+episode statistics wrappers, machine-readable --json output, the user's env through the command line,
+and the trial wrapper for other libraries' recurrent agents."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+from failmem.envs.trial_wrapper import TrialWrapper
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = {
+    "failmem/Gridworld-v0": {
+        "cell_px": 1,
+        "size": 6,
+        "max_episode_steps": 6,
+        "num_train_tasks": 20,
+        "num_test_tasks": 5,
+    },
+    "failmem/MiniWorldBoxes-v0": {"max_episode_steps": 6, "num_train_tasks": 4, "num_test_tasks": 2},
+    "failmem/URReacher-v0": {"max_episode_steps": 6, "num_train_tasks": 4, "num_test_tasks": 2},
+}
+
+
+def cli(*args, env=None, check=True):
+    proc = subprocess.run(
+        [sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600, cwd=ROOT, env=env
+    )
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_importing_failmem_registers_its_envs():
+    code = (
+        "import failmem, gymnasium as gym; env = gym.make('failmem/Gridworld-v0'); print(env.observation_space.shape)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "sys.modules" not in proc.stderr
+
+
+def _one_episode(env):
+    env.reset(seed=0, options={"task": 0})
+    for _ in range(50):
+        _, _, term, trunc, info = env.step(0)
+        if term or trunc:
+            return info
+    raise AssertionError("no episode ended")
+
+
+@pytest.mark.parametrize("env_id", list(SMALL))
+def test_record_episode_statistics_and_sb3_monitor_wrap_every_env(env_id):
+    info = _one_episode(gym.wrappers.RecordEpisodeStatistics(gym.make(env_id, **SMALL[env_id])))
+    assert set(info["episode"]) >= {"r", "l", "t"} and "episode_index" in info or env_id != "failmem/Gridworld-v0"
+    monitor = pytest.importorskip("stable_baselines3.common.monitor")
+    info = _one_episode(monitor.Monitor(gym.make(env_id, **SMALL[env_id])))
+    assert set(info["episode"]) == {"r", "l", "t"}
+
+
+def test_trial_wrapper_runs_one_task_for_the_trial():
+    from gymnasium.utils.env_checker import check_env
+
+    env = TrialWrapper(gym.make("failmem/Gridworld-v0", **SMALL["failmem/Gridworld-v0"]), trial_steps=20)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=1, options={"task": 3})
+    assert obs["prev_action"] == env.action_space.n and obs["episode_start"] == 1 and info["task"] == 3
+    ended, t = 0, 0
+    while True:
+        action = (t // 3) % 4  # walks; 6-step episodes end inside the trial
+        obs, reward, term, trunc, info = env.step(action)
+        t += 1
+        assert info["task"] == 3 and not trunc
+        assert obs["prev_action"] == action and obs["prev_reward"][0] == reward
+        if term:
+            break
+        assert obs["episode_start"] == int(info["episode_ended"])
+        ended += info["episode_ended"]
+    assert t == 20 and ended >= 2 and info["episode_index"] == ended
+
+
+def _user_package(tmp_path: Path) -> dict:
+    """A package outside failmem with a factory, declared as an entry point of failmem.envs too."""
+    pkg = tmp_path / "doors_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(
+        textwrap.dedent(
+            """
+            import gymnasium as gym
+            import numpy as np
+            from gymnasium import spaces
+            from failmem.envs.adapter import GymTaskAdapter
+
+            class Doors(gym.Env):
+                observation_space = spaces.Box(0, 255, (4, 4, 3), np.uint8)
+                action_space = spaces.Discrete(4)
+
+                def reset(self, *, seed=None, options=None):
+                    super().reset(seed=seed)
+                    self.goal, self.t = int(options["task"]) % 3, 0
+                    return np.full((4, 4, 3), 0, np.uint8), {}
+
+                def step(self, action):
+                    self.t += 1
+                    obs = np.full((4, 4, 3), 40 * self.t % 256, np.uint8)
+                    if action == 3:
+                        return obs, 0.0, False, self.t >= 5, {"is_success": False, "hit": -1}
+                    win = int(action) == self.goal
+                    return obs, 5.0 if win else -1.0, True, False, {"is_success": win, "hit": int(action)}
+
+            def make(cfg, num_envs):
+                return GymTaskAdapter(Doors, num_envs, np.arange(60), np.arange(60, 80), num_objects=3,
+                                      max_episode_steps=5)
+            """
+        )
+    )
+    dist = tmp_path / "doors_pkg-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: doors-pkg\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[failmem.envs]\ndoors = doors_pkg:make\n")
+    return dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+
+
+@pytest.mark.parametrize("name", ["doors_pkg:make", "doors"])
+def test_a_users_env_trains_and_evaluates_through_the_command(tmp_path, name):
+    env = _user_package(tmp_path)
+    run_dir = tmp_path / "run"
+    cli("train", "--preset", "smoke", "--env", name, "--run-dir", str(run_dir), "--threads", "1",
+        "--eval.tasks", "8", "--eval-during-tasks", "4", env=env)  # fmt: skip
+    out = json.loads(cli("eval", str(run_dir), "--tasks", "8", "--threads", "1", "--json", env=env).stdout)
+    assert out["env"] == name and out["n_tasks"] == 8
+
+
+def test_a_bad_env_module_is_one_line(tmp_path):
+    proc = cli("train", "--preset", "smoke", "--env", "no_such_pkg_xyz:make", "--run-dir", str(tmp_path / "r"),
+               check=False)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "cannot load no_such_pkg_xyz:make" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["eval", "--agent", "oracle", "--env", "gridworld", "--tasks", "10", "--json"],
+        ["eval", "--agent", "oracle", "--env", "miniworld", "--tasks", "3", "--episodes", "2", "--json"],
+        ["eval", "--agent", "random", "--env", "reacher", "--tasks", "2", "--episodes", "2", "--json"],
+        ["bench", "env", "--env", "gridworld", "--steps", "20", "--json"],
+        ["bench", "env", "--env", "miniworld", "--num-envs", "2", "--steps", "5", "--json"],
+        ["bench", "env", "--env", "reacher", "--num-envs", "2", "--steps", "5", "--json"],
+        ["bench", "train", "--preset", "smoke", "--rollouts", "1", "--json"],
+        ["bench", "train", "--preset", "smoke", "--env", "miniworld", "--rollouts", "1", "--json"],
+    ],
+)
+def test_json_output_is_one_document(args):
+    out = cli(*args).stdout
+    json.loads(out)  # nothing else on stdout: library messages went to stderr
+
+
+def test_json_output_of_a_trained_run(tmp_path):
+    cli("train", "--preset", "smoke", "--run-dir", str(tmp_path / "run"), "--threads", "1")
+    json.loads(cli("eval", str(tmp_path / "run"), "--tasks", "8", "--json").stdout)
+
+
+def test_peers_benchmark_trains_and_evaluates_a_peer_with_the_protocol(tmp_path):
+    pytest.importorskip("sb3_contrib")
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/peers.py", "--steps", "320", "--envs", "4", "--tasks", "6", "--failmem", "",
+         "--train-tasks", "50", "--threads", "1", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=600, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    peer = doc["agents"]["sb3-lstm"]
+    assert peer["env_steps"] >= 320 and len(peer["eval"]["success_by_episode"]) == 5
+    assert (tmp_path / "peers.md").read_text().count("| sb3-lstm |") == 1
