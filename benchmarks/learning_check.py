@@ -80,7 +80,7 @@ def main():
                 x, y = r["curve"]
                 smooth = np.convolve(y, np.ones(20) / 20, mode="valid")
                 style = "--" if r["side"] == "before" else "-"
-                ax.plot(x[19:] / 1e6, smooth, style, label=f"{r['side']} s{r['seed']}")
+                ax.plot(x[19:] / 1e6, smooth, style, color=f"C{r['seed']}", label=f"{r['side']} s{r['seed']}")
             ax.set_title(f"{variant}: training success (20-rollout mean)")
             ax.set_xlabel("env steps (M)")
             ax.set_ylim(0, 1)
