@@ -56,3 +56,20 @@ def test_contention_trains_alone_and_beside_a_busy_process():
     )
     (row,) = out["results"]
     assert row["threads"] == 1 and row["alone"]["threads_used"] == [1] and row["kept"] > 0
+
+
+def test_update_parts_splits_a_minibatch():
+    out = json.loads(run("benchmarks/update_parts.py", "--preset", "smoke", "--repeats", "1").strip().splitlines()[-1])
+    assert 0 < out["distinct_frames_in_minibatch"] <= out["frames_in_minibatch"]
+    assert out["loss_forward_backward_ms"] > out["loss_forward_ms"] > 0
+    assert out["memory_embedding_forward_backward_ms"] > 0
+
+
+def test_learning_check_reads_two_comparison_folders(tmp_path):
+    folder = ROOT / "docs" / "results" / "gridworld-cpu-3m"
+    md = tmp_path / "check.md"
+    out = json.loads(run("benchmarks/learning_check.py", str(folder), str(folder), "--md", str(md)).splitlines()[-1])
+    memory = out["variants"]["memory"]
+    assert memory["before"] == memory["after"] and memory["before"]["seeds"] == 3
+    assert abs(memory["before"]["mean_success"] - 0.311) < 0.001  # docs/results/gridworld-cpu-3m/summary.md
+    assert md.read_text().count("| memory |") == 6
