@@ -137,6 +137,15 @@ def test_a_users_env_trains_and_evaluates_through_the_command(tmp_path, name):
     assert out["env"] == name and out["n_tasks"] == 8
 
 
+def test_a_users_env_in_a_comparison(tmp_path):
+    env = _user_package(tmp_path)
+    out = tmp_path / "cmp"
+    cli("compare", "--spec", "smoke", "--env", "doors", "--variants", "memory", "--seeds", "0", "--out", str(out),
+        "--parallel", "1", "--quiet", env=env)  # fmt: skip
+    config = json.loads((out / "runs" / "memory-s0" / "config.json").read_text())
+    assert config["env"] == "doors" and (out / "runs" / "memory-s0" / "eval.json").is_file()
+
+
 def test_a_bad_env_module_is_one_line(tmp_path):
     proc = cli("train", "--preset", "smoke", "--env", "no_such_pkg_xyz:make", "--run-dir", str(tmp_path / "r"),
                check=False)  # fmt: skip

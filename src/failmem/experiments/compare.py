@@ -528,6 +528,7 @@ def compare_command(
     variants: str | None = None,
     seeds: str | None = None,
     total_steps: int | None = None,
+    env: str | None = None,
     parallel: int = 2,
     threads: int = 1,
     aggregate_only: bool = False,
@@ -542,6 +543,8 @@ def compare_command(
         variants: comma-separated subset of the spec's variants (default: all).
         seeds: comma-separated seeds (default: the spec's).
         total_steps: env steps per run (default: the spec's); raising it later extends finished runs.
+        env: the environment of every run instead of the spec's: a built-in name, ``package.module:factory``
+            or an entry point of the ``failmem.envs`` group (docs/tasks.md).
         parallel: runs trained at once.
         threads: torch threads per run.
         aggregate_only: only rebuild the tables and plots from what the runs have written.
@@ -557,6 +560,11 @@ def compare_command(
     if parallel < 1 or threads < 1:
         raise ConfigError(f"--parallel and --threads must be positive (got {parallel}, {threads})")
     chosen = select(SPECS[spec], variants, seeds, total_steps)
+    if env is not None:
+        from failmem.envs.registry import check_env_name
+
+        check_env_name(env)  # before any run starts: a bad name is one line now, not one per run later
+        chosen = replace(chosen, env=env)
     whole = replace(chosen, variants=SPECS[spec].variants, seeds=tuple(sorted({*SPECS[spec].seeds, *chosen.seeds})))
     out = Path(out) if out is not None else Path("runs") / f"compare-{spec}"
     out.mkdir(parents=True, exist_ok=True)
