@@ -1,12 +1,13 @@
 """How much of its speed a training run keeps while another process holds a core.
 
-    python benchmarks/contention.py [--threads 0,1,2] [--steps 200000] [--busy 1] [--out FILE.json]
+    python benchmarks/contention.py [--threads 0,1,2] [--steps 200000] [--busy 1] [--timeout 600] [--out FILE.json]
 
 For each ``--threads`` value it trains the CPU preset twice from scratch for ``--steps`` env steps (a
 scratch run directory, no evaluations during training): alone, and beside ``--busy`` CPU-bound Python
 processes (``while True: pass``) started before it. It reads the env-steps/s of every rollout from
 progress.csv and reports the median over the second half of the run (the first rollouts warm up and, with
 ``--threads 0``, may probe), the thread counts the run used, and the share kept beside the busy process.
+A run still going after ``--timeout`` seconds is stopped and measured on the rollouts it logged.
 """
 
 from __future__ import annotations
@@ -24,10 +25,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def train(threads: int, steps: int, run_dir: Path, extra: list[str]) -> dict:
+def train(threads: int, steps: int, run_dir: Path, extra: list[str], timeout: float) -> dict:
     cmd = [sys.executable, "-m", "failmem.cli", "train", "--run-dir", str(run_dir), "--threads", str(threads)]
     cmd += ["--total-steps", str(steps), "--eval-every-steps", "0", "--eval.tasks", "8", "--keep-every-steps", "0"]
-    subprocess.run([*cmd, *extra], cwd=ROOT, check=True, capture_output=True)
+    try:
+        subprocess.run([*cmd, *extra], cwd=ROOT, check=True, capture_output=True, timeout=timeout)
+        stopped = False
+    except subprocess.TimeoutExpired:  # a collapsed run: what it logged until then is the measurement
+        stopped = True
     rows = list(csv.DictReader(open(run_dir / "progress.csv")))
     late = rows[len(rows) // 2 :]
     return {
@@ -35,6 +40,7 @@ def train(threads: int, steps: int, run_dir: Path, extra: list[str]) -> dict:
         "threads_used": sorted({int(r["threads"]) for r in rows}),
         "threads_late": statistics.mode(int(r["threads"]) for r in late),
         "rollouts": len(rows),
+        "stopped_at_timeout": stopped,
     }
 
 
@@ -44,16 +50,17 @@ def main():
     parser.add_argument("--steps", type=int, default=200_000)
     parser.add_argument("--busy", type=int, default=1, help="CPU-bound processes beside the run")
     parser.add_argument("--extra", default="", help="more failmem train flags")
+    parser.add_argument("--timeout", type=float, default=600, help="seconds per training run (then it is stopped)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for threads in (int(t) for t in args.threads.split(",")):
-            alone = train(threads, args.steps, Path(tmp) / f"alone-{threads}", args.extra.split())
+            alone = train(threads, args.steps, Path(tmp) / f"alone-{threads}", args.extra.split(), args.timeout)
             hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
             try:
                 time.sleep(1.0)
-                shared = train(threads, args.steps, Path(tmp) / f"shared-{threads}", args.extra.split())
+                shared = train(threads, args.steps, Path(tmp) / f"shared-{threads}", args.extra.split(), args.timeout)
             finally:
                 for hog in hogs:
                     hog.kill()
