@@ -47,7 +47,9 @@ def main():
         batch = trainer.collect()
         data = RolloutTensors.from_batch(batch, cfg.ppo, "cpu")
         with FlopCounterMode(display=False) as rollout_counter:
-            trainer.net(data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory)
+            trainer.net(
+                data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory, frames=data.frames
+            )
         with FlopCounterMode(display=False) as update_counter:
             trainer.ppo.update(data, trainer.gen)
     steps = cfg.ppo.num_trials * cfg.ppo.trial_steps
