@@ -185,3 +185,35 @@ def test_moves_table():
 def test_bad_config_names_the_option(kwargs, option):
     with pytest.raises(ConfigError, match=option):
         GridworldConfig(**kwargs).validate()
+
+
+WALK_CORNERS = """
+import itertools
+from failmem.envs.gridworld import GridworldConfig, GridworldTasks
+from failmem.errors import ConfigError
+outcomes = []
+for size, blocks, train, test in itertools.product((2, 3, 4), (1, 2, 3, 8, 15), (5, 2000), (5, 5000)):
+    cfg = GridworldConfig(size=size, num_blocks=blocks, num_train_tasks=train, num_test_tasks=test, cell_px=1)
+    try:
+        cfg.validate()
+        tasks = GridworldTasks(cfg)
+        assert len(tasks.test_tasks) == test
+        outcomes.append("ok")
+    except ConfigError as err:
+        assert "\\n" not in str(err) and "--gridworld." in str(err), err
+        outcomes.append("error")
+print(outcomes.count("ok"), outcomes.count("error"))
+"""
+
+
+def test_small_grids_end_with_tasks_or_a_one_line_error():
+    """Every corner of the gridworld's options ends in seconds: with its tasks, or a ConfigError naming
+    the option (before: a 2x2 grid with 3 blocks, or a held-out split larger than the grid's layouts,
+    resampled forever). A subprocess with a timeout, so that a hang fails instead of stalling the suite."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", WALK_CORNERS], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ok, errors = map(int, proc.stdout.split())
+    assert ok > 0 and errors > 0

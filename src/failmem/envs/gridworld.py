@@ -134,12 +134,21 @@ def reachable_blocks(layouts: Layouts, size: int) -> np.ndarray:
     return near[rows, layouts.blocks[..., 0], layouts.blocks[..., 1]].reshape(n, x)
 
 
+#: Rounds of candidate layouts without a single solvable one after which generation gives up.
+MAX_FRUITLESS_ROUNDS = 200
+
+
 def generate_layouts(rng: np.random.Generator, n: int, size: int, num_blocks: int) -> Layouts:
-    """n random solvable layouts: distinct cells for the agent and the blocks, a uniform goal."""
+    """n random solvable layouts: distinct cells for the agent and the blocks, a uniform goal.
+
+    Raises ConfigError when the grid admits (almost) none: no solvable layout among
+    ``MAX_FRUITLESS_ROUNDS`` rounds of candidates in a row (every block must be reachable from the start
+    without stepping on another; a 2x2 grid with 3 blocks has no such layout)."""
     agent = np.empty((n, 2), np.int16)
     blocks = np.empty((n, num_blocks, 2), np.int16)
     goal = np.empty(n, np.int16)
     todo = np.arange(n)
+    fruitless = 0
     while todo.size:
         m = todo.size
         cells = np.argsort(rng.random((m, size * size)), axis=1)[:, : num_blocks + 1].astype(np.int16)
@@ -149,9 +158,24 @@ def generate_layouts(rng: np.random.Generator, n: int, size: int, num_blocks: in
             goal=rng.integers(0, num_blocks, m).astype(np.int16),
         )
         ok = reachable_blocks(cand, size).all(1)
+        fruitless = 0 if ok.any() else fruitless + 1
+        if fruitless >= MAX_FRUITLESS_ROUNDS:
+            raise ConfigError(
+                f"--gridworld.size {size} with --gridworld.num-blocks {num_blocks}: no layout where every block "
+                f"can be reached was found in {MAX_FRUITLESS_ROUNDS} rounds; use a larger grid or fewer blocks"
+            )
         agent[todo[ok]], blocks[todo[ok]], goal[todo[ok]] = cand.agent[ok], cand.blocks[ok], cand.goal[ok]
         todo = todo[~ok]
     return Layouts(agent, blocks, goal)
+
+
+def count_layouts(size: int, num_blocks: int) -> int:
+    """An upper bound on the distinct layouts: ordered distinct cells for the agent and the blocks, times
+    the goal's choice (solvability only lowers it)."""
+    cells, total = size * size, num_blocks
+    for k in range(num_blocks + 1):
+        total *= cells - k
+    return max(total, 0)
 
 
 class GridworldTasks:
@@ -169,12 +193,26 @@ class GridworldTasks:
         )
         test_rng = np.random.default_rng([cfg.layout_seed, 1])
         train_keys = train.keys()
-        parts, have = [], 0
+        room = count_layouts(cfg.size, cfg.num_blocks) - len(np.unique(train_keys))
+        if cfg.num_test_tasks > room:
+            raise ConfigError(
+                f"--gridworld.num-test-tasks {cfg.num_test_tasks}: a {cfg.size}x{cfg.size} grid with "
+                f"{cfg.num_blocks} blocks has at most {max(room, 0)} layouts left beside the training split's; "
+                "use fewer tasks or a larger grid"
+            )
+        parts, have, fruitless = [], 0, 0
         while have < cfg.num_test_tasks:
             cand = generate_layouts(test_rng, cfg.num_test_tasks - have, cfg.size, cfg.num_blocks)
             fresh = ~np.isin(cand.keys(), train_keys)
             parts.append(Layouts(cand.agent[fresh], cand.blocks[fresh], cand.goal[fresh]))
             have += int(fresh.sum())
+            fruitless = 0 if fresh.any() else fruitless + 1
+            if fruitless >= MAX_FRUITLESS_ROUNDS:
+                raise ConfigError(
+                    f"--gridworld.num-test-tasks {cfg.num_test_tasks}: only {have} held-out layouts differ from the "
+                    f"{cfg.num_train_tasks} training ones on a {cfg.size}x{cfg.size} grid with {cfg.num_blocks} "
+                    "blocks; use fewer tasks or a larger grid"
+                )
         self.layouts = Layouts(
             agent=np.concatenate([train.agent] + [p.agent for p in parts]),
             blocks=np.concatenate([train.blocks] + [p.blocks for p in parts]),
