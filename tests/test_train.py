@@ -14,7 +14,7 @@ import torch
 from failmem.algos.agents import NetAgent
 from failmem.algos.train import Trainer, load_checkpoint, parse_train_config
 from failmem.config import preset
-from failmem.errors import TrainingDiverged
+from failmem.errors import ConfigError, TrainingDiverged
 
 
 def smoke(tmp_path, name="run", **overrides):
@@ -224,8 +224,6 @@ def test_presets_parse_and_override():
 def test_a_run_directory_in_use_is_refused(tmp_path):
     import fcntl
 
-    from failmem.errors import ConfigError
-
     cfg = smoke(tmp_path, "busy")
     cfg.run_dir.mkdir(parents=True)
     with open(cfg.run_dir / ".lock", "w") as held:
@@ -292,3 +290,12 @@ def test_run_logs_continue_the_checkpoint_they_resume(tmp_path):
     Trainer(smoke(tmp_path, total_steps=160, eval_every_steps=80), quiet=True).run()
     assert logged("progress.csv") == logged("eval_during.csv") == [80, 160]
     assert json.loads((tmp_path / "run" / "eval.json").read_text())["env_steps"] == 160
+
+
+@pytest.mark.parametrize("context", ["episode", "test"])
+def test_snail_cat_rejects_an_episode_context_in_training(tmp_path, context):
+    """SNAIL + CAT's bank is the prefix of its context: an episode context would drop it in rollouts while
+    the update still saw it (the replay would not match the rollout)."""
+    with pytest.raises(ConfigError, match="not supported by --agent snail-cat"):
+        Trainer(smoke(tmp_path, agent="snail-cat", train_context=context), quiet=True)
+    Trainer(smoke(tmp_path, "ok", agent="snail-cat", train_context="trial"), quiet=True)

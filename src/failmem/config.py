@@ -304,6 +304,17 @@ def validate(cfg: TrainConfig) -> None:
             f"--memory.write episode is not supported by --agent {cfg.agent} (its bank is the start of its context); "
             "use --memory.write trial"
         )
+    spec = agent_spec(cfg.agent)
+    if spec.memory_input == "concat":
+        ctx = cfg.train_context
+        if ctx == "test":
+            ctx = spec.eval_context if cfg.eval.context == "agent" else cfg.eval.context
+        if (spec.context if ctx == "agent" else ctx) == "episode":
+            raise ConfigError(
+                f"--train-context {cfg.train_context} is not supported by --agent {cfg.agent}: its bank is the start "
+                "of its context, which each episode's reset would drop in rollouts but not in the update; "
+                "use --train-context agent or trial"
+            )
     if not 0 <= cfg.memory.forget <= 1:
         raise ConfigError(f"--memory.forget must lie in [0, 1] (got {cfg.memory.forget})")
     if cfg.eval.context not in ("episode", "trial", "agent"):
