@@ -2,9 +2,10 @@
 
 The policy is trained with PPO on the training tasks like every other agent. In the evaluation, each task
 gets its own copy of the trained policy, and after every test episode that copy takes PPO steps on the
-episode it just played (its own actions, log-probabilities and values; GAE with the episode's end as
-terminal), with an Adam optimiser of its own that persists across the task's episodes. The next episode is
-played by the fine-tuned copy. Nothing is shared between tasks.
+episode it just played (its own actions, log-probabilities and values; GAE whose last step is bootstrapped
+with the value of the episode's first frame, since the next episode restarts the task there: the episode's
+end is not terminal), with an Adam optimiser of its own that persists across the task's episodes. The next
+episode is played by the fine-tuned copy. Nothing is shared between tasks.
 """
 
 from __future__ import annotations
