@@ -55,9 +55,9 @@ class TrainConfig:
     Its field defaults are the ``cpu`` preset; the other presets override fields (see PRESETS)."""
 
     env: str = "gridworld"
-    """Environment: gridworld, miniworld, reacher, a factory as ``package.module:function``, or the name of an
-    entry point of the ``failmem.envs`` group (docs/tasks.md).
-    The presets adapt to it: ``--env miniworld`` alone gives the CPU preset of the 3D room."""
+    """Environment: gridworld, miniworld, reacher, a factory as ``package.module:function``, or the name
+    of an entry point of the ``failmem.envs`` group (docs/tasks.md). The presets adapt to it:
+    ``--env miniworld`` alone gives the CPU preset of the 3D room."""
     gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=10_000))
     """Settings of the 2D gridworld (--env gridworld)."""
     miniworld: MiniWorldConfig = field(default_factory=MiniWorldConfig)
