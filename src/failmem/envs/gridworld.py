@@ -194,11 +194,10 @@ class GridworldTasks:
         test_rng = np.random.default_rng([cfg.layout_seed, 1])
         train_keys = train.keys()
         room = count_layouts(cfg.size, cfg.num_blocks) - len(np.unique(train_keys))
-        if cfg.num_test_tasks > room:
+        if room < 1:  # held-out tasks may repeat each other, but not a training layout
             raise ConfigError(
-                f"--gridworld.num-test-tasks {cfg.num_test_tasks}: a {cfg.size}x{cfg.size} grid with "
-                f"{cfg.num_blocks} blocks has at most {max(room, 0)} layouts left beside the training split's; "
-                "use fewer tasks or a larger grid"
+                f"--gridworld.num-train-tasks {cfg.num_train_tasks} leaves no layout of a {cfg.size}x{cfg.size} "
+                f"grid with {cfg.num_blocks} blocks for the held-out split; use fewer tasks or a larger grid"
             )
         parts, have, fruitless = [], 0, 0
         while have < cfg.num_test_tasks:
