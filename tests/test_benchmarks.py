@@ -73,3 +73,12 @@ def test_learning_check_reads_two_comparison_folders(tmp_path):
     assert memory["before"] == memory["after"] and memory["before"]["seeds"] == 3
     assert abs(memory["before"]["mean_success"] - 0.311) < 0.001  # docs/results/gridworld-cpu-3m/summary.md
     assert md.read_text().count("| memory |") == 6
+
+
+def test_device_check_runs_its_checks_on_the_cpu():
+    out = json.loads(
+        run("benchmarks/device_check.py", "--device", "cpu", "--configs", "memory:smoke", "--rollouts", "1",
+            "--check-preset", "smoke").strip().splitlines()[-1]
+    )  # fmt: skip
+    check = out["correctness"]
+    assert check["first_ratio_dev"] < 1e-5 and check["grad_rel_diff"] < 1e-3 and len(out["speed"]) == 1
