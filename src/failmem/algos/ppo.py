@@ -9,7 +9,6 @@ exactly the context and the bank snapshot that the rollout saw, and the first ep
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -266,11 +265,16 @@ class PPO:
 
 
 def _snapshot(net: nn.Module, optimizer: torch.optim.Optimizer):
-    """Copies of the weights and the optimizer state (restored if an update diverges)."""
-    return {k: v.detach().clone() for k, v in net.state_dict().items()}, copy.deepcopy(optimizer.state_dict())
+    """Copies of the weights and the optimizer's per-parameter state (restored if an update diverges):
+    tensor clones, about 1.5 ms on the CPU preset's network (a deepcopy of the optimizer's state_dict
+    took 7.5 ms of every update)."""
+    weights = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    state = {p: {k: v.clone() if torch.is_tensor(v) else v for k, v in s.items()} for p, s in optimizer.state.items()}
+    return weights, state
 
 
 def _restore(net: nn.Module, optimizer: torch.optim.Optimizer, snapshot) -> None:
-    weights, opt_state = snapshot
+    weights, state = snapshot
     net.load_state_dict(weights)
-    optimizer.load_state_dict(opt_state)
+    optimizer.state.clear()
+    optimizer.state.update(state)
