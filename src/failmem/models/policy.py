@@ -14,14 +14,13 @@ Two ways to run it, with the same weights and the same numbers (tested):
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from failmem.memory.bank import MemoryRead, pool_by_episode
+from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_reader import MemoryReader
@@ -102,12 +101,6 @@ class MemoryTensors:
             torch.as_tensor(read.slot_mask, device=device),
             None if visible is None else torch.as_tensor(visible, device=device),
         )
-
-    @classmethod
-    def from_episodes(cls, reads: list[MemoryRead], device) -> MemoryTensors:
-        """Snapshots by episode: ``reads[k]`` is what the trials' k-th episodes read."""
-        pool, visible = pool_by_episode(reads)
-        return dataclasses.replace(cls.from_read(pool, device), visible=torch.as_tensor(visible, device=device))
 
     def index(self, b) -> MemoryTensors:
         """The snapshot of a subset of the B slots."""
