@@ -227,6 +227,18 @@ def preset(name: str, env: str = "gridworld") -> TrainConfig:
     return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
 
 
+def eval_context(cfg: TrainConfig) -> str:
+    """The evaluation's context rule (``--eval.context``; ``agent`` takes the agent's own)."""
+    from failmem.algos.agents import agent_spec
+
+    return agent_spec(cfg.agent).eval_context if cfg.eval.context == "agent" else cfg.eval.context
+
+
+def train_context(cfg: TrainConfig) -> str:
+    """The history core's context in training (``--train-context``; ``test`` follows the evaluation's)."""
+    return eval_context(cfg) if cfg.train_context == "test" else cfg.train_context
+
+
 def validate(cfg: TrainConfig) -> None:
     """Raise ConfigError naming the first option that is out of range."""
     from failmem.algos.agents import agent_spec
@@ -306,9 +318,7 @@ def validate(cfg: TrainConfig) -> None:
         )
     spec = agent_spec(cfg.agent)
     if spec.memory_input == "concat":
-        ctx = cfg.train_context
-        if ctx == "test":
-            ctx = spec.eval_context if cfg.eval.context == "agent" else cfg.eval.context
+        ctx = train_context(cfg)
         if (spec.context if ctx == "agent" else ctx) == "episode":
             raise ConfigError(
                 f"--train-context {cfg.train_context} is not supported by --agent {cfg.agent}: its bank is the start "

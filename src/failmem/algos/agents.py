@@ -106,7 +106,7 @@ def make_policy(
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
-    :func:`failmem.algos.train.train_context`)."""
+    :func:`failmem.config.train_context`)."""
     context = spec.context if context == "agent" else context
     return TrialPolicy(
         env.single_observation_space.shape,

@@ -33,7 +33,7 @@ from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.finetune import FinetuneAgent
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
-from failmem.config import TrainConfig, from_dict, preset, to_dict, validate
+from failmem.config import TrainConfig, eval_context, from_dict, preset, to_dict, train_context, validate
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.eval.metrics import ERROR_MODES
@@ -109,15 +109,6 @@ RESUMABLE_CHANGES = {
     "log_every_s",
     "checkpoint_every_s",
 }
-
-
-def eval_context(cfg: TrainConfig) -> str:
-    return agent_spec(cfg.agent).eval_context if cfg.eval.context == "agent" else cfg.eval.context
-
-
-def train_context(cfg: TrainConfig) -> str:
-    """The history core's context in training (``--train-context``; ``test`` follows the evaluation's)."""
-    return eval_context(cfg) if cfg.train_context == "test" else cfg.train_context
 
 
 class Trainer:
