@@ -50,17 +50,11 @@ def bench_env(
 
 
 def upcoming_tasks(trainer, rollouts: int) -> np.ndarray:
-    """The training tasks that the trainer's next ``rollouts`` calls of ``collect`` will sample (drawn from a
-    copy of its task sampler, the same draws in the same order)."""
+    """The training tasks that the trainer's next ``rollouts`` calls of ``collect`` will sample (its own
+    ``draw_tasks`` on a copy of its task sampler: the same draws in the same order)."""
     rng = np.random.Generator(type(trainer.sampler.bit_generator)())
     rng.bit_generator.state = trainer.sampler.bit_generator.state
-    b, forget = trainer.cfg.ppo.num_trials, trainer.cfg.memory.forget
-    tasks = []
-    for _ in range(rollouts):
-        tasks.append(rng.choice(trainer.env.train_tasks, b))
-        if forget > 0 and trainer.banks:
-            rng.random(b)
-    return np.unique(np.concatenate(tasks))
+    return np.unique(np.concatenate([trainer.draw_tasks(rng)[0] for _ in range(rollouts)]))
 
 
 def fill_banks(trainer, rollouts: int, seed: int = 0) -> None:

@@ -172,15 +172,21 @@ class Trainer:
         return path
 
     # -- one iteration --------------------------------------------------------------------------------
+    def draw_tasks(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """A rollout's B training tasks, and which of them start with an emptied bank (--memory.forget)."""
+        tasks = rng.choice(self.env.train_tasks, self.cfg.ppo.num_trials)
+        if self.cfg.memory.forget > 0 and self.banks:
+            return tasks, rng.random(len(tasks)) < self.cfg.memory.forget
+        return tasks, np.zeros(len(tasks), bool)
+
     def collect(self):
         """One rollout of B trials on sampled training tasks; the banks are read before and written after
         (or at every episode's end, with --memory.write episode)."""
         cfg = self.cfg
-        tasks = self.sampler.choice(self.env.train_tasks, cfg.ppo.num_trials)
-        if cfg.memory.forget > 0 and self.banks:
-            for task in tasks[self.sampler.random(len(tasks)) < cfg.memory.forget]:
-                for bank in self.banks:
-                    bank.clear(task)
+        tasks, forget = self.draw_tasks(self.sampler)
+        for task in tasks[forget]:
+            for bank in self.banks:
+                bank.clear(task)
         memory = [bank.read(tasks, self.env.render_states) for bank in self.banks]
         agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
         each_episode = cfg.memory.write == "episode" and bool(self.banks)
