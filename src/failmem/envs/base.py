@@ -92,6 +92,11 @@ class TaskEnv(Protocol):
         ...
 
 
+def task_splits(num_train: int, num_test: int) -> tuple[np.ndarray, np.ndarray]:
+    """The built-in envs' task ids: ``0 .. num_train-1`` train, the next ``num_test`` held out (int64)."""
+    return np.arange(num_train, dtype=np.int64), np.arange(num_train, num_train + num_test, dtype=np.int64)
+
+
 def check_task_env(env: Any) -> None:
     """Raise a ``TypeError`` naming what is missing if ``env`` does not implement :class:`TaskEnv`."""
     missing = [

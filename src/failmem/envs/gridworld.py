@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE
+from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, task_splits
 from failmem.errors import ConfigError
 
 #: RGB colours of the blocks, in order; block i has colour PALETTE[i].
@@ -217,8 +217,7 @@ class GridworldTasks:
             blocks=np.concatenate([train.blocks] + [p.blocks for p in parts]),
             goal=np.concatenate([train.goal] + [p.goal for p in parts]),
         )
-        self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)
-        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
 
     def check_task_ids(self, task_ids: np.ndarray) -> np.ndarray:
         task_ids = np.asarray(task_ids, dtype=np.int64)

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from failmem.envs.base import task_splits
 from failmem.errors import ConfigError
 
 COLOURS = ("red", "green", "blue")
@@ -126,8 +127,7 @@ class MiniWorldBoxesEnv(gym.Env):
         cfg = config.pop("cfg", None) or MiniWorldConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
-        self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)  # as the batched env's splits
-        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
         mw, Box, default_params = _miniworld()
         params = default_params.no_random()
         params.set("forward_step", cfg.forward_step)
@@ -270,8 +270,7 @@ def make_adapter(cfg: MiniWorldConfig, num_envs: int):
     from failmem.envs.adapter import GymTaskAdapter
 
     cfg.validate()
-    train = np.arange(cfg.num_train_tasks, dtype=np.int64)
-    test = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
     return GymTaskAdapter(
         partial(MiniWorldBoxesEnv, cfg=cfg),
         num_envs,

@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from failmem.envs.base import task_splits
 from failmem.errors import ConfigError
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
@@ -186,8 +187,7 @@ class URReacherEnv(gym.Env):
         cfg = config.pop("cfg", None) or ReacherConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
-        self.train_tasks = np.arange(cfg.num_train_tasks, dtype=np.int64)  # as the batched env's splits
-        self.test_tasks = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
         import pybullet
         from pybullet_utils import bullet_client
 
@@ -350,8 +350,7 @@ def make_adapter(cfg: ReacherConfig, num_envs: int):
     from failmem.envs.adapter import GymTaskAdapter
 
     cfg.validate()
-    train = np.arange(cfg.num_train_tasks, dtype=np.int64)
-    test = np.arange(cfg.num_train_tasks, cfg.num_train_tasks + cfg.num_test_tasks, dtype=np.int64)
+    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
     return GymTaskAdapter(
         partial(URReacherEnv, cfg=cfg),
         num_envs,
