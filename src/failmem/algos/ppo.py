@@ -266,7 +266,7 @@ class PPO:
 
 def _snapshot(net: nn.Module, optimizer: torch.optim.Optimizer):
     """Copies of the weights and the optimizer's per-parameter state (restored if an update diverges):
-    tensor clones, about 1.5 ms on the CPU preset's network (a deepcopy of the optimizer's state_dict
+    tensor clones, 2.6 ms on the CPU preset's network (a deepcopy of the optimizer's state_dict
     took 7.5 ms of every update)."""
     weights = {k: v.detach().clone() for k, v in net.state_dict().items()}
     state = {p: {k: v.clone() if torch.is_tensor(v) else v for k, v in s.items()} for p, s in optimizer.state.items()}
