@@ -1,9 +1,9 @@
 """How many torch CPU threads a training run uses, adapted to what else runs on the machine.
 
 torch's intra-op threads wait for each other at the end of every parallel operation. When another process
-keeps one of two cores busy, each of those waits lasts a scheduler time slice: a 2-thread run measured
-2,100 env-steps/s alone and 47 beside one CPU-bound process, where a 1-thread run keeps most of its speed
-(docs/performance.md). With ``--threads 0`` (the default) a run starts on every core and a
+keeps one of two cores busy, those waits can last a scheduler time slice: a 2-thread run measured 2,367
+env-steps/s alone and 682 beside one CPU-bound process, where a 1-thread run kept all of its speed
+(``benchmarks/contention.py``, docs/performance.md). With ``--threads 0`` (the default) a run starts on every core and a
 :class:`ThreadTuner` watches the speed of each rollout: a rollout far slower than the recent ones at the
 same setting, or a periodic probe, tries the other thread counts for one rollout each, and the run keeps
 the fastest. ``--threads N`` fixes the count (and the run's arithmetic, which can differ in the last bits

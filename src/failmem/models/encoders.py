@@ -221,8 +221,8 @@ def spatial_softmax_reference(maps: torch.Tensor, log_temperature: torch.Tensor,
 
 
 class _SpatialSoftmax(torch.autograd.Function):
-    """:func:`spatial_softmax_reference` with a hand-written backward: about 5 passes over the [M, ch, P]
-    maps instead of autograd's 15 or so, and no [M*ch, 2] x [2, P] matmul. With a = softmax(s),
+    """:func:`spatial_softmax_reference` with a hand-written backward: a few in-place passes over the
+    [M, ch, P] maps instead of autograd's chain of temporaries, and no [M*ch, 2] x [2, P] matmul. With a = softmax(s),
     s = maps * tau, xy = sum_p a_p xy_p and incoming gradients (g_x, g_y, g_peak):
 
         ds_p = a_p * (g_x (x_p - x) + g_y (y_p - y))      dmaps = tau * ds + g_peak * onehot(argmax)
