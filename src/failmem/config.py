@@ -291,6 +291,9 @@ def validate(cfg: TrainConfig) -> None:
     }.items():
         if value < 0:
             raise ConfigError(f"{name} must be zero or positive (got {value})")
+    for name, value in {"--ppo.goal-coef": cfg.ppo.goal_coef, "--ppo.hit-coef": cfg.ppo.hit_coef}.items():
+        if not value >= 0:
+            raise ConfigError(f"{name} must be zero or positive (got {value})")
     if not 0 <= cfg.ppo.gamma <= 1 or not 0 <= cfg.ppo.gae_lambda <= 1:
         raise ConfigError(
             f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {cfg.ppo.gamma}, {cfg.ppo.gae_lambda})"

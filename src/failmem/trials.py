@@ -52,6 +52,8 @@ class TrialBatch:
         outcome: int8 [T, B] (an :class:`Outcome`).
         hit: int64 [T, B], object hit by the step, -1 if none.
         extras: what the agent returned per step, each [T, B, ...].
+        goal: int64 [B], the object that is each task's goal, where the env reports it (info ``goal`` or
+            ``priv_goal``); privileged, a training label only (``--ppo.goal-coef``). None otherwise.
         memory: the bank snapshots the agent started the trials with.
         memory_by_episode: when the banks were written at every episode's end (``run_trials`` with
             ``episode_banks``): entry k holds, per bank, the snapshots that the trials' k-th episodes started
@@ -71,6 +73,7 @@ class TrialBatch:
     outcome: np.ndarray
     hit: np.ndarray
     extras: dict[str, np.ndarray] = field(default_factory=dict)
+    goal: np.ndarray | None = None
     memory: list[MemoryRead] = field(default_factory=list)
     memory_by_episode: list[list[MemoryRead]] = field(default_factory=list)
 
@@ -114,6 +117,13 @@ def outcome_of(terminated: np.ndarray, truncated: np.ndarray, success: np.ndarra
     return out
 
 
+def task_goal(info: dict) -> np.ndarray | None:
+    """int64 [B] goal object of each slot's task from a reset's info (``goal``, or ``priv_goal`` of an
+    adapted env), or None where the env does not report it."""
+    goal = info.get("goal", info.get("priv_goal"))
+    return None if goal is None else np.array(goal, np.int64).reshape(-1)
+
+
 def run_trials(
     env: TaskEnv,
     agent: Agent,
@@ -148,6 +158,7 @@ def run_trials(
         outcome=np.empty((t_max, b), np.int8),
         hit=np.empty((t_max, b), np.int64),
         memory=memory,
+        goal=task_goal(info),
     )
     prev_action = np.full(b, NO_ACTION, np.int64)
     prev_reward = np.zeros(b, np.float32)
@@ -190,7 +201,7 @@ def _write_and_reread(env, agent, rec, banks, t, episode_first, ended, episode_i
         for bank in banks:
             bank.add(
                 rec.task_ids[i], rec.states[steps, i], rec.actions[steps, i], rec.rewards[steps, i],
-                bool(info[INFO_IS_SUCCESS][i]),
+                bool(info[INFO_IS_SUCCESS][i]), hit=int(rec.hit[t, i]),
             )  # fmt: skip
     if t + 1 == rec.num_steps:
         return
@@ -224,5 +235,6 @@ def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = Fal
             batch.actions[steps, b],
             batch.rewards[steps, b],
             success=outcome == Outcome.SUCCESS,
+            hit=int(batch.hit[last, b]),
         )
     return admitted

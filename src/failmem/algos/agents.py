@@ -103,10 +103,13 @@ def make_policy(
     memory_length: int,
     memory_capacity: int = 8,
     context: str = "agent",
+    goal_classes: int = 0,
+    hit_classes: int = 0,
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
-    :func:`failmem.config.train_context`)."""
+    :func:`failmem.config.train_context`). ``goal_classes`` / ``hit_classes``: the auxiliary heads of
+    :class:`TrialPolicy` (0: none)."""
     context = spec.context if context == "agent" else context
     return TrialPolicy(
         env.single_observation_space.shape,
@@ -119,6 +122,8 @@ def make_policy(
         context=context,
         memory_input=spec.memory_input,
         memory_capacity=memory_capacity,
+        goal_classes=goal_classes,
+        hit_classes=hit_classes,
     )
 
 

@@ -58,6 +58,13 @@ class PPOConfig:
     """Normalise advantages per minibatch."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this for the value and advantage targets (the policy sees raw rewards)."""
+    goal_coef: float = 0.0
+    """Weight of an auxiliary cross-entropy that predicts, at every step, which object is the task's goal
+    from the policy's trunk (privileged: the env's ``goal`` label, training only; 0: off, the paper)."""
+    hit_coef: float = 0.0
+    """Weight of an auxiliary cross-entropy that predicts, from each stored episode's trajectory vector
+    v_tau, which object that episode ended on (or none), so that the memory reader learns to read which
+    block failed (the env's ``hit``, which the error modes use too; 0: off, the paper)."""
 
 
 def gae(
@@ -111,6 +118,8 @@ class RolloutTensors:
     returns: torch.Tensor
     memory: list[MemoryTensors]
     frames: torch.Tensor | None = None
+    goal: torch.Tensor | None = None
+    """int64 [B], each trial's goal object (the auxiliary goal head's label), where the env reports it."""
 
     @classmethod
     def from_batch(cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True) -> RolloutTensors:
@@ -140,6 +149,7 @@ class RolloutTensors:
             returns=ret,
             memory=[MemoryTensors.from_read(r, device, vis) for r, vis in zip(reads, visible)],
             frames=None if frames is None else t(frames),
+            goal=None if batch.goal is None else t(batch.goal),
         )
 
 
@@ -161,6 +171,41 @@ def _share_frames(obs: np.ndarray, reads: list[MemoryRead]):
         k += 1
         out.append(dataclasses.replace(r, obs=mem_ids))
     return pieces[0].reshape(obs.shape[:2]), out, table
+
+
+def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensors]) -> dict:
+    """The auxiliary cross-entropies and accuracies of :meth:`TrialPolicy.forward` (``aux=True``).
+
+    Args:
+        heads: ``goal`` logits [T, B, X] and/or ``hit``, one [N, B, X + 1] per bank read.
+        goal: int64 [B], each trial's goal object.
+        memory: the snapshots the heads read; ``hits`` [B, N] labels each slot (-1: none, class X).
+
+    Returns ``goal_loss`` / ``goal_acc`` (mean over every step) and ``hit_loss`` / ``hit_acc`` (mean over
+    the stored episodes; 0 when no bank holds one), for the heads that exist."""
+    out = {}
+    if "goal" in heads:
+        if goal is None:
+            raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
+        logits = heads["goal"].float()
+        target = goal.expand(logits.shape[0], -1)
+        out["goal_loss"] = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1))
+        out["goal_acc"] = (logits.argmax(-1) == target).float().mean()
+    if "hit" in heads:
+        losses, right, count = [], [], []
+        for logits, mem in zip(heads["hit"], memory):
+            logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
+            none = logits.shape[-1] - 1
+            target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
+            mask = mem.slot_mask.float()
+            ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
+            losses.append((ce * mask.reshape(-1)).sum())
+            right.append(((logits.argmax(-1) == target).float() * mask).sum())
+            count.append(mask.sum())
+        n = torch.stack(count).sum().clamp(min=1.0)
+        out["hit_loss"] = torch.stack(losses).sum() / n
+        out["hit_acc"] = torch.stack(right).sum() / n
+    return out
 
 
 def make_adam(params, lr: float, eps: float) -> torch.optim.Adam:
@@ -187,14 +232,18 @@ class PPO:
     def loss(self, data: RolloutTensors, idx: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """PPO loss on the trials idx (columns of the [T, B] arrays)."""
         cfg = self.cfg
-        logits, values = self.net(
+        memory = [m.index(idx) for m in data.memory]
+        aux = cfg.goal_coef > 0 or cfg.hit_coef > 0
+        out = self.net(
             data.obs[:, idx],
             data.prev_actions[:, idx],
             data.prev_rewards[:, idx],
             data.episode_start[:, idx],
-            [m.index(idx) for m in data.memory],
+            memory,
             frames=data.frames,
+            aux=aux,
         )
+        logits, values = out[:2]
         logp_all = F.log_softmax(logits, -1)
         logp = logp_all.gather(-1, data.actions[:, idx].unsqueeze(-1)).squeeze(-1)
         entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
@@ -211,6 +260,10 @@ class PPO:
         else:
             v_loss = 0.5 * ((values - ret) ** 2).mean()
         loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+        extra = {}
+        if aux:
+            extra = aux_losses(out[2], None if data.goal is None else data.goal[idx], memory)
+            loss = loss + cfg.goal_coef * extra.get("goal_loss", 0.0) + cfg.hit_coef * extra.get("hit_loss", 0.0)
         with torch.no_grad():  # 0-dim tensors: read once per update, no host sync per minibatch
             stats = {
                 "policy_loss": pg_loss.detach(),
@@ -219,6 +272,7 @@ class PPO:
                 "approx_kl": ((ratio - 1) - log_ratio).mean(),
                 "clipfrac": ((ratio - 1).abs() > cfg.clip).float().mean(),
                 "ratio_dev": (ratio - 1).abs().max(),
+                **{k: v.detach() for k, v in extra.items()},
             }
         return loss, stats
 

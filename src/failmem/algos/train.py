@@ -57,12 +57,36 @@ PROGRESS_FIELDS = [
     "grad_norm",
     "explained_variance",
     "first_ratio_dev",
+    "goal_loss",
+    "goal_acc",
+    "hit_loss",
+    "hit_acc",
     "lr",
     "rollout_s",
     "update_s",
     "env_steps_per_s",
     "threads",
 ]
+
+
+def policy_for(cfg: TrainConfig, spec, env):
+    """The run's network, with the auxiliary heads that --ppo.goal-coef / --ppo.hit-coef train."""
+    x = env.num_objects
+    if (cfg.ppo.goal_coef > 0 or cfg.ppo.hit_coef > 0) and not x:
+        raise ConfigError(
+            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
+            f"(num_objects); {cfg.env} does not"
+        )
+    if cfg.ppo.hit_coef > 0 and (not spec.banks or spec.memory_input != "reader"):
+        raise ConfigError(
+            f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {cfg.agent} has none "
+            "(use memory, memory-sf or memory-sf-mix)"
+        )
+    return make_policy(
+        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg),
+        goal_classes=x if cfg.ppo.goal_coef > 0 else 0,
+        hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
+    )  # fmt: skip
 
 
 def resolve_device(name: str) -> torch.device:
@@ -126,10 +150,7 @@ class Trainer:
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
-        self.net = make_policy(
-            self.spec, self.env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity,
-            train_context(cfg),
-        ).to(self.device)  # fmt: skip
+        self.net = policy_for(cfg, self.spec, self.env).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and minibatch order
@@ -193,6 +214,11 @@ class Trainer:
         batch = run_trials(
             self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None
         )
+        if cfg.ppo.goal_coef > 0 and batch.goal is None:
+            raise ConfigError(
+                f"--ppo.goal-coef needs the env to report each task's goal (info 'goal' or 'priv_goal'); "
+                f"{cfg.env} does not"
+            )
         for bank in self.banks:
             write_trials(bank, batch, cut_is_failure=cfg.memory.cut_is_failure, ended=not each_episode)
         return batch
@@ -553,9 +579,7 @@ def evaluate_checkpoint(
     dev = resolve_device(device)
     env = make_env(cfg.env_config, 1)
     spec = agent_spec(cfg.agent)
-    net = make_policy(
-        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg)
-    ).to(dev)
+    net = policy_for(cfg, spec, env).to(dev)
     net.load_state_dict(state["model"])
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):

@@ -119,7 +119,8 @@ class MiniWorldBoxesEnv(gym.Env):
     """One room; ``reset(options={"task": id})`` puts it on a task (default: keep the current task).
 
     Info of every step: ``is_success``, ``hit`` (box index or -1), ``state`` (x, z, heading), and the
-    privileged ``priv_agent`` and ``priv_boxes`` (for the scripted oracle only)."""
+    privileged ``priv_agent`` and ``priv_boxes`` (for the scripted oracle) and ``priv_goal`` (a training
+    label of ``--ppo.goal-coef``)."""
 
     metadata = {"render_modes": ["rgb_array"]}
 
@@ -196,6 +197,7 @@ class MiniWorldBoxesEnv(gym.Env):
             "hit": hit,
             "state": self.pose(),
             "priv_agent": self.pose(),
+            "priv_goal": np.int64(self._layout["goal"]),
             "priv_boxes": self._layout["boxes"].astype(np.float32),
         }
 

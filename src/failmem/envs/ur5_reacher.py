@@ -179,7 +179,8 @@ class URReacherEnv(gym.Env):
     """One arm and table; ``reset(options={"task": id})`` puts it on a task (default: keep the current one).
 
     Info of every step: ``is_success``, ``hit`` (ball index or -1), ``state`` (tip xyz + 6 joint angles),
-    and the privileged ``priv_tip`` and ``priv_balls`` (for the scripted oracle only)."""
+    and the privileged ``priv_tip`` and ``priv_balls`` (for the scripted oracle) and ``priv_goal`` (a
+    training label of ``--ppo.goal-coef``)."""
 
     metadata = {"render_modes": ["rgb_array"]}
 
@@ -275,6 +276,7 @@ class URReacherEnv(gym.Env):
             "hit": hit,
             "state": self.state(),
             "priv_tip": self.tip(),
+            "priv_goal": np.int64(self._layout["goal"]),
             "priv_balls": self._layout["balls"].astype(np.float32),
         }
 

@@ -118,6 +118,7 @@ def evaluate_batch(
                         ep_actions[:n, i],
                         ep_rewards[:n, i],
                         bool(info[INFO_IS_SUCCESS][i]),
+                        hit=int(info[INFO_HIT][i]),
                     )
             episode[idx] += 1
             step[idx] = 0

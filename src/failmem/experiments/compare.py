@@ -80,6 +80,9 @@ PAPER_GRIDWORLD = (
     Variant("memory-L80", "memory", ("--memory.length", "80")),
 )
 
+#: The auxiliary heads of issue 15: the goal's colour from the trunk and the failed block from v_tau.
+AUX = ("--ppo.goal-coef", "0.5", "--ppo.hit-coef", "0.5")
+
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
         PAPER_GRIDWORLD,
@@ -96,6 +99,24 @@ SPECS: dict[str, CompareSpec] = {
         description="the learning check of the faster training loop (docs/performance.md): the memory agent "
         "with 3 seeds and SNAIL with seed 0 at the CPU preset, 3M steps, against gridworld-cpu's runs "
         "(run with --variants memory --seeds 0,1,2 and --variants snail --seeds 0)",
+    ),
+    "gridworld-8x8": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant("memory-tested", "memory", ("--memory.write", "episode", "--train-context", "episode")),
+            Variant("snail", "snail"),
+            Variant(
+                "memory-tested-aux",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX),
+            ),
+            Variant("memory-aux", "memory", AUX),
+        ),
+        total_steps=5_000_000,
+        eval_every_steps=1_000_000,
+        extra_args=("--gridworld.size", "8"),
+        description="the ladder's first rung of the paper's central result (issue 15): the 8x8 grid with 3 "
+        "blocks, the memory agent trained by the paper's rule and as it is tested, against SNAIL, 5M steps",
     ),
     "smoke": CompareSpec(
         (

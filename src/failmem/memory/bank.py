@@ -45,6 +45,8 @@ class MemoryRead:
         step_mask: bool [L, B, N], True on stored steps.
         slot_mask: bool [B, N], True on stored episodes.
         obs: uint8 [L, B, N, H, W, C] rendered observations, or None if not rendered.
+        hits: int64 [B, N], the object each stored episode ended on (-1: none, a timeout or a cut; also
+            for empty slots). A label for training only (``--ppo.hit-coef``): the policy never sees it.
     """
 
     states: np.ndarray
@@ -53,6 +55,7 @@ class MemoryRead:
     step_mask: np.ndarray
     slot_mask: np.ndarray
     obs: np.ndarray | None = None
+    hits: np.ndarray | None = None
 
     @property
     def num_slots(self) -> int:
@@ -64,7 +67,8 @@ class MemoryRead:
     def map(self, step_fn, slot_fn) -> MemoryRead:
         """A snapshot whose step arrays are ``step_fn(array)`` and whose slot_mask is ``slot_fn(slot_mask)``."""
         steps = {f: None if getattr(self, f) is None else step_fn(getattr(self, f)) for f in self.STEP_ARRAYS}
-        return MemoryRead(**steps, slot_mask=slot_fn(self.slot_mask))
+        hits = None if self.hits is None else slot_fn(self.hits)
+        return MemoryRead(**steps, slot_mask=slot_fn(self.slot_mask), hits=hits)
 
     def index(self, b: np.ndarray | slice) -> MemoryRead:
         """The snapshot of a subset of the B tasks (axis 1 of step arrays, axis 0 of slot_mask)."""
@@ -79,6 +83,8 @@ class MemoryRead:
             if getattr(self, f) is not None:
                 getattr(self, f)[:, b] = getattr(other, f)
         self.slot_mask[b] = other.slot_mask
+        if self.hits is not None:
+            self.hits[b] = other.hits
 
 
 def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
@@ -112,13 +118,19 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
                     source[j].append((e, n))
                 where[e, j, n] = keys[j][key]
     p = max(1, max(len(s) for s in source))
-    pool = reads[0].map(lambda a: np.zeros((a.shape[0], b, p, *a.shape[3:]), a.dtype), lambda m: np.zeros((b, p), bool))
+    pool = reads[0].map(
+        lambda a: np.zeros((a.shape[0], b, p, *a.shape[3:]), a.dtype), lambda m: np.zeros((b, p), m.dtype)
+    )
+    if pool.hits is not None:
+        pool.hits[:] = -1
     for j in range(b):
         for slot, (e, n) in enumerate(source[j]):
             for f in MemoryRead.STEP_ARRAYS:
                 if getattr(pool, f) is not None:
                     getattr(pool, f)[:, j, slot] = getattr(reads[e], f)[:, j, n]
             pool.slot_mask[j, slot] = True
+            if pool.hits is not None:
+                pool.hits[j, slot] = reads[e].hits[j, n]
     visible = np.zeros((k, b, p), bool)
     ek, bj, _ = np.nonzero(where >= 0)
     visible[ek, bj, where[where >= 0]] = True
@@ -128,13 +140,14 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
 class _TaskBank:
     """The stored episodes of one task: a ring of N slots of L steps."""
 
-    __slots__ = ("states", "actions", "rewards", "lengths", "count", "head")
+    __slots__ = ("states", "actions", "rewards", "lengths", "hits", "count", "head")
 
     def __init__(self, n: int, length: int, state_shape: tuple, state_dtype: np.dtype):
         self.states = np.zeros((n, length, *state_shape), state_dtype)
         self.actions = np.zeros((n, length), np.int16)
         self.rewards = np.zeros((n, length), np.float32)
         self.lengths = np.zeros(n, np.int16)
+        self.hits = np.full(n, -1, np.int16)  # the object each episode ended on (-1: none)
         self.count = 0  # stored episodes
         self.head = 0  # slot the next episode is written to
 
@@ -144,7 +157,7 @@ class _TaskBank:
         return (self.head - self.count + np.arange(self.count)) % n
 
     def nbytes(self) -> int:
-        return self.states.nbytes + self.actions.nbytes + self.rewards.nbytes + self.lengths.nbytes
+        return self.states.nbytes + self.actions.nbytes + self.rewards.nbytes + self.lengths.nbytes + self.hits.nbytes
 
 
 class MemoryBank:
@@ -184,7 +197,15 @@ class MemoryBank:
     def admits(self, success: bool) -> bool:
         return self.admit == "all" or (self.admit == "successes") == bool(success)
 
-    def add(self, task_id: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, success: bool) -> bool:
+    def add(
+        self,
+        task_id: int,
+        states: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        success: bool,
+        hit: int = -1,
+    ) -> bool:
         """Offer one finished episode to the task's bank; returns whether it was admitted.
 
         Args:
@@ -192,6 +213,7 @@ class MemoryBank:
             actions: int [l].
             rewards: float [l].
             success: the episode's label f(episode).
+            hit: the object the episode ended on (-1: none), kept as a training label (``MemoryRead.hits``).
         """
         if not self.admits(success):
             return False
@@ -214,6 +236,7 @@ class MemoryBank:
         bank.actions[slot, self.length - keep :] = actions[n_steps - keep :]
         bank.rewards[slot, self.length - keep :] = rewards[n_steps - keep :]
         bank.lengths[slot] = keep
+        bank.hits[slot] = hit
         bank.head = (slot + 1) % self.capacity
         bank.count = min(bank.count + 1, self.capacity)
         return True
@@ -247,6 +270,7 @@ class MemoryBank:
         rewards = np.zeros((b, n, length), np.float32)
         step_mask = np.zeros((b, n, length), bool)
         slot_mask = np.zeros((b, n), bool)
+        hits = np.full((b, n), -1, np.int64)
         for i, task in enumerate(task_ids):
             bank = self._banks.get(int(task))
             if bank is None or bank.count == 0:
@@ -258,6 +282,7 @@ class MemoryBank:
             rewards[i, :c] = bank.rewards[order]
             step_mask[i, :c] = np.arange(length)[None, :] >= length - bank.lengths[order][:, None]
             slot_mask[i, :c] = True
+            hits[i, :c] = bank.hits[order]
         obs = None
         if render is not None:
             flat_task = np.broadcast_to(task_ids[:, None, None], (b, n, length))[step_mask]
@@ -275,6 +300,7 @@ class MemoryBank:
             step_mask.transpose(tm),
             slot_mask,
             obs,
+            hits,
         )
 
     # -- bookkeeping ----------------------------------------------------------------------------------
@@ -310,7 +336,7 @@ class MemoryBank:
         return {
             "config": self._settings(),
             "tasks": tasks,
-            **{name: stack(name) for name in ("states", "actions", "rewards", "lengths")},
+            **{name: stack(name) for name in ("states", "actions", "rewards", "lengths", "hits")},
             "count": np.array([bk.count for bk in banks], np.int64),
             "head": np.array([bk.head for bk in banks], np.int64),
         }
@@ -326,6 +352,8 @@ class MemoryBank:
             bank.actions[:] = state["actions"][i]
             bank.rewards[:] = state["rewards"][i]
             bank.lengths[:] = state["lengths"][i]
+            if state.get("hits") is not None:  # checkpoints before the banks kept hits: -1
+                bank.hits[:] = state["hits"][i]
             bank.count, bank.head = int(state["count"][i]), int(state["head"][i])
             self._banks[int(task)] = bank
 

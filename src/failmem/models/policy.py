@@ -76,7 +76,8 @@ class MemoryTensors:
     """A bank snapshot as tensors (see :class:`failmem.memory.bank.MemoryRead`).
 
     obs uint8 [L, B, N, H, W, C]; actions int64 [L, B, N]; rewards float [L, B, N];
-    step_mask bool [L, B, N]; slot_mask bool [B, N].
+    step_mask bool [L, B, N]; slot_mask bool [B, N]; hits int64 [B, N] or None (the object each stored
+    episode ended on, -1: none; a training label of the auxiliary hit head only).
 
     Snapshots *by episode* (banks written at every episode's end) are a pool of every stored episode that
     some episode of the trial read, with ``visible`` bool [K, B, N]: the pool slots that the trial's k-th
@@ -89,6 +90,7 @@ class MemoryTensors:
     step_mask: torch.Tensor
     slot_mask: torch.Tensor
     visible: torch.Tensor | None = None
+    hits: torch.Tensor | None = None
 
     @classmethod
     def from_read(cls, read: MemoryRead, device, visible=None) -> MemoryTensors:
@@ -100,6 +102,7 @@ class MemoryTensors:
             torch.as_tensor(read.step_mask, device=device),
             torch.as_tensor(read.slot_mask, device=device),
             None if visible is None else torch.as_tensor(visible, device=device),
+            None if read.hits is None else torch.as_tensor(read.hits, device=device),
         )
 
     def index(self, b) -> MemoryTensors:
@@ -111,6 +114,7 @@ class MemoryTensors:
             self.step_mask[:, b],
             self.slot_mask[b],
             None if self.visible is None else self.visible[:, b],
+            None if self.hits is None else self.hits[b],
         )
 
 
@@ -158,6 +162,10 @@ class TrialPolicy(nn.Module):
         memory_input: ``reader`` (one memory reader per bank, the paper's method) or ``concat`` (the bank's
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
+        goal_classes: X > 0 adds the auxiliary goal head: logits [T, B, X] of which object is the task's
+            goal, from the trunk (training only; ``forward(..., aux=True)``).
+        hit_classes: X + 1 > 0 adds the auxiliary hit head: logits of which object each stored episode
+            ended on (class X: none), from its trajectory vector v_tau (training only).
     """
 
     def __init__(
@@ -172,6 +180,8 @@ class TrialPolicy(nn.Module):
         context: str = "trial",
         memory_input: str = "reader",
         memory_capacity: int = 8,
+        goal_classes: int = 0,
+        hit_classes: int = 0,
     ):
         super().__init__()
         if context not in ("trial", "episode"):
@@ -201,6 +211,9 @@ class TrialPolicy(nn.Module):
         self.trunk = nn.Sequential(nn.Linear(cfg.hidden + self.num_readers * e, cfg.hidden), nn.ReLU())
         self.pi = nn.Linear(cfg.hidden, num_actions)
         self.v = nn.Linear(cfg.hidden, 1)
+        # Auxiliary heads (training only; the policy and value never read them).
+        self.goal_head = nn.Linear(cfg.hidden, goal_classes) if goal_classes else None
+        self.hit_head = nn.Linear(e, hit_classes) if hit_classes and self.num_readers else None
         if cfg.init == "orthogonal":
             self._orthogonal_init()
         nn.init.orthogonal_(self.pi.weight, 0.01)
@@ -316,11 +329,14 @@ class TrialPolicy(nn.Module):
             obs_e = self.obs_embed(feats)
             parts += [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
         h = self.trunk(torch.cat(parts, -1))
-        return self.pi(h), self.v(h).squeeze(-1)
+        return self.pi(h), self.v(h).squeeze(-1), h
 
     # -- whole trials ---------------------------------------------------------------------------------
-    def forward(self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors], frames=None):
-        """Logits [T, B, A] and values [T, B] for whole trials.
+    def forward(
+        self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors], frames=None, aux=False
+    ):
+        """Logits [T, B, A] and values [T, B] for whole trials (and, with ``aux``, a dict of the auxiliary
+        heads' logits: ``goal`` [T, B, X] and ``hit`` one [N, B, X + 1] per bank read, where built).
 
         Args:
             obs: uint8 [T, B, H, W, C]; prev_action int [T, B] (-1: none); prev_reward [T, B];
@@ -338,12 +354,22 @@ class TrialPolicy(nn.Module):
         if self.concat:
             prefix, valid = self.memory_prefix(memory[0], None if stored is None else stored[0])
             v_o = self.core(torch.cat([prefix, x]), prefix_valid=valid)[prefix.shape[0] :]
-            return self._heads(feats, v_o, [], [])
+            logits, values, h = self._heads(feats, v_o, [], [])
+            return (logits, values, self._aux(h, [])) if aux else (logits, values)
         episode_number = torch.cumsum(episode_start.long(), 0)  # [T, B], 1 for the trial's first episode
         v_o = self.core(x, episode_number if self.context == "episode" else None)
         trajs, masks = self.embed_memory(memory, stored)
         masks = self._visible_per_step(memory, masks, episode_number)
-        return self._heads(feats, v_o, trajs, masks)
+        logits, values, h = self._heads(feats, v_o, trajs, masks)
+        return (logits, values, self._aux(h, trajs)) if aux else (logits, values)
+
+    def _aux(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
+        out = {}
+        if self.goal_head is not None:
+            out["goal"] = self.goal_head(h)
+        if self.hit_head is not None:
+            out["hit"] = [self.hit_head(v) for v in trajs]
+        return out
 
     # -- one step -------------------------------------------------------------------------------------
     def start(self, batch: int, memory: list[MemoryTensors], max_len: int) -> RolloutState:
@@ -376,4 +402,4 @@ class TrialPolicy(nn.Module):
             state.cache.reset(episode_start)
         feats = self.encoder(obs)
         v_o = self.core.step(self._step_inputs(feats, prev_action, prev_reward, episode_start), state.cache)
-        return self._heads(feats, v_o, state.traj, state.slot_mask)
+        return self._heads(feats, v_o, state.traj, state.slot_mask)[:2]

@@ -1,0 +1,161 @@
+"""The auxiliary heads of --ppo.goal-coef and --ppo.hit-coef: their labels, their losses, and that they
+leave the policy's function alone."""
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, aux_losses
+from failmem.config import TrainConfig, smoke_preset, validate
+from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+from failmem.errors import ConfigError
+from failmem.memory.bank import MemoryBank, pool_by_episode
+from failmem.models.policy import MemoryTensors, ModelConfig
+from failmem.trials import Outcome, run_trials, write_trials
+
+TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
+
+
+def test_the_bank_keeps_each_episodes_hit_through_eviction_and_checkpoints():
+    bank = MemoryBank(capacity=2, length=3, state_shape=(2,), state_dtype=np.int16)
+    for hit in (0, 2, 1):  # the third evicts the first
+        bank.add(7, np.zeros((4, 2), np.int16), np.zeros(4), np.zeros(4), success=False, hit=hit)
+    bank.add(7, np.zeros((2, 2), np.int16), np.zeros(2), np.zeros(2), success=True, hit=2)  # not admitted
+    read = bank.read(np.array([7, 8]))
+    assert read.hits.tolist() == [[2, 1], [-1, -1]]  # oldest first; an empty bank reads -1
+    again = MemoryBank(capacity=2, length=3, state_shape=(2,), state_dtype=np.int16)
+    again.load_state_dict(bank.state_dict())
+    assert again.read(np.array([7])).hits.tolist() == [[2, 1]]
+    old = bank.state_dict()
+    old.pop("hits")  # a checkpoint from before the banks kept hits
+    again.load_state_dict(old)
+    assert again.read(np.array([7])).hits.tolist() == [[-1, -1]]
+
+
+def test_pool_by_episode_carries_the_hits_of_its_slots():
+    bank = MemoryBank(capacity=4, length=2, state_shape=(2,), state_dtype=np.int16)
+    first = bank.read(np.array([0]))
+    bank.add(0, np.ones((2, 2), np.int16), np.zeros(2), np.zeros(2), success=False, hit=1)
+    second = bank.read(np.array([0]))
+    bank.add(0, 2 * np.ones((2, 2), np.int16), np.zeros(2), np.zeros(2), success=False, hit=-1)
+    third = bank.read(np.array([0]))
+    pool, visible = pool_by_episode([first, second, third])
+    assert pool.hits[0, pool.slot_mask[0]].tolist() == [1, -1]
+    assert visible[:, 0].sum(1).tolist() == [0, 1, 2]
+
+
+def _rollout(write: str):
+    torch.manual_seed(0)
+    cfg = GridworldConfig(size=4, cell_px=1, num_train_tasks=50, num_test_tasks=10, max_episode_steps=8)
+    env = GridworldBatch(cfg, 4)
+    spec = agent_spec("memory")
+    banks = make_banks(spec, env, 8, 4)
+    net = make_policy(spec, env, TINY, 24, 4, goal_classes=3, hit_classes=4)
+    gen = torch.Generator().manual_seed(0)
+    tasks = np.array([0, 1, 2, 3])
+    for _ in range(2):
+        memory = [bank.read(tasks, env.render_states) for bank in banks]
+        episode_banks = banks if write == "episode" else None
+        batch = run_trials(env, NetAgent(net, 4, 24, gen), tasks, 24, memory, episode_banks=episode_banks)
+        for bank in banks:
+            write_trials(bank, batch, ended=write != "episode")
+    return env, net, batch
+
+
+@pytest.mark.parametrize("write", ["trial", "episode"])
+def test_the_labels_are_the_envs_goal_and_the_stored_episodes_hits(write):
+    env, net, batch = _rollout(write)
+    assert batch.goal.tolist() == env.tasks.layouts.goal[batch.task_ids].tolist()
+    data = RolloutTensors.from_batch(batch, PPOConfig(), "cpu")
+    mem = data.memory[0]
+    assert mem.slot_mask.any()
+    stored = mem.hits[mem.slot_mask]
+    # Only failures enter: a trap's index (0..2, never the goal) or -1 for a timeout.
+    goals = data.goal[:, None].expand_as(mem.hits)[mem.slot_mask]
+    assert ((stored == -1) | ((stored >= 0) & (stored < 3) & (stored != goals))).all()
+    assert (mem.hits[~mem.slot_mask] == -1).all()
+    traps = (batch.outcome == Outcome.TRAP).sum()
+    assert traps > 0 and (stored >= 0).any()
+
+
+def test_aux_losses_are_masked_cross_entropies():
+    t, b, n, x = 5, 3, 4, 3
+    gen = torch.Generator().manual_seed(0)
+    goal_logits = torch.randn(t, b, x, generator=gen)
+    hit_logits = torch.randn(n, b, x + 1, generator=gen)
+    goal = torch.tensor([0, 2, 1])
+    hits = torch.tensor([[1, -1, 0, 0], [2, 0, 0, 0], [0, 0, 0, 0]])
+    slot_mask = torch.tensor([[True, True, False, False], [True, False, False, False], [False] * 4])
+    mem = MemoryTensors(None, None, None, None, slot_mask, hits=hits)
+    out = aux_losses({"goal": goal_logits, "hit": [hit_logits]}, goal, [mem])
+    expect_goal = F.cross_entropy(goal_logits.reshape(-1, x), goal.repeat(t))
+    torch.testing.assert_close(out["goal_loss"], expect_goal)
+    # Three stored episodes: (b0, slot0) hit 1, (b0, slot1) a timeout -> class 3, (b1, slot0) hit 2.
+    rows = [(0, 0, 1), (0, 1, 3), (1, 0, 2)]
+    expect_hit = sum(F.cross_entropy(hit_logits[s, j][None], torch.tensor([c])) for j, s, c in rows) / 3
+    torch.testing.assert_close(out["hit_loss"], expect_hit)
+    none = aux_losses({"hit": [hit_logits]}, None, [MemoryTensors(None, None, None, None, slot_mask & False, hits=hits)])
+    assert none["hit_loss"].item() == 0.0 and none["hit_acc"].item() == 0.0
+
+
+def test_the_heads_leave_the_policy_and_the_cached_step_unchanged():
+    env, net, batch = _rollout("trial")
+    data = RolloutTensors.from_batch(batch, PPOConfig(), "cpu", share_frames=False)
+    args = (data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory)
+    with torch.no_grad():
+        logits, values = net(*args)
+        logits2, values2, heads = net(*args, aux=True)
+    assert torch.equal(logits, logits2) and torch.equal(values, values2)
+    assert heads["goal"].shape == (24, 4, 3) and heads["hit"][0].shape == (8, 4, 4)
+    # The rollout's log-probabilities (the cached step) are the full pass's: the first ratio is 1.
+    ppo = PPO(net, PPOConfig(epochs=1, minibatch_trials=4, goal_coef=0.5, hit_coef=0.5))
+    stats = ppo.update(RolloutTensors.from_batch(batch, ppo.cfg, "cpu"), torch.Generator().manual_seed(0))
+    assert stats["first_ratio_dev"] < 1e-5
+    assert 0 < stats["goal_loss"] and 0 <= stats["goal_acc"] <= 1 and stats["hit_loss"] > 0
+
+
+def test_the_hit_head_learns_to_read_which_block_failed():
+    """Supervised on the hit loss alone, the memory reader's v_tau comes to tell the failed block: the
+    check that the label is readable from what the bank stores (the last frame before the move, the move
+    and its -1)."""
+    torch.manual_seed(0)
+    cfg = GridworldConfig(size=6, cell_px=1, num_train_tasks=200, num_test_tasks=10, max_episode_steps=30)
+    env = GridworldBatch(cfg, 32)
+    spec = agent_spec("memory")
+    banks = make_banks(spec, env, 4, 3)
+    net = make_policy(spec, env, TINY, 30, 3, hit_classes=4)
+    gen = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # fill the banks of some tasks with random failures
+        tasks = rng.choice(200, 32, replace=False)
+        memory = [bank.read(tasks, env.render_states) for bank in banks]
+        batch = run_trials(env, NetAgent(net, 32, 30, gen), tasks, 30, memory)
+        write_trials(banks[0], batch)
+    tasks = np.array([t for t in range(200) if banks[0].count(t)][:64])
+    mem = MemoryTensors.from_read(banks[0].read(tasks, env.render_states), "cpu")
+    labels = mem.hits[mem.slot_mask]
+    majority = max((labels == c).float().mean().item() for c in range(-1, 3))
+    assert len(labels) > 100 and majority < 0.5  # no class alone gets near the bar below
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    first = None
+    for _ in range(150):
+        trajs, _ = net.embed_memory([mem])
+        out = aux_losses({"hit": [net.hit_head(trajs[0])]}, None, [mem])
+        first = out["hit_acc"].item() if first is None else first
+        opt.zero_grad()
+        out["hit_loss"].backward()
+        opt.step()
+    assert out["hit_acc"].item() > 0.9 > first
+
+
+def test_bad_aux_options_are_one_line_errors():
+    cfg = smoke_preset()
+    with pytest.raises(ConfigError, match="--ppo.goal-coef"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(goal_coef=-1.0)}))
+    from failmem.algos.train import Trainer
+
+    bad = TrainConfig(**{**cfg.__dict__, "agent": "snail", "ppo": PPOConfig(num_trials=4, trial_steps=20, hit_coef=0.5)})
+    with pytest.raises(ConfigError, match="--ppo.hit-coef.*--agent snail"):
+        Trainer(bad, quiet=True)
