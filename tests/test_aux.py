@@ -159,3 +159,29 @@ def test_bad_aux_options_are_one_line_errors():
     bad = TrainConfig(**{**cfg.__dict__, "agent": "snail", "ppo": PPOConfig(num_trials=4, trial_steps=20, hit_coef=0.5)})
     with pytest.raises(ConfigError, match="--ppo.hit-coef.*--agent snail"):
         Trainer(bad, quiet=True)
+
+
+def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
+    """The scripted oracle reads its bank: shown a failure on trap k, it never ends its first episode on k;
+    with an empty bank it walks to the nearest block, which is sometimes k."""
+    from failmem.eval.probe import failure_probe, walk_to
+    from failmem.eval.scripted import GridworldOracle
+
+    cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=50, num_test_tasks=40)
+    env = GridworldBatch(cfg, 16)
+    lay = env.tasks.layouts
+    t = int(env.test_tasks[0])
+    states, actions = walk_to(lay.blocks[t], lay.agent[t], 1, 8)
+    end = states[-1] + np.array([[0, -1], [0, 1], [-1, 0], [1, 0]])[actions[-1]]
+    assert (end == lay.blocks[t, 1]).all() and (states[0] == lay.agent[t]).all()
+    out = failure_probe(
+        env,
+        lambda n: GridworldOracle(n, 8, 3),
+        lambda: [MemoryBank.for_env(env, 8, 6)],
+        np.asarray(env.test_tasks),
+        80,
+    )
+    assert out["shown"]["episodes"] == out["empty"]["episodes"] == 80
+    assert out["shown"]["on_shown"] == 0.0 and out["empty"]["on_shown"] > 0.2
+    assert out["shown"]["on_goal"] > out["empty"]["on_goal"]
+    assert out["shown"]["no_hit"] == out["empty"]["no_hit"] == 0.0

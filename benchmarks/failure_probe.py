@@ -1,0 +1,51 @@
+"""Does a trained agent read which block its stored failure ended on? (issue 15's probe)
+
+    python benchmarks/failure_probe.py RUN_DIR [--tasks 500] [--threads 1]
+
+With the run's latest weights, frozen, on the first ``--tasks`` held-out gridworld tasks: for each trap k of
+each task, one first episode (greedy, the test-time rule) whose bank holds a single failed walk onto k, and
+the same tasks with an empty bank (:mod:`failmem.eval.probe`). Prints one JSON object; ``shown.on_shown``
+far below ``empty.on_shown`` (and below 1/3) means the agent avoids the trap its bank shows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from failmem.algos.agents import NetAgent, make_banks
+from failmem.algos.train import trainer_from_run
+from failmem.errors import ConfigError
+from failmem.eval.probe import failure_probe
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--tasks", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    trainer = trainer_from_run(args.run_dir)
+    cfg = trainer.cfg
+    if cfg.env != "gridworld":
+        raise SystemExit(str(ConfigError(f"the failure probe walks gridworld layouts (the run is on {cfg.env})")))
+    trainer.net.eval()
+    gen = torch.Generator().manual_seed(0)
+    steps = cfg.gridworld.max_episode_steps
+    result = failure_probe(
+        trainer.env,
+        lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),
+        lambda: make_banks(trainer.spec, trainer.env, cfg.memory.capacity, cfg.memory.length),
+        np.asarray(trainer.env.test_tasks[: args.tasks]),
+        steps,
+    )
+    print(json.dumps({"run": str(args.run_dir), "agent": cfg.agent, "env_steps": trainer.env_steps, **result}))
+
+
+if __name__ == "__main__":
+    main()

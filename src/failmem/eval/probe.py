@@ -1,0 +1,114 @@
+"""The failure probe: does the agent read *which* block its stored failure ended on? (gridworld)
+
+For each held-out task and each of its traps k, the agent starts a first episode with a bank that holds
+exactly one failed episode: a shortest walk from the start onto trap k (its last L steps, the last one the
+move onto k and its -1), as the agent's own failure would be stored. The same tasks are also run with an
+empty bank. An agent that reads its bank ends the first episode on k far less often than 1/3 (it avoids the
+trap it is shown) and finds the goal more often than with an empty bank; an agent that only needs *some*
+bank (the bank ablation's "shuffled ~ own") ends on k about as often as it ends on any block.
+
+The walks are built from the privileged layout (the scripted oracle's distance fields); the agent sees
+them only as stored frames, actions and rewards, exactly like its own failures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from failmem.envs.gridworld import MOVES, GridworldBatch
+from failmem.eval.scripted import distance_fields
+from failmem.memory.bank import MemoryBank, MemoryRead
+from failmem.trials import Outcome, run_trials
+
+
+def walk_to(blocks: np.ndarray, start: np.ndarray, k: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """A shortest walk from ``start`` onto block k around the other blocks: (states int16 [n, 2], the cell
+    before each move; actions int64 [n]). blocks int [X, 2]."""
+    field = distance_fields(blocks[None].astype(np.int64), size)[0, k]
+    pos, states, actions = np.asarray(start, np.int64), [], []
+    while field[pos[0], pos[1]] > 0:
+        nxt = np.clip(pos[None] + MOVES, 0, size - 1)
+        a = int(field[nxt[:, 0], nxt[:, 1]].argmin())
+        states.append(pos.copy())
+        actions.append(a)
+        pos = nxt[a]
+    return np.array(states, np.int16).reshape(-1, 2), np.array(actions, np.int64)
+
+
+def first_episode_ends(batch) -> np.ndarray:
+    """int64 [B]: the object each trial's first episode ended on (-1: none, a timeout or still running)."""
+    ended = batch.outcome != Outcome.NONE  # [T, B]
+    first = ended.argmax(0)
+    return np.where(ended.any(0), batch.hit[first, np.arange(batch.num_trials)], -1)
+
+
+def concat_reads(reads: list[MemoryRead]) -> MemoryRead:
+    """One snapshot of the tasks of several snapshots, in order (axis 1 of the step arrays)."""
+    steps = {
+        f: None if getattr(reads[0], f) is None else np.concatenate([getattr(r, f) for r in reads], 1)
+        for f in MemoryRead.STEP_ARRAYS
+    }
+    hits = None if reads[0].hits is None else np.concatenate([r.hits for r in reads])
+    return MemoryRead(**steps, slot_mask=np.concatenate([r.slot_mask for r in reads]), hits=hits)
+
+
+def failure_probe(
+    env: GridworldBatch,
+    make_agent: Callable[[int], object],
+    make_bank: Callable[[], list[MemoryBank]],
+    tasks: np.ndarray,
+    steps: int,
+) -> dict:
+    """Run the probe on ``tasks`` (held-out ids) in chunks of ``env.num_envs`` trials.
+
+    Args:
+        env: a gridworld batch (its task splits hold ``tasks``).
+        make_agent: ``make_agent(num_envs)`` -> an Agent (weights frozen; greedy for the test-time rule).
+        make_bank: fresh, empty banks as the agent reads them; the failure goes into each bank that admits
+            failures (the success bank of Memory S&F stays empty).
+        tasks: the held-out task ids.
+        steps: steps of each trial (the first episode ends within the env's episode limit).
+
+    Returns ``shown`` (first episodes that started with one failure on a trap k) and ``empty`` (the same
+    tasks with an empty bank), each with the share of first episodes that ended on k (``on_shown``; for
+    ``empty``, on the same trap k), on the goal (``on_goal``), on the other traps (``on_other``) and on
+    nothing (``no_hit``), and the number of first episodes (``episodes``)."""
+    lay, size, x = env.tasks.layouts, env.cfg.size, env.cfg.num_blocks
+    pairs = [(int(t), k) for t in tasks for k in range(x) if k != lay.goal[t]]
+    b = env.num_envs
+    out = {}
+    for condition in ("shown", "empty"):
+        ends, shown, goals = [], [], []
+        for start in range(0, len(pairs), b):
+            chunk = pairs[start : start + b]
+            pad = chunk + [chunk[-1]] * (b - len(chunk))  # fill every slot; the padding is dropped
+            ids = np.array([t for t, _ in pad])
+            # One bank per slot: a task with two traps is two slots, each shown its own failure.
+            reads = []
+            for t, k in pad:
+                banks = make_bank()
+                if condition == "shown":
+                    states, actions = walk_to(lay.blocks[t], lay.agent[t], k, size)
+                    rewards = np.zeros(len(actions), np.float32)
+                    rewards[-1] = -1.0
+                    for bank in banks:
+                        bank.add(t, states, actions, rewards, success=False, hit=k)  # failure banks only
+                reads.append([bank.read(np.array([t]), env.render_states) for bank in banks])
+            memory = [concat_reads([r[i] for r in reads]) for i in range(len(reads[0]))]
+            batch = run_trials(env, make_agent(b), ids, steps, memory)
+            n = len(chunk)
+            ends.append(first_episode_ends(batch)[:n])
+            shown.append(np.array([k for _, k in chunk]))
+            goals.append(lay.goal[[t for t, _ in chunk]])
+        end, k, goal = np.concatenate(ends), np.concatenate(shown), np.concatenate(goals)
+        other = (end >= 0) & (end != k) & (end != goal)
+        out[condition] = {
+            "episodes": int(len(end)),
+            "on_shown": round(float(np.mean(end == k)), 4),
+            "on_goal": round(float(np.mean(end == goal)), 4),
+            "on_other": round(float(np.mean(other)), 4),
+            "no_hit": round(float(np.mean(end < 0)), 4),
+        }
+    return out
