@@ -185,3 +185,30 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     assert out["shown"]["on_shown"] == 0.0 and out["empty"]["on_shown"] > 0.2
     assert out["shown"]["on_goal"] > out["empty"]["on_goal"]
     assert out["shown"]["no_hit"] == out["empty"]["no_hit"] == 0.0
+
+
+def test_a_restart_embeds_again_only_the_slots_whose_bank_changed():
+    """A success leaves the failure bank as it was: NetAgent.restart skips those slots, and the state it
+    reaches equals refreshing every slot."""
+    torch.manual_seed(0)
+    env = GridworldBatch(GridworldConfig(size=4, cell_px=1, num_train_tasks=50, num_test_tasks=10), 4)
+    net = make_policy(agent_spec("memory"), env, TINY, 24, 4)
+    bank = MemoryBank.for_env(env, 3, 4)
+    tasks = np.array([0, 1, 2, 3])
+    for t in tasks:
+        bank.add(t, np.zeros((2, 2), np.int16), [0, 1], [0.0, -1.0], False, hit=0)
+    agent = NetAgent(net, 4, 24)
+    agent.start(tasks, [bank.read(tasks, env.render_states)])
+    calls = []
+    original = net.refresh_memory
+    net.refresh_memory = lambda state, mask, memory: (calls.append(mask.clone()), original(state, mask, memory))[1]
+    mask = np.array([True, True, True, False])
+    bank.add(1, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # only task 1 changed
+    agent.restart(mask, [bank.read(tasks[mask], env.render_states)], keep_context=True)
+    assert len(calls) == 1 and calls[0].tolist() == [False, True, False, False]
+    full = NetAgent(net, 4, 24)
+    full.start(tasks, [bank.read(tasks, env.render_states)])
+    torch.testing.assert_close(agent.state.traj[0], full.state.traj[0], rtol=1e-5, atol=1e-6)
+    assert torch.equal(agent.state.slot_mask[0], full.state.slot_mask[0])
+    agent.restart(mask, [bank.read(tasks[mask], env.render_states)], keep_context=True)  # nothing changed
+    assert len(calls) == 1

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 from failmem.errors import ConfigError
@@ -150,6 +151,16 @@ class NetAgent:
         self.generator, self.deterministic = generator, deterministic
         self.device = next(net.parameters()).device
         self.state = None
+        self._held: list[MemoryRead] = []  # the snapshot each slot's state embeds, per bank
+
+    @staticmethod
+    def _same(a: MemoryRead, b: MemoryRead) -> np.ndarray:
+        """bool [M]: slot j of snapshot a stores the same episodes as slot j of b (both of M slots)."""
+        same = (a.slot_mask == b.slot_mask).all(1)
+        for f in ("states", "actions", "rewards", "step_mask"):
+            x, y = getattr(a, f), getattr(b, f)
+            same &= (x == y).reshape(x.shape[0], x.shape[1], -1).all(axis=(0, 2))
+        return same
 
     def _tensors(self, memory: list[MemoryRead]) -> list[MemoryTensors]:
         return [MemoryTensors.from_read(read, self.device) for read in memory]
@@ -157,6 +168,7 @@ class NetAgent:
     @torch.no_grad()
     def start(self, task_ids, memory):
         self.state = self.net.start(self.num_envs, self._tensors(memory), self.max_len)
+        self._held = [replace(read, obs=None).copy() for read in memory]  # compared by state, not by frame
 
     @torch.no_grad()
     def restart(self, mask, memory, keep_context):
@@ -166,7 +178,21 @@ class NetAgent:
                 self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
             return
         if memory:
-            self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
+            # Only slots whose banks changed are embedded again (a success leaves the failure bank as it
+            # was): the numbers are those of refreshing every slot, at a fraction of the cost.
+            idx = np.flatnonzero(mask)
+            changed = np.zeros(len(idx), bool)
+            for held, read in zip(self._held, memory):
+                changed |= ~self._same(held.index(idx), read)
+            if changed.any():
+                sub = np.zeros_like(np.asarray(mask, bool))
+                sub[idx[changed]] = True
+                keep = np.flatnonzero(changed)
+                self.net.refresh_memory(
+                    self.state, torch.as_tensor(sub, device=self.device), self._tensors([r.index(keep) for r in memory])
+                )
+                for held, read in zip(self._held, memory):
+                    held.assign(idx[changed], read.index(keep))
         if not keep_context:
             self.state.cache.reset(mask_t)
 
