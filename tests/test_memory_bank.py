@@ -145,3 +145,21 @@ def test_pool_by_episode_keeps_each_snapshot_as_a_multiset():
         got = sorted(int(pool.states[-1, 0, p, 0]) for p in np.flatnonzero(visible[k, 0]))
         want = sorted(int(read.states[-1, 0, n, 0]) for n in np.flatnonzero(read.slot_mask[0]))
         assert got == want
+
+
+def test_clear_successes_when_full_keeps_the_failures_in_order():
+    """Memory S&F Mix (paper 3.4): when the one bank is full, its successes are cleared."""
+    bank = MemoryBank(4, 3, (2,), np.int16, admit="all", when_full="clear_successes")
+    for tag, success in [(1, False), (2, True), (3, False), (4, True)]:
+        bank.add(0, *episode(3, tag), success=success, hit=tag)
+    bank.add(0, *episode(3, 5), success=False, hit=5)  # full: both successes go, the failures stay
+    read = bank.read([0])
+    assert bank.count(0) == 3 and read.states[-1, 0, :3, 0].tolist() == [1, 3, 5]
+    assert read.hits[0].tolist() == [1, 3, 5, -1]
+    for tag in (6, 7):
+        bank.add(0, *episode(3, tag), success=False)
+    # Full of failures only: the oldest is evicted, as FIFO would.
+    assert bank.read([0]).states[-1, 0, :, 0].tolist() == [3, 5, 6, 7]
+    again = MemoryBank(4, 3, (2,), np.int16, admit="all", when_full="clear_successes")
+    again.load_state_dict(bank.state_dict())
+    assert again.read([0]).states[-1, 0, :, 0].tolist() == [3, 5, 6, 7]

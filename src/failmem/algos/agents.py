@@ -73,9 +73,10 @@ AGENTS: dict[str, AgentSpec] = {
         "the memory agent + a second bank of successes (cleared when full) with its own reader (paper 3.4)",
     ),
     "memory-sf-mix": AgentSpec(
-        (("all", "evict_oldest"),),
+        (("all", "clear_successes"),),
         "episode",
-        "the memory agent's architecture with successes and failures in one bank (paper 3.4)",
+        "the memory agent's architecture with successes and failures in one bank, its successes cleared when "
+        "full (paper 3.4)",
     ),
     "rl2": AgentSpec(
         (),

@@ -7,8 +7,10 @@ steps, across trials. Which episodes enter is the *admission rule*:
 - ``successes``: only successful ones (the second bank of Memory S&F);
 - ``all``: both in one bank (Memory S&F Mix).
 
-When a task's bank is full, ``evict_oldest`` drops the oldest episode (FIFO, the default) and ``clear``
-empties it first (the success bank of Memory S&F, paper 3.4).
+When a task's bank is full, ``evict_oldest`` drops the oldest episode (FIFO, the default), ``clear``
+empties it first (the success bank of Memory S&F, paper 3.4) and ``clear_successes`` drops every stored
+success first, keeping the failures in order, then the oldest episode if there was none (the one bank of
+Memory S&F Mix, where the paper clears the successes when the bank is full).
 
 A stored step is ``(state, action, reward)``: the compact state of the observation the agent acted on
 (rendered back to an observation on read), the action it took and the reward that action earned, so the
@@ -27,9 +29,9 @@ import numpy as np
 from failmem.errors import ConfigError
 
 Admit = Literal["failures", "successes", "all"]
-WhenFull = Literal["evict_oldest", "clear"]
+WhenFull = Literal["evict_oldest", "clear", "clear_successes"]
 ADMIT_RULES = ("failures", "successes", "all")
-WHEN_FULL_RULES = ("evict_oldest", "clear")
+WHEN_FULL_RULES = ("evict_oldest", "clear", "clear_successes")
 
 
 @dataclass
@@ -140,7 +142,7 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
 class _TaskBank:
     """The stored episodes of one task: a ring of N slots of L steps."""
 
-    __slots__ = ("states", "actions", "rewards", "lengths", "hits", "count", "head")
+    __slots__ = ("states", "actions", "rewards", "lengths", "hits", "success", "count", "head")
 
     def __init__(self, n: int, length: int, state_shape: tuple, state_dtype: np.dtype):
         self.states = np.zeros((n, length, *state_shape), state_dtype)
@@ -148,6 +150,7 @@ class _TaskBank:
         self.rewards = np.zeros((n, length), np.float32)
         self.lengths = np.zeros(n, np.int16)
         self.hits = np.full(n, -1, np.int16)  # the object each episode ended on (-1: none)
+        self.success = np.zeros(n, bool)  # each episode's label
         self.count = 0  # stored episodes
         self.head = 0  # slot the next episode is written to
 
@@ -157,7 +160,20 @@ class _TaskBank:
         return (self.head - self.count + np.arange(self.count)) % n
 
     def nbytes(self) -> int:
-        return self.states.nbytes + self.actions.nbytes + self.rewards.nbytes + self.lengths.nbytes + self.hits.nbytes
+        return sum(getattr(self, f).nbytes for f in self.ARRAYS)
+
+    #: The per-slot arrays, in slot order.
+    ARRAYS = ("states", "actions", "rewards", "lengths", "hits", "success")
+
+    def keep_only(self, slots: np.ndarray) -> None:
+        """Keep the episodes in ``slots`` (oldest first), packed from slot 0."""
+        for f in self.ARRAYS:
+            a = getattr(self, f)
+            kept = a[slots].copy()
+            a[len(slots) :] = 0 if f != "hits" else -1
+            a[: len(slots)] = kept
+        self.count = len(slots)
+        self.head = self.count % len(self.lengths)
 
 
 class MemoryBank:
@@ -227,6 +243,11 @@ class MemoryBank:
             bank = self._banks[int(task_id)] = _TaskBank(self.capacity, self.length, self.state_shape, self.state_dtype)
         if bank.count == self.capacity and self.when_full == "clear":
             bank.count = 0
+        elif bank.count == self.capacity and self.when_full == "clear_successes":
+            order = bank.order()
+            failures = order[~bank.success[order]]
+            if len(failures) < len(order):
+                bank.keep_only(failures)
         keep = min(n_steps, self.length)
         slot = bank.head
         bank.states[slot] = 0
@@ -237,6 +258,7 @@ class MemoryBank:
         bank.rewards[slot, self.length - keep :] = rewards[n_steps - keep :]
         bank.lengths[slot] = keep
         bank.hits[slot] = hit
+        bank.success[slot] = bool(success)
         bank.head = (slot + 1) % self.capacity
         bank.count = min(bank.count + 1, self.capacity)
         return True
@@ -336,7 +358,7 @@ class MemoryBank:
         return {
             "config": self._settings(),
             "tasks": tasks,
-            **{name: stack(name) for name in ("states", "actions", "rewards", "lengths", "hits")},
+            **{name: stack(name) for name in _TaskBank.ARRAYS},
             "count": np.array([bk.count for bk in banks], np.int64),
             "head": np.array([bk.head for bk in banks], np.int64),
         }
@@ -352,8 +374,9 @@ class MemoryBank:
             bank.actions[:] = state["actions"][i]
             bank.rewards[:] = state["rewards"][i]
             bank.lengths[:] = state["lengths"][i]
-            if state.get("hits") is not None:  # checkpoints before the banks kept hits: -1
-                bank.hits[:] = state["hits"][i]
+            for f in ("hits", "success"):  # checkpoints before the banks kept them: -1 and False
+                if state.get(f) is not None:
+                    getattr(bank, f)[:] = state[f][i]
             bank.count, bank.head = int(state["count"][i]), int(state["head"][i])
             self._banks[int(task)] = bank
 
