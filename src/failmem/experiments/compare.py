@@ -111,6 +111,11 @@ SPECS: dict[str, CompareSpec] = {
                 ("--memory.write", "episode", "--train-context", "episode", *AUX),
             ),
             Variant("memory-aux", "memory", AUX),
+            Variant(
+                "memory-tested-hit",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", "--ppo.hit-coef", "0.5"),
+            ),
         ),
         total_steps=5_000_000,
         eval_every_steps=1_000_000,
