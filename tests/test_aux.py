@@ -96,7 +96,9 @@ def test_aux_losses_are_masked_cross_entropies():
     rows = [(0, 0, 1), (0, 1, 3), (1, 0, 2)]
     expect_hit = sum(F.cross_entropy(hit_logits[s, j][None], torch.tensor([c])) for j, s, c in rows) / 3
     torch.testing.assert_close(out["hit_loss"], expect_hit)
-    none = aux_losses({"hit": [hit_logits]}, None, [MemoryTensors(None, None, None, None, slot_mask & False, hits=hits)])
+    none = aux_losses(
+        {"hit": [hit_logits]}, None, [MemoryTensors(None, None, None, None, slot_mask & False, hits=hits)]
+    )
     assert none["hit_loss"].item() == 0.0 and none["hit_acc"].item() == 0.0
 
 
@@ -156,7 +158,9 @@ def test_bad_aux_options_are_one_line_errors():
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(goal_coef=-1.0)}))
     from failmem.algos.train import Trainer
 
-    bad = TrainConfig(**{**cfg.__dict__, "agent": "snail", "ppo": PPOConfig(num_trials=4, trial_steps=20, hit_coef=0.5)})
+    bad = TrainConfig(
+        **{**cfg.__dict__, "agent": "snail", "ppo": PPOConfig(num_trials=4, trial_steps=20, hit_coef=0.5)}
+    )
     with pytest.raises(ConfigError, match="--ppo.hit-coef.*--agent snail"):
         Trainer(bad, quiet=True)
 

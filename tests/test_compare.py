@@ -63,7 +63,7 @@ def test_compare_trains_resumes_and_aggregates(tmp_path):
 
 def test_compare_bad_input_is_one_line():
     bad = cli("compare", "--spec", "fig9", check=False)
-    assert bad.returncode == 2 and "--spec must be one of gridworld-cpu, gridworld-cpu-speed, smoke" in bad.stderr
+    assert bad.returncode == 2 and f"--spec must be one of {', '.join(SPECS)} (got" in bad.stderr
     with pytest.raises(ConfigError, match="--variants: unknown dqn"):
         select(SPECS["smoke"], "memory,dqn", None, None)
     with pytest.raises(ConfigError, match="--seeds must be comma-separated integers"):

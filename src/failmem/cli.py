@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import tyro
 
 from failmem.console import emit_json, json_stdout
@@ -25,8 +26,22 @@ commands:
   bench env     measure environment steps per second
   bench train   measure the whole training loop (env, rollout, update)
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
+  video         videos of a trained agent's test episodes with its memory bank and attention
 
 failmem COMMAND --help lists the options of a command."""
+
+
+def check_output_path(path: Path, suffixes: tuple[str, ...], option: str) -> Path:
+    """``path`` if it ends in one of ``suffixes`` and its folder exists and is writable (ConfigError else)."""
+    import os
+
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{option} must end in {' or '.join(suffixes)} (got {str(path)!r})")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise ConfigError(f"{option}: cannot write to {folder} (not a writable directory)")
+    return path
 
 
 # -- eval --------------------------------------------------------------------------------------------
@@ -47,6 +62,8 @@ def eval_command(
     split: str = "test",
     workers: int = 0,
     threads: int = 0,
+    offset: int = 0,
+    trace: Path | None = None,
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -64,6 +81,10 @@ def eval_command(
         split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
         workers: subprocesses stepping a scripted agent's envs (miniworld, reacher); 0: this process.
         threads: torch CPU threads (0: all cores; 1 beside a training run), as for failmem train.
+        offset: start at this task of the split (trained runs).
+        trace: save every step to this .npz file: actions, action probabilities, the memory readers'
+            attention over the bank's slots and which slots were filled (trained runs;
+            ``failmem.eval.trace`` describes the arrays).
     """
     import torch
 
@@ -75,6 +96,14 @@ def eval_command(
         raise ConfigError(f"--threads must be zero or positive (got {threads})")
     if threads:
         torch.set_num_threads(threads)
+    if trace is not None and run_dir is None:
+        raise ConfigError("--trace needs a RUN_DIR (the scripted agents have no probabilities or attention)")
+    tracer = None
+    if trace is not None:
+        from failmem.eval.trace import Tracer
+
+        trace = check_output_path(trace, (".npz",), "--trace")
+        tracer = Tracer(episodes)
     if run_dir is not None:
         summary = evaluate_checkpoint(
             run_dir,
@@ -85,7 +114,12 @@ def eval_command(
             seed=seed,
             greedy=not sample,
             split=split,
+            offset=offset,
+            tracer=tracer,
         )
+        if tracer is not None:
+            tracer.save(trace, tracer.result)
+            summary["trace"] = str(trace)
     else:
         if agent not in SCRIPTED_AGENTS:
             raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")
@@ -97,6 +131,84 @@ def eval_command(
     else:
         print_table(summary)
     return summary
+
+
+# -- video -------------------------------------------------------------------------------------------
+def video_command(
+    run_dir: tyro.conf.Positional[Path],
+    tasks: int = 4,
+    episodes: int = 5,
+    split: str = "test",
+    offset: int = 0,
+    out: Path | None = None,
+    fps: int = 4,
+    context: str | None = None,
+    sample: bool = False,
+    seed: int = 0,
+    device: str = "auto",
+    threads: int = 0,
+) -> dict:
+    """Videos of a trained agent's test episodes: its view, its memory bank and its attention on it.
+
+    Args:
+        run_dir: a training run directory.
+        tasks: tasks to film (one video each).
+        episodes: test episodes per task (K).
+        split: test (the held-out tasks) or train.
+        offset: start at this task of the split.
+        out: the video, .mp4 or .gif (default RUN_DIR/videos/SPLIT.mp4); with several tasks each gets
+            ``-task{ID}`` before the suffix.
+        fps: frames (env steps) per second.
+        context: episode or trial; default: the agent's rule.
+        sample: sample the actions (seeded by --seed) instead of taking the most probable one.
+        seed: seed of the agent's randomness.
+        device: auto, cpu or cuda.
+        threads: torch CPU threads (0: all cores).
+    """
+    import torch
+
+    from failmem.algos.train import evaluate_checkpoint, find_checkpoint, from_dict, load_checkpoint
+    from failmem.eval.trace import Tracer
+    from failmem.eval.video import FrameComposer, task_video, write_video
+
+    if threads < 0:
+        raise ConfigError(f"--threads must be zero or positive (got {threads})")
+    if threads:
+        torch.set_num_threads(threads)
+    if fps < 1:
+        raise ConfigError(f"--fps must be positive (got {fps})")
+    cfg = from_dict(load_checkpoint(find_checkpoint(run_dir))["config"])
+    if out is None:
+        (Path(run_dir) / "videos").mkdir(exist_ok=True)
+        out = Path(run_dir) / "videos" / f"{split}.mp4"
+    out = check_output_path(out, (".mp4", ".gif"), "--out")
+    tracer = Tracer(episodes, frames=True)
+    summary = evaluate_checkpoint(
+        run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed, greedy=not sample,
+        split=split, offset=offset, tracer=tracer,
+    )  # fmt: skip
+    from failmem.algos.agents import agent_spec
+
+    spec = agent_spec(cfg.agent)
+    banks = [(admit, cfg.memory.capacity, cfg.memory.length) for admit, _ in spec.banks]
+    action_names = object_names = None
+    if cfg.env == "gridworld":
+        from failmem.envs.gridworld import ACTION_NAMES, PALETTE_NAMES
+
+        action_names, object_names = ACTION_NAMES, (lambda k: PALETTE_NAMES[k])
+    first = tracer.segments[0].rows[0]
+    composer = FrameComposer(first["probs"].shape[-1] if "probs" in first else 0, banks, action_names, object_names)
+    if "probs" not in first:
+        composer.num_actions = 0
+    task_ids = np.concatenate([seg.task_ids for seg in tracer.segments])
+    written = []
+    for i, task in enumerate(task_ids):
+        path = out if len(task_ids) == 1 else out.with_name(f"{out.stem}-task{task}{out.suffix}")
+        write_video(task_video(tracer, i, composer, tracer.result, object_names), path, fps)
+        written.append(str(path))
+    for path in written:
+        print(path)
+    return summary | {"videos": written}
 
 
 # -- bench -------------------------------------------------------------------------------------------
@@ -146,6 +258,7 @@ def _commands() -> dict[str, Callable[[list[str], str], object]]:
         "bench env": parsed(bench_env_command),
         "bench train": bench_train_command,
         "compare": parsed(compare_command),
+        "video": parsed(video_command),
     }
 
 
@@ -163,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     commands = _commands()
     if name not in commands:
         print(
-            f"failmem: error: unknown command {name!r}; choose from train, eval, bench env, bench train, compare",
+            f"failmem: error: unknown command {name!r}; "
+            "choose from train, eval, video, bench env, bench train, compare",
             file=sys.stderr,
         )
         return 2

@@ -153,6 +153,9 @@ class NetAgent:
         self.device = next(net.parameters()).device
         self.state = None
         self._held: list[MemoryRead] = []  # the snapshot each slot's state embeds, per bank
+        self.trace = False
+        """Also return, per step, the action probabilities (``probs`` [B, A]) and each memory reader's
+        attention over its bank's slots (``attention{i}`` [B, heads, N], ``slot_mask{i}`` [B, N])."""
 
     @staticmethod
     def _same(a: MemoryRead, b: MemoryRead) -> np.ndarray:
@@ -203,12 +206,14 @@ class NetAgent:
     @torch.no_grad()
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         d = self.device
+        trace = {} if self.trace else None
         logits, value = self.net.step(
             torch.as_tensor(obs, device=d),
             torch.as_tensor(prev_action, device=d),
             torch.as_tensor(prev_reward, device=d),
             torch.as_tensor(episode_start, device=d),
             self.state,
+            trace=trace,
         )
         # One device-to-host copy per step; the action is chosen on the CPU with a CPU generator (the same
         # actions on every device, and resumable).
@@ -219,4 +224,10 @@ class NetAgent:
         else:
             action = torch.multinomial(logp_all.exp(), 1, generator=self.generator).squeeze(-1)
         logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-        return action.numpy(), {"logprob": logp.numpy(), "value": value.numpy()}
+        extras = {"logprob": logp.numpy(), "value": value.numpy()}
+        if trace is not None:
+            extras["probs"] = logp_all.exp().numpy()
+            for i, (weights, mask) in enumerate(zip(trace.get("attention", []), trace.get("slot_mask", []))):
+                extras[f"attention{i}"] = weights.float().cpu().numpy()
+                extras[f"slot_mask{i}"] = mask.cpu().numpy()
+        return action.numpy(), extras

@@ -131,6 +131,7 @@ class FinetuneAgent:
             net = copy.deepcopy(self.net)
             self.optimizers[b] = torch.optim.Adam(net.parameters(), lr=self.cfg.lr, eps=1e-5)
             self.own[b] = NetAgent(net, 1, self.max_len, self.generator, self.deterministic)
+            self.own[b].trace = self.shared.trace  # the same extras as the shared policy's
         agent, opt, cfg = self.own[b], self.optimizers[b], self.cfg
         net, device = agent.net, agent.device
         obs, prev_a, prev_r, start, actions, old_logp = episode_tensors(self.record[b], device)

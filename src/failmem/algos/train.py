@@ -360,13 +360,14 @@ class Trainer:
             agent=cfg.agent, env=cfg.env, env_steps=self.env_steps, context=eval_context(cfg), greedy=cfg.eval.greedy
         )
         (self.run_dir / "eval.json").write_text(json.dumps(summary, indent=2))
-        from failmem.eval.plots import plot_success_by_episode, reference_curve
+        from failmem.eval.plots import plot_run, plot_success_by_episode, reference_curve
 
         plot_success_by_episode(
             {cfg.agent: summary},
             reference_curve(cfg.env_config, summary["n_tasks"], summary["episodes"]),
             self.run_dir / "success_by_episode.png",
         )
+        plot_run(self.run_dir, self.run_dir / "learning_curve.png")
         return summary
 
 
@@ -380,10 +381,12 @@ def evaluate_policy(
     batch: int | None = None,
     greedy: bool | None = None,
     seed: int = 0,
+    tracer=None,
 ) -> dict:
     """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
     ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``.
-    The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included)."""
+    The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included).
+    A :class:`failmem.eval.trace.Tracer` records every step (its ``result`` is set to the EvalResult)."""
     start = time.perf_counter()
     greedy = cfg.eval.greedy if greedy is None else greedy
     spec = agent_spec(cfg.agent)
@@ -396,10 +399,12 @@ def evaluate_policy(
     def make_agent(n):
         if spec.finetune:
             p = cfg.ppo
-            return FinetuneAgent(
+            agent = FinetuneAgent(
                 net, n, max_len, cfg.finetune, p.gamma, p.gae_lambda, p.reward_scale, generator, deterministic=greedy
             )
-        return NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
+        else:
+            agent = NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
+        return agent if tracer is None else tracer.wrap(agent)
 
     was_training = net.training
     try:
@@ -412,6 +417,8 @@ def evaluate_policy(
         )
     finally:
         net.train(was_training)
+    if tracer is not None:
+        tracer.result = result
     return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
 
 
@@ -562,6 +569,19 @@ def trainer_from_run(run_dir: Path) -> Trainer:
     return trainer
 
 
+def load_run(run_dir: Path, device: str = "auto"):
+    """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
+    checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
+    path = find_checkpoint(run_dir)
+    state = load_checkpoint(path)
+    cfg = from_dict(state["config"])
+    dev = resolve_device(device)
+    env = make_env(cfg.env_config, 1)
+    net = policy_for(cfg, agent_spec(cfg.agent), env).to(dev)
+    net.load_state_dict(state["model"])
+    return cfg, net, env, state, path
+
+
 def evaluate_checkpoint(
     run_dir: Path,
     tasks: int,
@@ -571,23 +591,27 @@ def evaluate_checkpoint(
     seed: int = 0,
     greedy: bool = True,
     split: str = "test",
+    offset: int = 0,
+    tracer=None,
 ) -> dict:
-    """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint."""
-    path = find_checkpoint(run_dir)
-    state = load_checkpoint(path)
-    cfg = from_dict(state["config"])
-    dev = resolve_device(device)
-    env = make_env(cfg.env_config, 1)
-    spec = agent_spec(cfg.agent)
-    net = policy_for(cfg, spec, env).to(dev)
-    net.load_state_dict(state["model"])
+    """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint, on ``tasks`` tasks of the
+    split from its ``offset``-th on (``tracer``: see :func:`evaluate_policy`)."""
+    cfg, net, env, state, path = load_run(run_dir, device)
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):
         raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
     if split not in ("test", "train"):
         raise ConfigError(f"--split must be one of test, train (got {split!r})")
     pool = env.test_tasks if split == "test" else env.train_tasks
-    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, pool, greedy=greedy, seed=seed)
+    if not 0 <= offset < len(pool):
+        raise ConfigError(f"--offset must be between 0 and {len(pool) - 1}, within the {split} split (got {offset})")
+    pool = pool[offset:]
+    if not 1 <= tasks <= len(pool):
+        raise ConfigError(
+            f"--tasks must be between 1 and {len(pool)}, the {split} split's tasks from --offset {offset} on "
+            f"(got {tasks})"
+        )
+    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, pool, greedy=greedy, seed=seed, tracer=tracer)
     summary.update(
         agent=cfg.agent,
         env=cfg.env,

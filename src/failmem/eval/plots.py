@@ -30,6 +30,8 @@ def plot_success_by_episode(summaries: dict[str, dict], oracle: list[float] | No
         ax.fill_between(k, lo, hi, alpha=0.2)
     if oracle is not None:
         ax.plot(range(1, len(oracle) + 1), oracle, "k--", marker="x", label="oracle")
+    k = max((len(s["success_by_episode"]) for s in summaries.values()), default=len(oracle or []))
+    ax.set_xticks(range(1, k + 1))  # episodes are whole numbers
     ax.set_xlabel("test episode")
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)

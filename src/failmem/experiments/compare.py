@@ -487,18 +487,39 @@ def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_ro
 
     names = [v.name for v in spec.variants]
     colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
-    if curve_rows:
-        fig, ax = plt.subplots(figsize=(8.5, 4.5))
-        for n in names:
-            rows = [r for r in curve_rows if r["variant"] == n]
-            if not rows:
-                continue
-            x = [r["env_steps"] for r in rows]
-            seeds = max(r["seeds"] for r in rows)
-            ax.plot(x, [r["train_success"] for r in rows], color=colours[n], label=f"{n} ({_seeds(seeds)})")
-            ax.fill_between(x, [r["lo"] for r in rows], [r["hi"] for r in rows], color=colours[n], alpha=0.15)
-        ax.set(xlabel="env steps", ylabel="training success (ended episodes)", ylim=(0, 1), title="learning curves")
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
+    shown = [n for n in names if any(r["variant"] == n for r in curve_rows)]
+    if shown:
+        # Small multiples: one panel per variant, the first variant (the memory agent in the paper's specs)
+        # drawn in grey in every other panel for reference.
+        cols = min(3, len(shown))
+        rows_n = -(-len(shown) // cols)
+        fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.7 * rows_n), sharex=True, sharey=True)
+        axes = np.atleast_1d(axes).ravel()
+        ref = shown[0]
+
+        def curve(name):
+            rows = [r for r in curve_rows if r["variant"] == name]
+            return (
+                [r["env_steps"] for r in rows], [r["train_success"] for r in rows],
+                [r["lo"] for r in rows], [r["hi"] for r in rows], max(r["seeds"] for r in rows),
+            )  # fmt: skip
+
+        for ax, n in zip(axes, shown):
+            if n != ref:
+                x, y, _, _, _ = curve(ref)
+                ax.plot(x, y, color="0.6", lw=1, label=ref)
+            x, y, lo, hi, seeds = curve(n)
+            ax.plot(x, y, color=colours[n], label=n)
+            ax.fill_between(x, lo, hi, color=colours[n], alpha=0.2)
+            ax.set_title(f"{n} ({_seeds(seeds)})", fontsize=9)
+            ax.set_ylim(0, 1)
+            ax.grid(alpha=0.3)
+            if n != ref:
+                ax.legend(fontsize=6, loc="upper left")
+        for ax in axes[len(shown) :]:
+            ax.set_visible(False)
+        fig.supxlabel("env steps", fontsize=9)
+        fig.supylabel("training success (ended episodes)", fontsize=9)
         fig.tight_layout()
         fig.savefig(out / "learning_curves.png", dpi=120)
         plt.close(fig)

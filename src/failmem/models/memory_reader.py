@@ -68,6 +68,33 @@ class MemoryReader(nn.Module):
         g = self.query.expand(1, steps.shape[1], self.embed_dim)
         return self.decoder(g, enc, memory_key_padding_mask=pad)[0]
 
+    def attention_weights(self, obs_embed: torch.Tensor, traj: torch.Tensor, slot_mask: torch.Tensor) -> torch.Tensor:
+        """The weights of ``read``'s attention over the stored trajectories, per head (for traces; the read
+        itself does not compute them).
+
+        Args:
+            obs_embed: v'_o, [B, E] (one step).
+            traj: v_tau, [N, B, E].
+            slot_mask: bool [B, N].
+
+        Returns:
+            [B, heads, N]: each head's softmax over the stored slots; exactly 0 on empty slots, and 0
+            everywhere for a slot whose bank is empty (its read-out is 0).
+        """
+        b, n, h = obs_embed.shape[0], traj.shape[0], self.attend.num_heads
+        if n == 0:
+            return obs_embed.new_zeros((b, h, 0))
+        e = self.embed_dim
+        w, bias = self.attend.in_proj_weight, self.attend.in_proj_bias
+        q = torch.nn.functional.linear(obs_embed, w[:e], bias[:e]).reshape(b, h, 1, e // h)
+        k = torch.nn.functional.linear(traj, w[e : 2 * e], bias[e : 2 * e])  # [N, B, E]
+        k = k.permute(1, 0, 2).reshape(b, n, h, e // h).transpose(1, 2)  # [B, heads, N, E/h]
+        scores = (q @ k.transpose(-1, -2))[:, :, 0] / (e // h) ** 0.5  # [B, heads, N]
+        has_memory = slot_mask.any(-1)
+        blocked = ~(slot_mask | ~has_memory[:, None])
+        weights = scores.masked_fill(blocked[:, None], float("-inf")).softmax(-1)
+        return weights * has_memory[:, None, None].to(weights.dtype)
+
     def read(self, obs_embed: torch.Tensor, traj: torch.Tensor, slot_mask: torch.Tensor) -> torch.Tensor:
         """m_o for every step.
 

@@ -323,11 +323,17 @@ class TrialPolicy(nn.Module):
         extra = (episode_start, torch.zeros_like(episode_start)) if self.concat else (episode_start,)
         return self.phi(feats, prev_action, prev_reward, *extra)
 
-    def _heads(self, feats, v_o, trajs, masks):
+    def _heads(self, feats, v_o, trajs, masks, trace: dict | None = None):
         parts = [self.history(v_o)]
         if self.num_readers:
             obs_e = self.obs_embed(feats)
             parts += [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
+            if trace is not None:  # one step: each reader's attention over its bank's slots, [B, heads, N]
+                trace["attention"] = [
+                    reader.attention_weights(obs_e, traj, mask)
+                    for reader, traj, mask in zip(self.readers, trajs, masks)
+                ]
+                trace["slot_mask"] = [mask.clone() for mask in masks]
         h = self.trunk(torch.cat(parts, -1))
         return self.pi(h), self.v(h).squeeze(-1), h
 
@@ -396,10 +402,12 @@ class TrialPolicy(nn.Module):
             state.traj[i][:, mask] = traj
             state.slot_mask[i][mask] = slots
 
-    def step(self, obs, prev_action, prev_reward, episode_start, state: RolloutState):
-        """Logits [B, A] and values [B] for one step (obs uint8 [B, H, W, C]); advances the state."""
+    def step(self, obs, prev_action, prev_reward, episode_start, state: RolloutState, trace: dict | None = None):
+        """Logits [B, A] and values [B] for one step (obs uint8 [B, H, W, C]); advances the state. Given a
+        dict ``trace``, also puts each memory reader's attention weights ([B, heads, N], see
+        :meth:`MemoryReader.attention_weights`) and slot masks in it; the numbers returned are the same."""
         if self.context == "episode":
             state.cache.reset(episode_start)
         feats = self.encoder(obs)
         v_o = self.core.step(self._step_inputs(feats, prev_action, prev_reward, episode_start), state.cache)
-        return self._heads(feats, v_o, state.traj, state.slot_mask)[:2]
+        return self._heads(feats, v_o, state.traj, state.slot_mask, trace)[:2]

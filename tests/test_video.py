@@ -1,0 +1,134 @@
+"""Traces and videos of test episodes (failmem eval --trace, failmem video), and the attention they show."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+from failmem.models.memory_reader import MemoryReader
+from failmem.models.policy import ModelConfig
+from failmem.trials import run_trials, write_trials
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
+
+
+def cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600, cwd=ROOT
+    )
+
+
+def test_attention_weights_are_the_reads_own_and_zero_on_empty_slots():
+    torch.manual_seed(0)
+    reader = MemoryReader(16, 4, heads=4)
+    b, n = 5, 6
+    obs, traj = torch.randn(b, 16), torch.randn(n, b, 16)
+    mask = torch.rand(b, n) < 0.6
+    mask[0] = False  # an empty bank
+    mask[1, 0] = True
+    weights = reader.attention_weights(obs, traj, mask)
+    assert weights.shape == (b, 4, n)
+    has = mask.any(1)
+    blocked = ~(mask | ~has[:, None])
+    _, expect = reader.attend(
+        obs[None], traj, traj, key_padding_mask=blocked, need_weights=True, average_attn_weights=False
+    )
+    torch.testing.assert_close(weights[has], expect[:, :, 0][has], rtol=1e-5, atol=1e-6)
+    assert (weights[~mask[:, None, :].expand_as(weights)] == 0).all()  # empty slots and the empty bank
+    torch.testing.assert_close(weights[has].sum(-1), torch.ones(int(has.sum()), 4))
+
+
+def test_tracing_leaves_the_actions_and_numbers_unchanged():
+    env = GridworldBatch(
+        GridworldConfig(size=5, cell_px=1, num_train_tasks=40, num_test_tasks=8, max_episode_steps=10), 4
+    )
+    spec = agent_spec("memory")
+    torch.manual_seed(0)
+    net = make_policy(spec, env, TINY, 24, 4)
+    banks = make_banks(spec, env, 4, 4)
+    tasks = np.arange(4)
+    batch = run_trials(
+        env,
+        NetAgent(net, 4, 24, torch.Generator().manual_seed(0)),
+        tasks,
+        24,
+        [banks[0].read(tasks, env.render_states)],
+    )
+    write_trials(banks[0], batch)
+    memory = [banks[0].read(tasks, env.render_states)]
+    assert memory[0].slot_mask.any()
+    runs = []
+    for trace in (False, True):
+        agent = NetAgent(net, 4, 24, torch.Generator().manual_seed(1))
+        agent.trace = trace
+        runs.append(run_trials(env, agent, tasks, 24, memory))
+    plain, traced = runs
+    assert np.array_equal(plain.actions, traced.actions)
+    assert np.array_equal(plain.extras["logprob"], traced.extras["logprob"])
+    probs, attention = traced.extras["probs"], traced.extras["attention0"]
+    assert probs.shape == (24, 4, 4) and np.allclose(probs.sum(-1), 1, atol=1e-5)
+    assert attention.shape == (24, 4, 2, 4)  # [T, B, heads, N]
+    filled = traced.extras["slot_mask0"]
+    assert (attention[~np.broadcast_to(filled[:, :, None], attention.shape)] == 0).all()
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("video") / "mem"
+    proc = cli("train", "--preset", "smoke", "--run-dir", str(run_dir), "--threads", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return run_dir
+
+
+def test_train_writes_its_learning_curve(smoke_run):
+    assert (smoke_run / "learning_curve.png").stat().st_size > 1000
+
+
+def test_the_trace_and_the_video_have_one_entry_per_step(smoke_run, tmp_path):
+    trace = tmp_path / "t.npz"
+    proc = cli("eval", str(smoke_run), "--tasks", "2", "--episodes", "2", "--trace", str(trace), "--threads", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    d = np.load(trace)
+    s, n = d["valid"].shape
+    assert n == 2 and d["probs"].shape == (s, 2, 4) and d["attention0"].shape[:2] == (s, 2)
+    assert d["success"].shape == d["hit"].shape == (2, 2)
+    steps = d["valid"].sum(0)
+    assert (d["episode"][d["valid"]] < 2).all() and steps.min() >= 2
+    out = tmp_path / "v.gif"
+    proc = cli("video", str(smoke_run), "--tasks", "2", "--episodes", "2", "--out", str(out), "--threads", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for task, count in zip(d["task_ids"], steps):
+        gif = Image.open(tmp_path / f"v-task{task}.gif")
+        assert gif.n_frames == count  # one frame per step of the task's episodes
+        sizes = set()
+        for f in range(gif.n_frames):
+            gif.seek(f)
+            sizes.add(gif.size)
+        assert len(sizes) == 1 and min(next(iter(sizes))) > 150
+    mp4 = tmp_path / "one.mp4"
+    proc = cli("video", str(smoke_run), "--tasks", "1", "--episodes", "1", "--out", str(mp4), "--threads", "1")
+    assert proc.returncode == 0 and mp4.stat().st_size > 1000, proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["video", "/nonexistent/run"], "not a run directory"),
+        (["video", "RUN", "--offset", "99"], "--offset must be between 0 and"),
+        (["video", "RUN", "--tasks", "99"], "--tasks must be between 1 and"),
+        (["video", "RUN", "--out", "/nonexistent/dir/v.mp4"], "--out: cannot write to /nonexistent/dir"),
+        (["video", "RUN", "--out", "v.avi"], "--out must end in .mp4 or .gif"),
+        (["eval", "RUN", "--trace", "t.txt"], "--trace must end in .npz"),
+        (["eval", "--trace", "t.npz"], "--trace needs a RUN_DIR"),
+    ],
+)
+def test_bad_video_and_trace_input_is_one_line(smoke_run, args, message):
+    proc = cli(*[str(smoke_run) if a == "RUN" else a for a in args])
+    assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
