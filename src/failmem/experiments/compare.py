@@ -123,6 +123,20 @@ SPECS: dict[str, CompareSpec] = {
         description="the ladder's first rung of the paper's central result (issue 15): the 8x8 grid with 3 "
         "blocks, the memory agent trained by the paper's rule and as it is tested, against SNAIL, 5M steps",
     ),
+    "gridworld-cpu-tested": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant(
+                "memory-tested-aux",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX),
+            ),
+        ),
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        description="issue 15 on the 16x16 grid at the CPU preset's budget (6M steps): the memory agent trained "
+        "by the paper's rule against trained as it is tested with the auxiliary goal and hit heads",
+    ),
     "smoke": CompareSpec(
         (
             Variant("memory", "memory"),
