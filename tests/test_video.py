@@ -132,3 +132,14 @@ def test_the_trace_and_the_video_have_one_entry_per_step(smoke_run, tmp_path):
 def test_bad_video_and_trace_input_is_one_line(smoke_run, args, message):
     proc = cli(*[str(smoke_run) if a == "RUN" else a for a in args])
     assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.parametrize("agent", ["snail", "ppo-finetune"])
+def test_agents_without_a_bank_get_videos_of_their_view_and_probabilities(agent, tmp_path):
+    run_dir = tmp_path / agent
+    proc = cli("train", "--preset", "smoke", "--agent", agent, "--run-dir", str(run_dir), "--threads", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = tmp_path / "v.gif"
+    proc = cli("video", str(run_dir), "--tasks", "1", "--episodes", "2", "--out", str(out), "--threads", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert Image.open(out).n_frames >= 2
