@@ -15,10 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.ppo import gae
+from failmem.algos.ppo import gae, ppo_loss
 from failmem.models.policy import TrialPolicy
 
 
@@ -148,12 +147,10 @@ class FinetuneAgent:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         for _ in range(cfg.epochs):
             logits, v = net(obs, prev_a, prev_r, start, [])
-            logp_all = F.log_softmax(logits, -1)
-            logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-            ratio = (logp - old_logp).exp()
-            pg = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-            entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-            loss = pg + cfg.vf_coef * 0.5 * ((v - ret) ** 2).mean() - cfg.ent_coef * entropy
+            loss, _ = ppo_loss(
+                logits, v, actions, old_logp, adv, ret, None,
+                clip=cfg.clip, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, norm_adv=False,
+            )  # fmt: skip
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)

@@ -173,6 +173,61 @@ def _share_frames(obs: np.ndarray, reads: list[MemoryRead]):
     return pieces[0].reshape(obs.shape[:2]), out, table
 
 
+def ppo_loss(
+    logits: torch.Tensor,
+    values: torch.Tensor,
+    actions: torch.Tensor,
+    old_logprobs: torch.Tensor,
+    advantages: torch.Tensor,
+    returns: torch.Tensor,
+    old_values: torch.Tensor | None,
+    *,
+    clip: float,
+    vf_coef: float,
+    ent_coef: float,
+    norm_adv: bool,
+) -> tuple[torch.Tensor, dict]:
+    """The clipped PPO objective, a pure function of the policy's outputs and the rollout's targets (the
+    training update and PPO-finetune's test-time epochs both call it).
+
+    Args:
+        logits: [..., A]; values: [...] (any leading shape, the same for every other tensor).
+        actions: int, the actions taken; old_logprobs: their log-probabilities when they were taken.
+        advantages, returns: the GAE targets.
+        old_values: the rollout's values, to clip the value change to +-clip; None: no value clipping.
+        clip: the probability ratio's clip range; vf_coef, ent_coef: weights of the value loss and of the
+            entropy bonus; norm_adv: normalise the advantages over these steps first.
+
+    Returns the loss and its parts as 0-dim tensors (``policy_loss``, ``value_loss``, ``entropy``,
+    ``approx_kl``, ``clipfrac``, ``ratio_dev`` = max |ratio - 1|), detached.
+    """
+    logp_all = F.log_softmax(logits, -1)
+    logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+    log_ratio = logp - old_logprobs
+    ratio = log_ratio.exp()
+    adv = advantages
+    if norm_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip, 1 + clip)).mean()
+    if old_values is not None:
+        clipped = old_values + (values - old_values).clamp(-clip, clip)
+        v_loss = 0.5 * torch.max((values - returns) ** 2, (clipped - returns) ** 2).mean()
+    else:
+        v_loss = 0.5 * ((values - returns) ** 2).mean()
+    loss = pg_loss - ent_coef * entropy + vf_coef * v_loss
+    with torch.no_grad():  # 0-dim tensors: read once per update, no host sync per minibatch
+        stats = {
+            "policy_loss": pg_loss.detach(),
+            "value_loss": v_loss.detach(),
+            "entropy": entropy.detach(),
+            "approx_kl": ((ratio - 1) - log_ratio).mean(),
+            "clipfrac": ((ratio - 1).abs() > clip).float().mean(),
+            "ratio_dev": (ratio - 1).abs().max(),
+        }
+    return loss, stats
+
+
 def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensors]) -> dict:
     """The auxiliary cross-entropies and accuracies of :meth:`TrialPolicy.forward` (``aux=True``).
 
@@ -244,36 +299,23 @@ class PPO:
             aux=aux,
         )
         logits, values = out[:2]
-        logp_all = F.log_softmax(logits, -1)
-        logp = logp_all.gather(-1, data.actions[:, idx].unsqueeze(-1)).squeeze(-1)
-        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-        log_ratio = logp - data.logprobs[:, idx]
-        ratio = log_ratio.exp()
-        adv = data.advantages[:, idx]
-        if cfg.norm_adv:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-        ret, old_v = data.returns[:, idx], data.values[:, idx]
-        if cfg.clip_vloss:
-            clipped = old_v + (values - old_v).clamp(-cfg.clip, cfg.clip)
-            v_loss = 0.5 * torch.max((values - ret) ** 2, (clipped - ret) ** 2).mean()
-        else:
-            v_loss = 0.5 * ((values - ret) ** 2).mean()
-        loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
-        extra = {}
+        loss, stats = ppo_loss(
+            logits,
+            values,
+            data.actions[:, idx],
+            data.logprobs[:, idx],
+            data.advantages[:, idx],
+            data.returns[:, idx],
+            data.values[:, idx] if cfg.clip_vloss else None,
+            clip=cfg.clip,
+            vf_coef=cfg.vf_coef,
+            ent_coef=cfg.ent_coef,
+            norm_adv=cfg.norm_adv,
+        )
         if aux:
             extra = aux_losses(out[2], None if data.goal is None else data.goal[idx], memory)
             loss = loss + cfg.goal_coef * extra.get("goal_loss", 0.0) + cfg.hit_coef * extra.get("hit_loss", 0.0)
-        with torch.no_grad():  # 0-dim tensors: read once per update, no host sync per minibatch
-            stats = {
-                "policy_loss": pg_loss.detach(),
-                "value_loss": v_loss.detach(),
-                "entropy": entropy.detach(),
-                "approx_kl": ((ratio - 1) - log_ratio).mean(),
-                "clipfrac": ((ratio - 1).abs() > cfg.clip).float().mean(),
-                "ratio_dev": (ratio - 1).abs().max(),
-                **{k: v.detach() for k, v in extra.items()},
-            }
+            stats.update({k: v.detach() for k, v in extra.items()})
         return loss, stats
 
     def update(self, data: RolloutTensors, gen: torch.Generator) -> dict:
