@@ -8,7 +8,8 @@ import sys
 import pytest
 
 from failmem.errors import ConfigError
-from failmem.experiments.compare import SPECS, aggregate, mean_ci, select
+from failmem.eval.metrics import mean_ci
+from failmem.experiments.compare import SPECS, aggregate, select
 
 
 def cli(*args, check=True):

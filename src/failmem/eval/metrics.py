@@ -86,3 +86,20 @@ def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit
         "error_modes": {m: counts[m] / n for m in ERROR_MODES},
         "error_modes_ci95": {m: wilson_interval(counts[m], n) for m in ERROR_MODES},
     }
+
+
+# Two-sided 97.5% quantiles of Student's t for 1..10 degrees of freedom (beyond: 1.96 is close enough).
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
+
+
+def mean_ci(values) -> tuple[float, float, float]:
+    """Mean and 95% t-interval across seeds; the interval is the mean itself for one seed."""
+    v = np.asarray([x for x in values if x == x], float)
+    if len(v) == 0:
+        return float("nan"), float("nan"), float("nan")
+    m = float(v.mean())
+    if len(v) == 1:
+        return m, m, m
+    t = T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96
+    half = t * float(v.std(ddof=1)) / math.sqrt(len(v))
+    return m, m - half, m + half

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -55,3 +56,95 @@ def print_comparison(summary: list[dict], k: int, console: Console | None = None
             cells.append(f"{row[key]:.2f}±{(row[key + '_hi'] - row[key + '_lo']) / 2:.2f}")
         table.add_row(*cells)
     console.print(table)
+
+
+TRAINING_COLUMNS = {
+    "train_success": ".3f",
+    "trial_return": ".2f",
+    "entropy": ".3f",
+    "approx_kl": ".4f",
+    "explained_variance": ".2f",
+}
+"""The progress.csv columns that runs.md reports at the end of training (their mean over the last rollouts),
+with their number formats."""
+
+
+def training_end(progress: list[dict], window: int) -> dict[str, float]:
+    """The mean of each of TRAINING_COLUMNS over the last ``window`` rows of a run's progress.csv (a column
+    the file lacks is left out; empty for an empty file)."""
+    last = progress[-window:]
+    return {key: float(np.mean([float(r[key]) for r in last])) for key in TRAINING_COLUMNS if last and key in last[0]}
+
+
+def summary_markdown(summary: list[dict], k: int) -> str:
+    """summary.csv as a Markdown table: mean [95% interval] per column (over seeds, or over tasks for one)."""
+    columns = summary_columns(k)
+    head = ["variant", "seeds"] + [heading for _, heading in columns]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in summary:
+        cells = [row["variant"], str(row["seeds"])]
+        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key, _ in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def runs_markdown(
+    run_rows: list[dict],
+    held_out: dict[tuple[str, int], dict[int, float]],
+    k: int,
+    variants: list[str],
+    training: dict[tuple[str, int], dict[str, float]],
+    window: int,
+) -> str:
+    """runs.csv as a Markdown table, each run's held-out Success at every evaluation, and each finished run's
+    training statistics at its end; by variant, then seed.
+
+    Args:
+        run_rows: runs.csv's rows (finished runs).
+        held_out: (variant, seed) -> env step -> Success (the evaluations during training, then the final one).
+        k: test episodes per task.
+        variants: the spec's variant names, in the order of the tables.
+        training: (variant, seed) -> :func:`training_end` of its progress.csv.
+        window: the rollouts ``training`` averages over (for the table's heading).
+    """
+    rank = {name: i for i, name in enumerate(variants)}
+    run_rows = sorted(run_rows, key=lambda r: (rank[r["variant"]], r["seed"]))
+    columns = summary_columns(k)
+    head = ["run"] + [heading for _, heading in columns] + ["later success after a failed ep 1"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in run_rows:
+        first, success = row["success_ep1"], row["Success"]
+        later = f"{(success - first) / (1 - first):.3f}" if first < 1 else "-"  # (Success - ep 1) / (1 - ep 1)
+        cells = [f"{row['variant']}-s{row['seed']}"] + [f"{row[key]:.3f}" for key, _ in columns] + [later]
+        lines.append("| " + " | ".join(cells) + " |")
+    steps = sorted({step for by_step in held_out.values() for step in by_step})
+    lines += [
+        "",
+        "Held-out Success at each evaluation (env steps; during training on `--eval-during-tasks` tasks, "
+        "`eval_during.csv`; the final one on `--eval.tasks`, `eval.json`):",
+        "",
+        "| run | " + " | ".join(f"{step:,}" for step in steps) + " |",
+        "|" + " --- |" * (len(steps) + 1),
+    ]
+    for (variant, seed), by_step in sorted(held_out.items(), key=lambda item: (rank[item[0][0]], item[0][1])):
+        cells = [f"{by_step[s]:.3f}" if s in by_step else "" for s in steps]
+        lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
+    ended = [(r["variant"], r["seed"]) for r in run_rows if training.get((r["variant"], r["seed"]))]
+    if ended:
+        lines += [
+            "",
+            f"Training at the end (`progress.csv`, mean of the last {window} rollouts; training success is over "
+            "the episodes that ended inside a trial):",
+            "",
+            "| run | " + " | ".join(TRAINING_COLUMNS) + " |",
+            "|" + " --- |" * (len(TRAINING_COLUMNS) + 1),
+        ]
+        for variant, seed in ended:
+            stats = training[(variant, seed)]
+            cells = [format(stats[key], fmt) if key in stats else "" for key, fmt in TRAINING_COLUMNS.items()]
+            lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _seeds(n: int) -> str:
+    return "1 seed" if n == 1 else f"{n} seeds"

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import subprocess
 import sys
 import time
@@ -37,7 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from failmem.errors import ConfigError, RunsFailed
-from failmem.eval.metrics import ERROR_MODES, flat_scores, summary_columns
+from failmem.eval.metrics import ERROR_MODES, flat_scores, mean_ci, summary_columns
+from failmem.eval.report import runs_markdown, summary_markdown, training_end
 
 
 @dataclass(frozen=True)
@@ -152,22 +152,6 @@ SPECS: dict[str, CompareSpec] = {
         description="a tiny comparison that checks the pipeline in seconds",
     ),
 }
-
-# Two-sided 97.5% quantiles of Student's t for 1..10 degrees of freedom (beyond: 1.96 is close enough).
-T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
-
-
-def mean_ci(values) -> tuple[float, float, float]:
-    """Mean and 95% t-interval across seeds; the interval is the mean itself for one seed."""
-    v = np.asarray([x for x in values if x == x], float)
-    if len(v) == 0:
-        return float("nan"), float("nan"), float("nan")
-    m = float(v.mean())
-    if len(v) == 1:
-        return m, m, m
-    t = T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96
-    half = t * float(v.std(ddof=1)) / math.sqrt(len(v))
-    return m, m - half, m + half
 
 
 @dataclass
@@ -394,193 +378,21 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
                 row[mode] = round(mean_ci(float(r[mode]) for r in rows)[0], 4)
             during_rows.append(row)
     _write_csv(out / "error_modes_during.csv", during_rows)
-    plot_comparison(spec, out, summary, curve_rows, during_rows, k)
-    return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
-
-
-TRAINING_COLUMNS = {
-    "train_success": ".3f",
-    "trial_return": ".2f",
-    "entropy": ".3f",
-    "approx_kl": ".4f",
-    "explained_variance": ".2f",
-}
-"""The progress.csv columns that runs.md reports at the end of training (their mean over the last rollouts),
-with their number formats."""
-
-
-def training_end(progress: list[dict], window: int) -> dict[str, float]:
-    """The mean of each of TRAINING_COLUMNS over the last ``window`` rows of a run's progress.csv (a column
-    the file lacks is left out; empty for an empty file)."""
-    last = progress[-window:]
-    return {key: float(np.mean([float(r[key]) for r in last])) for key in TRAINING_COLUMNS if last and key in last[0]}
-
-
-def summary_markdown(summary: list[dict], k: int) -> str:
-    """summary.csv as a Markdown table: mean [95% interval] per column (over seeds, or over tasks for one)."""
-    columns = summary_columns(k)
-    head = ["variant", "seeds"] + [heading for _, heading in columns]
-    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for row in summary:
-        cells = [row["variant"], str(row["seeds"])]
-        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key, _ in columns]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def runs_markdown(
-    run_rows: list[dict],
-    held_out: dict[tuple[str, int], dict[int, float]],
-    k: int,
-    variants: list[str],
-    training: dict[tuple[str, int], dict[str, float]],
-    window: int,
-) -> str:
-    """runs.csv as a Markdown table, each run's held-out Success at every evaluation, and each finished run's
-    training statistics at its end; by variant, then seed.
-
-    Args:
-        run_rows: runs.csv's rows (finished runs).
-        held_out: (variant, seed) -> env step -> Success (the evaluations during training, then the final one).
-        k: test episodes per task.
-        variants: the spec's variant names, in the order of the tables.
-        training: (variant, seed) -> :func:`training_end` of its progress.csv.
-        window: the rollouts ``training`` averages over (for the table's heading).
-    """
-    rank = {name: i for i, name in enumerate(variants)}
-    run_rows = sorted(run_rows, key=lambda r: (rank[r["variant"]], r["seed"]))
-    columns = summary_columns(k)
-    head = ["run"] + [heading for _, heading in columns] + ["later success after a failed ep 1"]
-    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for row in run_rows:
-        first, success = row["success_ep1"], row["Success"]
-        later = f"{(success - first) / (1 - first):.3f}" if first < 1 else "-"  # (Success - ep 1) / (1 - ep 1)
-        cells = [f"{row['variant']}-s{row['seed']}"] + [f"{row[key]:.3f}" for key, _ in columns] + [later]
-        lines.append("| " + " | ".join(cells) + " |")
-    steps = sorted({step for by_step in held_out.values() for step in by_step})
-    lines += [
-        "",
-        "Held-out Success at each evaluation (env steps; during training on `--eval-during-tasks` tasks, "
-        "`eval_during.csv`; the final one on `--eval.tasks`, `eval.json`):",
-        "",
-        "| run | " + " | ".join(f"{step:,}" for step in steps) + " |",
-        "|" + " --- |" * (len(steps) + 1),
-    ]
-    for (variant, seed), by_step in sorted(held_out.items(), key=lambda item: (rank[item[0][0]], item[0][1])):
-        cells = [f"{by_step[s]:.3f}" if s in by_step else "" for s in steps]
-        lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
-    ended = [(r["variant"], r["seed"]) for r in run_rows if training.get((r["variant"], r["seed"]))]
-    if ended:
-        lines += [
-            "",
-            f"Training at the end (`progress.csv`, mean of the last {window} rollouts; training success is over "
-            "the episodes that ended inside a trial):",
-            "",
-            "| run | " + " | ".join(TRAINING_COLUMNS) + " |",
-            "|" + " --- |" * (len(TRAINING_COLUMNS) + 1),
-        ]
-        for variant, seed in ended:
-            stats = training[(variant, seed)]
-            cells = [format(stats[key], fmt) if key in stats else "" for key, fmt in TRAINING_COLUMNS.items()]
-            lines.append(f"| {variant}-s{seed} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _seeds(n: int) -> str:
-    return "1 seed" if n == 1 else f"{n} seeds"
-
-
-def plot_comparison(spec: CompareSpec, out: Path, summary, curve_rows, during_rows, k) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from failmem.config import preset
-    from failmem.eval.plots import reference_curve
+    from failmem.eval.plots import plot_comparison  # matplotlib only when there is something to draw
 
-    names = [v.name for v in spec.variants]
-    colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
-    shown = [n for n in names if any(r["variant"] == n for r in curve_rows)]
-    if shown:
-        # Small multiples: one panel per variant, the first variant (the memory agent in the paper's specs)
-        # drawn in grey in every other panel for reference.
-        cols = min(3, len(shown))
-        rows_n = -(-len(shown) // cols)
-        fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.7 * rows_n), sharex=True, sharey=True)
-        axes = np.atleast_1d(axes).ravel()
-        ref = shown[0]
-
-        def curve(name):
-            rows = [r for r in curve_rows if r["variant"] == name]
-            return (
-                [r["env_steps"] for r in rows], [r["train_success"] for r in rows],
-                [r["lo"] for r in rows], [r["hi"] for r in rows], max(r["seeds"] for r in rows),
-            )  # fmt: skip
-
-        for ax, n in zip(axes, shown):
-            if n != ref:
-                x, y, _, _, _ = curve(ref)
-                ax.plot(x, y, color="0.6", lw=1, label=ref)
-            x, y, lo, hi, seeds = curve(n)
-            ax.plot(x, y, color=colours[n], label=n)
-            ax.fill_between(x, lo, hi, color=colours[n], alpha=0.2)
-            ax.set_title(f"{n} ({_seeds(seeds)})", fontsize=9)
-            ax.set_ylim(0, 1)
-            ax.grid(alpha=0.3)
-            if n != ref:
-                ax.legend(fontsize=6, loc="upper left")
-        for ax in axes[len(shown) :]:
-            ax.set_visible(False)
-        fig.supxlabel("env steps", fontsize=9)
-        fig.supylabel("training success (ended episodes)", fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / "learning_curves.png", dpi=120)
-        plt.close(fig)
-    if summary and k:
-        fig, ax = plt.subplots(figsize=(8.5, 4.5))
-        episodes = np.arange(1, k + 1)
-        # Each variant's points a little to the side of the episode, so that the intervals do not hide each other.
-        dodge = np.linspace(-0.2, 0.2, len(summary)) if len(summary) > 1 else np.zeros(1)
-        ref = reference_curve(preset(spec.preset, spec.env).env_config, spec.eval_tasks, k)
-        if ref is not None:
-            ax.plot(episodes, ref, "k--", label="oracle")
-        for row, dx in zip(summary, dodge):
-            n = row["variant"]
-            m = [row[f"success_ep{i}"] for i in episodes]
-            err = [
-                [a - row[f"success_ep{i}_lo"] for i, a in zip(episodes, m)],
-                [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
-            ]
-            ax.errorbar(
-                episodes + dx,
-                m,
-                yerr=err,
-                color=colours[n],
-                marker="o",
-                capsize=3,
-                label=f"{n} ({_seeds(row['seeds'])})",
-            )
-        ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
-        fig.tight_layout()
-        fig.savefig(out / "success_by_episode.png", dpi=120)
-        plt.close(fig)
-    if during_rows:
-        fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(15.5, 3.6), sharey=True)
-        for ax, mode in zip(axes, ERROR_MODES):
-            for n in names:
-                rows = [r for r in during_rows if r["variant"] == n]
-                if rows:
-                    ax.plot(
-                        [r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n
-                    )
-            ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
-        axes[0].set_ylabel(f"held-out tasks ({spec.eval_during_tasks}; final: {spec.eval_tasks})")
-        axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
-        fig.tight_layout()
-        fig.savefig(out / "error_modes.png", dpi=120)
-        plt.close(fig)
+    plot_comparison(
+        [v.name for v in spec.variants],
+        preset(spec.preset, spec.env).env_config,
+        spec.eval_tasks,
+        spec.eval_during_tasks,
+        out,
+        summary,
+        curve_rows,
+        during_rows,
+        k,
+    )
+    return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
 
 
 def compare_command(
