@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import trainer_from_run
+from failmem.eval.trained import trainer_from_run
 from failmem.memory.bank import MemoryRead
 from failmem.trials import Outcome, run_trials
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import trainer_from_run
+from failmem.eval.trained import trainer_from_run
 from failmem.trials import run_trials
 
 

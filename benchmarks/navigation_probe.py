@@ -90,10 +90,10 @@ def probe(name: str, cfg: GridworldConfig, steps: int, batch: int, seed: int, re
 
 def probe_run(run_dir: str, frames: int = 2000, seed: int = 0) -> dict:
     from failmem.algos.agents import agent_spec, make_policy
-    from failmem.algos.train import find_checkpoint, load_checkpoint
     from failmem.config import from_dict, train_context
     from failmem.envs.registry import make_env
     from failmem.models.policy import MemoryTensors
+    from failmem.runs import find_checkpoint, load_checkpoint
 
     state = load_checkpoint(find_checkpoint(run_dir))
     cfg = from_dict(state["config"])

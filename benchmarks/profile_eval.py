@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from failmem.algos.train import evaluate_checkpoint
+from failmem.eval.trained import evaluate_checkpoint
 
 
 def main() -> None:

@@ -40,8 +40,9 @@ def main():
         repeats = int(argv[i + 1])
         argv = argv[:i] + argv[i + 2 :]
     from failmem.algos.ppo import RolloutTensors
-    from failmem.algos.train import Trainer, parse_train_config
+    from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
+    from failmem.cli import parse_train_config
 
     cfg = parse_train_config(argv)
     trainer = Trainer(replace(cfg, run_dir=Path(tempfile.mkdtemp()) / "run"), quiet=True)

@@ -12,10 +12,11 @@ import torch
 
 from failmem.algos.agents import AGENTS, NetAgent
 from failmem.algos.finetune import FinetuneAgent, FinetuneConfig, episode_tensors
-from failmem.algos.train import Trainer, evaluate_policy
+from failmem.algos.train import Trainer
 from failmem.config import preset
 from failmem.envs.registry import make_env
 from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.eval.trained import evaluate_policy
 
 
 def cli(*args):

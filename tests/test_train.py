@@ -12,9 +12,11 @@ import pytest
 import torch
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import Trainer, load_checkpoint, parse_train_config
+from failmem.algos.train import Trainer
+from failmem.cli import parse_train_config
 from failmem.config import preset
 from failmem.errors import ConfigError, TrainingDiverged
+from failmem.runs import load_checkpoint
 
 
 def smoke(tmp_path, name="run", **overrides):

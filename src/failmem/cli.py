@@ -44,6 +44,69 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], option: str) -> Pat
     return path
 
 
+# -- train -------------------------------------------------------------------------------------------
+def _flag_from_argv(argv: list[str], flag: str, default: str) -> str:
+    for i, arg in enumerate(argv):
+        if arg == flag and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(flag + "="):
+            return arg.split("=", 1)[1]
+    return default
+
+
+def parse_train_config(argv: list[str], prog: str = "failmem train"):
+    """``--preset NAME`` (for ``--env ENV``) picks the defaults; every other flag overrides a field."""
+    from failmem.config import TrainConfig, preset
+
+    base = preset(_flag_from_argv(argv, "--preset", "cpu"), _flag_from_argv(argv, "--env", "gridworld"))
+    return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
+
+
+def train_command(argv: list[str], prog: str = "failmem train") -> dict:
+    from failmem.algos.train import Trainer
+    from failmem.eval.report import print_table
+
+    cfg = parse_train_config(argv, prog)
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    print_table(
+        summary,
+        title=f"{cfg.agent} on {summary['n_tasks']} held-out tasks after {trainer.env_steps:,} env steps",
+    )
+    print(f"run directory: {trainer.run_dir}")
+    return summary
+
+
+def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> dict:
+    """Time the whole training loop: ``failmem bench train [--preset P] [--rollouts N] [--json] [train options]``."""
+    from failmem.bench import bench_train
+
+    json_out = "--json" in argv
+    argv = [a for a in argv if a != "--json"]
+    rollouts = 5
+    if "--rollouts" in argv:
+        i = argv.index("--rollouts")
+        try:
+            rollouts = int(argv[i + 1])
+        except (IndexError, ValueError) as err:
+            raise ConfigError("--rollouts needs a positive integer") from err
+        argv = argv[:i] + argv[i + 2 :]
+        if rollouts < 1:
+            raise ConfigError(f"--rollouts must be positive (got {rollouts})")
+    cfg = parse_train_config(argv, prog)
+    result = bench_train(cfg, rollouts)
+    if json_out:
+        from failmem.console import emit_json
+
+        emit_json(result)
+    else:
+        print(
+            f"{cfg.agent} / {cfg.preset}: {result['env_steps_per_s']:,.0f} env-steps/s "
+            f"(rollout {result['rollout_share']:.0%}, update {result['update_share']:.0%} of the time)"
+        )
+    return result
+
+
 # -- eval --------------------------------------------------------------------------------------------
 SCRIPTED_AGENTS = ("oracle", "random")
 
@@ -88,9 +151,9 @@ def eval_command(
     """
     import torch
 
-    from failmem.algos.train import evaluate_checkpoint
     from failmem.eval.report import print_table
     from failmem.eval.runner import evaluate_scripted
+    from failmem.eval.trained import evaluate_checkpoint
 
     if threads < 0:
         raise ConfigError(f"--threads must be zero or positive (got {threads})")
@@ -167,9 +230,11 @@ def video_command(
     """
     import torch
 
-    from failmem.algos.train import evaluate_checkpoint, find_checkpoint, from_dict, load_checkpoint
+    from failmem.config import from_dict
     from failmem.eval.trace import Tracer
+    from failmem.eval.trained import evaluate_checkpoint
     from failmem.eval.video import FrameComposer, task_video, write_video
+    from failmem.runs import find_checkpoint, load_checkpoint
 
     if threads < 0:
         raise ConfigError(f"--threads must be zero or positive (got {threads})")
@@ -246,7 +311,6 @@ def bench_env_command(
 
 def _commands() -> dict[str, Callable[[list[str], str], object]]:
     """Command name -> runner(argv, prog). train and bench train parse their own presets first."""
-    from failmem.algos.train import bench_train_command, train_command
     from failmem.experiments.compare import compare_command
 
     def parsed(fn):

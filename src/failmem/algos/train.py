@@ -1,72 +1,39 @@
-"""The training loop: rollouts of B trials, the memory banks, PPO updates, checkpoints, logs, evaluation.
+"""The training loop: rollouts of B trials, the memory banks, PPO updates, and the run around them.
 
 Data flows one way. Each rollout samples B training tasks, snapshots their memory banks, runs the trials
 (:func:`failmem.trials.run_trials`), offers the trials' episodes to the banks (the memory agent's bank
-keeps failures), and updates the policy with PPO on the trials and the snapshots they saw.
-
-A run directory holds::
-
-    config.json          the full config
-    progress.csv         one row per rollout (env steps, wall time, success, returns, losses, speed)
-    events.*             TensorBoard events (tb/)
-    checkpoints/latest.pt, checkpoints/step_*.pt   written atomically
-    eval.json, success_by_episode.png              the held-out evaluation at the end
-    eval_during.csv      evaluations during training (with --eval-every-steps)
+keeps failures), and updates the policy with PPO on the trials and the snapshots they saw. The run
+directory, its checkpoints and logs are :mod:`failmem.runs`; evaluating a trained run is
+:mod:`failmem.eval.trained`; the ``failmem train`` command is in :mod:`failmem.cli`.
 """
 
 from __future__ import annotations
 
-import csv
 import json
-import os
-import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
-import tyro
 
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
-from failmem.algos.finetune import FinetuneAgent
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
-from failmem.config import TrainConfig, eval_context, from_dict, preset, to_dict, train_context, validate
+from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, TrainingDiverged
-from failmem.eval.metrics import ERROR_MODES
-from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.eval.trained import evaluate_policy
+from failmem.runs import (
+    PROGRESS_FIELDS,
+    RunLog,
+    atomic_save,
+    check_resumable,
+    find_checkpoint,
+    load_checkpoint,
+    lock_run_dir,
+)
 from failmem.trials import run_trials, write_trials
-
-PROGRESS_FIELDS = [
-    "env_steps",
-    "rollouts",
-    "wall_s",
-    "train_success",
-    "train_success_all",
-    "trial_return",
-    "episodes_per_trial",
-    "bank_episodes",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-    "clipfrac",
-    "grad_norm",
-    "explained_variance",
-    "first_ratio_dev",
-    "goal_loss",
-    "goal_acc",
-    "hit_loss",
-    "hit_acc",
-    "lr",
-    "rollout_s",
-    "update_s",
-    "env_steps_per_s",
-    "threads",
-]
 
 
 def policy_for(cfg: TrainConfig, spec, env):
@@ -95,44 +62,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("--device cuda was asked for, but torch sees no CUDA device (use --device cpu or auto)")
     return torch.device(name)
-
-
-def atomic_save(obj, path: Path) -> None:
-    """torch.save to a temporary file beside ``path``, fsync, then rename over it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=False)
-
-
-def find_checkpoint(target: Path) -> Path:
-    """A run directory or a checkpoint file -> the checkpoint file; ConfigError if it is neither."""
-    target = Path(target)
-    if target.is_file():
-        return target
-    latest = target / "checkpoints" / "latest.pt"
-    if latest.is_file():
-        return latest
-    raise ConfigError(f"{target} is not a run directory with checkpoints/latest.pt, nor a checkpoint file")
-
-
-#: Fields that may differ between a run and its resumption.
-RESUMABLE_CHANGES = {
-    "total_steps",
-    "resume",
-    "device",
-    "threads",
-    "run_dir",
-    "log_every_s",
-    "checkpoint_every_s",
-}
 
 
 class Trainer:
@@ -275,18 +204,8 @@ class Trainer:
 
     # -- the run --------------------------------------------------------------------------------------
     def _lock(self) -> None:
-        """Hold an exclusive lock on the run directory for this process's lifetime: two trainers writing
-        one run would corrupt it. The lock dies with the process, so a killed run can be resumed."""
-        import fcntl
-
-        self._lock_file = open(self.run_dir / ".lock", "w")
-        try:
-            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self._lock_file.close()
-            raise ConfigError(
-                f"{self.run_dir} is in use by another failmem train; wait for it or pick another --run-dir"
-            ) from None
+        """Hold an exclusive lock on the run directory for this process's lifetime (:func:`lock_run_dir`)."""
+        self._lock_file = lock_run_dir(self.run_dir)
 
     def prepare_run_dir(self) -> bool:
         """Create or resume the run directory; returns True if a checkpoint was loaded."""
@@ -306,17 +225,7 @@ class Trainer:
             (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
             return False
         state = load_checkpoint(target)
-        saved = from_dict(state["config"])
-        mine, theirs = (
-            to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})),
-            to_dict(saved),
-        )
-        if mine != theirs:
-            diff = sorted(k for k in mine if mine[k] != theirs[k])
-            raise ConfigError(
-                f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); "
-                "resume it with the same options"
-            )
+        check_resumable(cfg, from_dict(state["config"]), target)
         self.load_state_dict(state)
         (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
         return True
@@ -369,286 +278,3 @@ class Trainer:
         )
         plot_run(self.run_dir, self.run_dir / "learning_curve.png")
         return summary
-
-
-def evaluate_policy(
-    cfg: TrainConfig,
-    net,
-    tasks: int,
-    episodes: int,
-    context: str,
-    test_tasks: np.ndarray,
-    batch: int | None = None,
-    greedy: bool | None = None,
-    seed: int = 0,
-    tracer=None,
-) -> dict:
-    """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
-    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``.
-    The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included).
-    A :class:`failmem.eval.trace.Tracer` records every step (its ``result`` is set to the EvalResult)."""
-    start = time.perf_counter()
-    greedy = cfg.eval.greedy if greedy is None else greedy
-    spec = agent_spec(cfg.agent)
-    ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
-    probe = make_env(cfg.env_config, 1)
-    max_len = episodes * probe.max_episode_steps if context == "trial" else probe.max_episode_steps
-
-    generator = torch.Generator().manual_seed(seed)
-
-    def make_agent(n):
-        if spec.finetune:
-            p = cfg.ppo
-            agent = FinetuneAgent(
-                net, n, max_len, cfg.finetune, p.gamma, p.gae_lambda, p.reward_scale, generator, deterministic=greedy
-            )
-        else:
-            agent = NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
-        return agent if tracer is None else tracer.wrap(agent)
-
-    was_training = net.training
-    try:
-        result = evaluate(
-            lambda n: make_env(cfg.env_config, n),
-            make_agent,
-            ecfg,
-            lambda: make_banks(spec, probe, cfg.memory.capacity, cfg.memory.length),
-            test_tasks,
-        )
-    finally:
-        net.train(was_training)
-    if tracer is not None:
-        tracer.result = result
-    return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
-
-
-def _truncate_csv(path: Path, steps: int, fields: list[str] | None = None) -> None:
-    """Keep the rows of a run log up to env step ``steps``, under ``fields`` (default: the file's own); with
-    none left, remove the file (its header is written again with the first new row)."""
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = [r for r in reader if int(r["env_steps"]) <= steps]
-        fields = fields or reader.fieldnames
-    if not rows:
-        path.unlink()
-        return
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fields, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-
-
-class RunLog:
-    """progress.csv, TensorBoard and the console (a rich progress bar on a terminal, plain lines otherwise)."""
-
-    def __init__(self, run_dir: Path, cfg: TrainConfig, quiet: bool, resumed: bool, start_steps: int):
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.cfg, self.quiet = cfg, quiet
-        self.path = run_dir / "progress.csv"
-        self.eval_path = run_dir / "eval_during.csv"
-        # The logs continue the checkpoint being resumed: rows a killed run wrote after it are dropped (they
-        # are written again), and a run started without a checkpoint starts them over.
-        for path, fields in ((self.path, PROGRESS_FIELDS), (self.eval_path, None)):
-            if path.exists():
-                _truncate_csv(path, start_steps if resumed else -1, fields)
-        if not resumed:
-            (run_dir / "eval.json").unlink(missing_ok=True)
-        new = not self.path.exists()
-        self.file = open(self.path, "a", newline="")
-        self.csv = csv.DictWriter(self.file, PROGRESS_FIELDS, extrasaction="ignore")
-        if new:
-            self.csv.writeheader()
-        self.tb = SummaryWriter(str(run_dir / "tb"))
-        self.tty = sys.stdout.isatty() and not quiet
-        self.last_line = 0.0
-        self.bar = None
-        self.recent: list[float] = []
-        if self.tty:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-            self.bar = Progress(
-                TextColumn("[bold]train"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[info]}"),
-                TimeRemainingColumn(),
-            )
-            self.bar.start()
-            self.task = self.bar.add_task("train", total=cfg.total_steps, completed=start_steps, info="")
-        elif not quiet:
-            print(
-                f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env} ({cfg.preset} preset) "
-                f"in {run_dir} at env step {start_steps:,}",
-                flush=True,
-            )
-
-    def progress(self, row: dict) -> None:
-        self.csv.writerow(row)
-        self.file.flush()
-        for key, value in row.items():
-            if key not in ("env_steps", "rollouts") and value is not None:
-                self.tb.add_scalar(f"train/{key}", value, row["env_steps"])
-        self.recent = (self.recent + [row["train_success"]])[-20:]
-        info = (
-            f"{row['env_steps_per_s']:,.0f} steps/s  success {np.mean(self.recent):.2f}  "
-            f"return {row['trial_return']:.1f}"
-        )
-        if self.bar is not None:
-            self.bar.update(self.task, completed=min(row["env_steps"], self.cfg.total_steps), info=info)
-        elif not self.quiet and time.monotonic() - self.last_line >= self.cfg.log_every_s:
-            self.last_line = time.monotonic()
-            print(
-                f"step {row['env_steps']:>11,}  {info}  entropy {row.get('entropy', float('nan')):.3f}",
-                flush=True,
-            )
-
-    def eval_during(self, steps: int, summary: dict) -> None:
-        new = not self.eval_path.exists()
-        fields = (
-            ["env_steps"]
-            + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))]
-            + list(ERROR_MODES)
-        )
-        with open(self.eval_path, "a", newline="") as f:
-            w = csv.writer(f)
-            if new:
-                w.writerow(fields)
-            w.writerow([steps, *summary["success_by_episode"], *(summary["error_modes"][m] for m in ERROR_MODES)])
-        for k, s in enumerate(summary["success_by_episode"]):
-            self.tb.add_scalar(f"eval/success_ep{k + 1}", s, steps)
-        for m in ERROR_MODES:
-            self.tb.add_scalar(f"eval/{m}", summary["error_modes"][m], steps)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
-        self.file.close()
-        self.tb.close()
-
-
-# -- commands ----------------------------------------------------------------------------------------
-def _flag_from_argv(argv: list[str], flag: str, default: str) -> str:
-    for i, arg in enumerate(argv):
-        if arg == flag and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith(flag + "="):
-            return arg.split("=", 1)[1]
-    return default
-
-
-def parse_train_config(argv: list[str], prog: str = "failmem train") -> TrainConfig:
-    """``--preset NAME`` (for ``--env ENV``) picks the defaults; every other flag overrides a field."""
-    base = preset(_flag_from_argv(argv, "--preset", "cpu"), _flag_from_argv(argv, "--env", "gridworld"))
-    return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
-
-
-def train_command(argv: list[str], prog: str = "failmem train") -> dict:
-    from failmem.eval.report import print_table
-
-    cfg = parse_train_config(argv, prog)
-    trainer = Trainer(cfg)
-    summary = trainer.run()
-    print_table(
-        summary,
-        title=f"{cfg.agent} on {summary['n_tasks']} held-out tasks after {trainer.env_steps:,} env steps",
-    )
-    print(f"run directory: {trainer.run_dir}")
-    return summary
-
-
-def trainer_from_run(run_dir: Path) -> Trainer:
-    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
-    that roll out a trained agent as training would)."""
-    import tempfile
-
-    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
-    scratch = Path(tempfile.mkdtemp()) / "run"
-    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
-    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
-    return trainer
-
-
-def load_run(run_dir: Path, device: str = "auto"):
-    """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
-    checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
-    path = find_checkpoint(run_dir)
-    state = load_checkpoint(path)
-    cfg = from_dict(state["config"])
-    dev = resolve_device(device)
-    env = make_env(cfg.env_config, 1)
-    net = policy_for(cfg, agent_spec(cfg.agent), env).to(dev)
-    net.load_state_dict(state["model"])
-    return cfg, net, env, state, path
-
-
-def evaluate_checkpoint(
-    run_dir: Path,
-    tasks: int,
-    episodes: int,
-    context: str | None,
-    device: str,
-    seed: int = 0,
-    greedy: bool = True,
-    split: str = "test",
-    offset: int = 0,
-    tracer=None,
-) -> dict:
-    """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint, on ``tasks`` tasks of the
-    split from its ``offset``-th on (``tracer``: see :func:`evaluate_policy`)."""
-    cfg, net, env, state, path = load_run(run_dir, device)
-    ctx = context or eval_context(cfg)
-    if ctx not in ("episode", "trial"):
-        raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
-    if split not in ("test", "train"):
-        raise ConfigError(f"--split must be one of test, train (got {split!r})")
-    pool = env.test_tasks if split == "test" else env.train_tasks
-    if not 0 <= offset < len(pool):
-        raise ConfigError(f"--offset must be between 0 and {len(pool) - 1}, within the {split} split (got {offset})")
-    pool = pool[offset:]
-    if not 1 <= tasks <= len(pool):
-        raise ConfigError(
-            f"--tasks must be between 1 and {len(pool)}, the {split} split's tasks from --offset {offset} on "
-            f"(got {tasks})"
-        )
-    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, pool, greedy=greedy, seed=seed, tracer=tracer)
-    summary.update(
-        agent=cfg.agent,
-        env=cfg.env,
-        env_steps=state["env_steps"],
-        context=ctx,
-        greedy=greedy,
-        split=split,
-        checkpoint=str(path),
-    )
-    return summary
-
-
-def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> dict:
-    """Time the whole training loop: ``failmem bench train [--preset P] [--rollouts N] [--json] [train options]``."""
-    from failmem.bench import bench_train
-
-    json_out = "--json" in argv
-    argv = [a for a in argv if a != "--json"]
-    rollouts = 5
-    if "--rollouts" in argv:
-        i = argv.index("--rollouts")
-        try:
-            rollouts = int(argv[i + 1])
-        except (IndexError, ValueError) as err:
-            raise ConfigError("--rollouts needs a positive integer") from err
-        argv = argv[:i] + argv[i + 2 :]
-        if rollouts < 1:
-            raise ConfigError(f"--rollouts must be positive (got {rollouts})")
-    cfg = parse_train_config(argv, prog)
-    result = bench_train(cfg, rollouts)
-    if json_out:
-        from failmem.console import emit_json
-
-        emit_json(result)
-    else:
-        print(
-            f"{cfg.agent} / {cfg.preset}: {result['env_steps_per_s']:,.0f} env-steps/s "
-            f"(rollout {result['rollout_share']:.0%}, update {result['update_share']:.0%} of the time)"
-        )
-    return result

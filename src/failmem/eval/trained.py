@@ -1,0 +1,146 @@
+"""Evaluating trained runs: the protocol on a policy or on a run's latest checkpoint.
+
+``failmem eval RUN_DIR`` and ``failmem video`` call :func:`evaluate_checkpoint`; the training loop calls
+:func:`evaluate_policy` during and after training; the diagnostics in ``benchmarks/`` start from
+:func:`trainer_from_run`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from failmem.algos.agents import NetAgent, agent_spec, make_banks
+from failmem.algos.finetune import FinetuneAgent
+from failmem.config import TrainConfig, eval_context, from_dict
+from failmem.envs.registry import make_env
+from failmem.errors import ConfigError
+from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.runs import find_checkpoint, load_checkpoint
+
+
+def evaluate_policy(
+    cfg: TrainConfig,
+    net,
+    tasks: int,
+    episodes: int,
+    context: str,
+    test_tasks: np.ndarray,
+    batch: int | None = None,
+    greedy: bool | None = None,
+    seed: int = 0,
+    tracer=None,
+) -> dict:
+    """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
+    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``.
+    The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included).
+    A :class:`failmem.eval.trace.Tracer` records every step (its ``result`` is set to the EvalResult)."""
+    start = time.perf_counter()
+    greedy = cfg.eval.greedy if greedy is None else greedy
+    spec = agent_spec(cfg.agent)
+    ecfg = EvalConfig(tasks=tasks, episodes=episodes, context=context, batch=batch or cfg.eval.batch)
+    probe = make_env(cfg.env_config, 1)
+    max_len = episodes * probe.max_episode_steps if context == "trial" else probe.max_episode_steps
+
+    generator = torch.Generator().manual_seed(seed)
+
+    def make_agent(n):
+        if spec.finetune:
+            p = cfg.ppo
+            agent = FinetuneAgent(
+                net, n, max_len, cfg.finetune, p.gamma, p.gae_lambda, p.reward_scale, generator, deterministic=greedy
+            )
+        else:
+            agent = NetAgent(net, n, max_len, generator=generator, deterministic=greedy)
+        return agent if tracer is None else tracer.wrap(agent)
+
+    was_training = net.training
+    try:
+        result = evaluate(
+            lambda n: make_env(cfg.env_config, n),
+            make_agent,
+            ecfg,
+            lambda: make_banks(spec, probe, cfg.memory.capacity, cfg.memory.length),
+            test_tasks,
+        )
+    finally:
+        net.train(was_training)
+    if tracer is not None:
+        tracer.result = result
+    return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
+
+
+def trainer_from_run(run_dir: Path):
+    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
+    that roll out a trained agent as training would)."""
+    import tempfile
+
+    from failmem.algos.train import Trainer
+
+    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+    scratch = Path(tempfile.mkdtemp()) / "run"
+    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
+    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
+    return trainer
+
+
+def load_run(run_dir: Path, device: str = "auto"):
+    """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
+    checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
+    from failmem.algos.train import policy_for, resolve_device
+
+    path = find_checkpoint(run_dir)
+    state = load_checkpoint(path)
+    cfg = from_dict(state["config"])
+    dev = resolve_device(device)
+    env = make_env(cfg.env_config, 1)
+    net = policy_for(cfg, agent_spec(cfg.agent), env).to(dev)
+    net.load_state_dict(state["model"])
+    return cfg, net, env, state, path
+
+
+def evaluate_checkpoint(
+    run_dir: Path,
+    tasks: int,
+    episodes: int,
+    context: str | None,
+    device: str,
+    seed: int = 0,
+    greedy: bool = True,
+    split: str = "test",
+    offset: int = 0,
+    tracer=None,
+) -> dict:
+    """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint, on ``tasks`` tasks of the
+    split from its ``offset``-th on (``tracer``: see :func:`evaluate_policy`)."""
+    cfg, net, env, state, path = load_run(run_dir, device)
+    ctx = context or eval_context(cfg)
+    if ctx not in ("episode", "trial"):
+        raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
+    if split not in ("test", "train"):
+        raise ConfigError(f"--split must be one of test, train (got {split!r})")
+    pool = env.test_tasks if split == "test" else env.train_tasks
+    if not 0 <= offset < len(pool):
+        raise ConfigError(f"--offset must be between 0 and {len(pool) - 1}, within the {split} split (got {offset})")
+    pool = pool[offset:]
+    if not 1 <= tasks <= len(pool):
+        raise ConfigError(
+            f"--tasks must be between 1 and {len(pool)}, the {split} split's tasks from --offset {offset} on "
+            f"(got {tasks})"
+        )
+    summary = evaluate_policy(cfg, net, tasks, episodes, ctx, pool, greedy=greedy, seed=seed, tracer=tracer)
+    summary.update(
+        agent=cfg.agent,
+        env=cfg.env,
+        env_steps=state["env_steps"],
+        context=ctx,
+        greedy=greedy,
+        split=split,
+        checkpoint=str(path),
+    )
+    return summary

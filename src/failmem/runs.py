@@ -1,0 +1,229 @@
+"""Run directories: checkpoints written atomically, the lock, the resume check, and the run's logs.
+
+A run directory holds::
+
+    config.json          the full config
+    progress.csv         one row per rollout (env steps, wall time, success, returns, losses, speed)
+    tb/                  TensorBoard events
+    checkpoints/latest.pt, checkpoints/step_*.pt   written atomically
+    eval.json, success_by_episode.png, learning_curve.png   the held-out evaluation at the end
+    eval_during.csv      evaluations during training (with --eval-every-steps)
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from failmem.config import TrainConfig, to_dict
+from failmem.errors import ConfigError
+from failmem.eval.metrics import ERROR_MODES
+
+PROGRESS_FIELDS = [
+    "env_steps",
+    "rollouts",
+    "wall_s",
+    "train_success",
+    "train_success_all",
+    "trial_return",
+    "episodes_per_trial",
+    "bank_episodes",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "grad_norm",
+    "explained_variance",
+    "first_ratio_dev",
+    "goal_loss",
+    "goal_acc",
+    "hit_loss",
+    "hit_acc",
+    "lr",
+    "rollout_s",
+    "update_s",
+    "env_steps_per_s",
+    "threads",
+]
+
+
+def atomic_save(obj, path: Path) -> None:
+    """torch.save to a temporary file beside ``path``, fsync, then rename over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def find_checkpoint(target: Path) -> Path:
+    """A run directory or a checkpoint file -> the checkpoint file; ConfigError if it is neither."""
+    target = Path(target)
+    if target.is_file():
+        return target
+    latest = target / "checkpoints" / "latest.pt"
+    if latest.is_file():
+        return latest
+    raise ConfigError(f"{target} is not a run directory with checkpoints/latest.pt, nor a checkpoint file")
+
+
+#: Fields that may differ between a run and its resumption.
+RESUMABLE_CHANGES = {
+    "total_steps",
+    "resume",
+    "device",
+    "threads",
+    "run_dir",
+    "log_every_s",
+    "checkpoint_every_s",
+}
+
+
+def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
+    """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES."""
+    mine, theirs = (
+        to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})),
+        to_dict(saved),
+    )
+    if mine != theirs:
+        diff = sorted(k for k in mine if mine[k] != theirs[k])
+        raise ConfigError(
+            f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); "
+            "resume it with the same options"
+        )
+
+
+def lock_run_dir(run_dir: Path):
+    """An exclusive lock on ``run_dir`` for the caller's lifetime (close the returned file to release it):
+    two trainers writing one run would corrupt it. The lock dies with the process, so a killed run can be
+    resumed."""
+    import fcntl
+
+    lock_file = open(Path(run_dir) / ".lock", "w")
+    try:
+        fcntl.flock(lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock_file.close()
+        raise ConfigError(
+            f"{run_dir} is in use by another failmem train; wait for it or pick another --run-dir"
+        ) from None
+    return lock_file
+
+
+def _truncate_csv(path: Path, steps: int, fields: list[str] | None = None) -> None:
+    """Keep the rows of a run log up to env step ``steps``, under ``fields`` (default: the file's own); with
+    none left, remove the file (its header is written again with the first new row)."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if int(r["env_steps"]) <= steps]
+        fields = fields or reader.fieldnames
+    if not rows:
+        path.unlink()
+        return
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+class RunLog:
+    """progress.csv, TensorBoard and the console (a rich progress bar on a terminal, plain lines otherwise)."""
+
+    def __init__(self, run_dir: Path, cfg: TrainConfig, quiet: bool, resumed: bool, start_steps: int):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.cfg, self.quiet = cfg, quiet
+        self.path = run_dir / "progress.csv"
+        self.eval_path = run_dir / "eval_during.csv"
+        # The logs continue the checkpoint being resumed: rows a killed run wrote after it are dropped (they
+        # are written again), and a run started without a checkpoint starts them over.
+        for path, fields in ((self.path, PROGRESS_FIELDS), (self.eval_path, None)):
+            if path.exists():
+                _truncate_csv(path, start_steps if resumed else -1, fields)
+        if not resumed:
+            (run_dir / "eval.json").unlink(missing_ok=True)
+        new = not self.path.exists()
+        self.file = open(self.path, "a", newline="")
+        self.csv = csv.DictWriter(self.file, PROGRESS_FIELDS, extrasaction="ignore")
+        if new:
+            self.csv.writeheader()
+        self.tb = SummaryWriter(str(run_dir / "tb"))
+        self.tty = sys.stdout.isatty() and not quiet
+        self.last_line = 0.0
+        self.bar = None
+        self.recent: list[float] = []
+        if self.tty:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(
+                TextColumn("[bold]train"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeRemainingColumn(),
+            )
+            self.bar.start()
+            self.task = self.bar.add_task("train", total=cfg.total_steps, completed=start_steps, info="")
+        elif not quiet:
+            print(
+                f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env} ({cfg.preset} preset) "
+                f"in {run_dir} at env step {start_steps:,}",
+                flush=True,
+            )
+
+    def progress(self, row: dict) -> None:
+        self.csv.writerow(row)
+        self.file.flush()
+        for key, value in row.items():
+            if key not in ("env_steps", "rollouts") and value is not None:
+                self.tb.add_scalar(f"train/{key}", value, row["env_steps"])
+        self.recent = (self.recent + [row["train_success"]])[-20:]
+        info = (
+            f"{row['env_steps_per_s']:,.0f} steps/s  success {np.mean(self.recent):.2f}  "
+            f"return {row['trial_return']:.1f}"
+        )
+        if self.bar is not None:
+            self.bar.update(self.task, completed=min(row["env_steps"], self.cfg.total_steps), info=info)
+        elif not self.quiet and time.monotonic() - self.last_line >= self.cfg.log_every_s:
+            self.last_line = time.monotonic()
+            print(
+                f"step {row['env_steps']:>11,}  {info}  entropy {row.get('entropy', float('nan')):.3f}",
+                flush=True,
+            )
+
+    def eval_during(self, steps: int, summary: dict) -> None:
+        new = not self.eval_path.exists()
+        fields = (
+            ["env_steps"]
+            + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))]
+            + list(ERROR_MODES)
+        )
+        with open(self.eval_path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(fields)
+            w.writerow([steps, *summary["success_by_episode"], *(summary["error_modes"][m] for m in ERROR_MODES)])
+        for k, s in enumerate(summary["success_by_episode"]):
+            self.tb.add_scalar(f"eval/success_ep{k + 1}", s, steps)
+        for m in ERROR_MODES:
+            self.tb.add_scalar(f"eval/{m}", summary["error_modes"][m], steps)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+        self.file.close()
+        self.tb.close()
