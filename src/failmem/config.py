@@ -24,7 +24,7 @@ from failmem.envs.gridworld import GridworldConfig
 from failmem.envs.miniworld_boxes import MiniWorldConfig
 from failmem.envs.registry import EnvConfig
 from failmem.envs.ur5_reacher import ReacherConfig
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
 
@@ -46,6 +46,17 @@ class MemoryConfig:
     forget: float = 0.0
     """Probability that a training trial's task has its bank emptied before the trial, so that training
     also meets first visits with an empty bank, as every evaluation task does (0: the paper)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first option out of range."""
+        check_positive({"--memory.capacity": self.capacity, "--memory.length": self.length})
+        check_choice("--memory.write", self.write, MEMORY_WRITE_RULES)
+        if not 0 <= self.forget <= 1:
+            raise ConfigError(f"--memory.forget must lie in [0, 1] (got {self.forget})")
+
+
+#: When training writes the memory banks (MemoryConfig.write).
+MEMORY_WRITE_RULES = ("trial", "episode")
 
 
 @dataclass
@@ -180,6 +191,9 @@ def smoke_preset() -> TrainConfig:
 PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
 
 TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
+#: The evaluation's context rules at training time (``agent``: the agent's own).
+EVAL_CONTEXTS = ("agent", "episode", "trial")
+DEVICES = ("auto", "cpu", "cuda")
 
 #: Python-stepped envs (64x64 first-person or camera images, milliseconds per step).
 PIXEL_ENVS = ("miniworld", "reacher")
@@ -240,87 +254,46 @@ def train_context(cfg: TrainConfig) -> str:
 
 
 def validate(cfg: TrainConfig) -> None:
-    """Raise ConfigError naming the first option that is out of range."""
+    """Raise ConfigError naming the first option that is out of range: each sub-config checks its own
+    fields, this checks the run's and the combinations."""
     from failmem.algos.agents import agent_spec
     from failmem.envs.registry import check_env_name
-    from failmem.models.encoders import ENCODERS
 
-    agent_spec(cfg.agent)
-    check_env_name(cfg.env)
-    if cfg.env == "gridworld":
-        cfg.gridworld.validate()
-    elif cfg.env == "miniworld":
-        cfg.miniworld.validate()
-    elif cfg.env == "reacher":
-        cfg.reacher.validate()
-    if cfg.env_workers < 0:
-        raise ConfigError(f"--env-workers must be zero or positive (got {cfg.env_workers})")
-    if cfg.preset not in PRESETS:
-        raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {cfg.preset!r})")
-    positive = {
-        "--total-steps": cfg.total_steps,
-        "--ppo.num-trials": cfg.ppo.num_trials,
-        "--ppo.trial-steps": cfg.ppo.trial_steps,
-        "--ppo.epochs": cfg.ppo.epochs,
-        "--ppo.minibatch-trials": cfg.ppo.minibatch_trials,
-        "--ppo.lr": cfg.ppo.lr,
-        "--memory.capacity": cfg.memory.capacity,
-        "--memory.length": cfg.memory.length,
-        "--model.cnn-dim": cfg.model.cnn_dim,
-        "--model.embed-dim": cfg.model.embed_dim,
-        "--model.tc-filters": cfg.model.tc_filters,
-        "--model.attn-key": cfg.model.attn_key,
-        "--model.attn-value": cfg.model.attn_value,
-        "--model.snail-pairs": cfg.model.snail_pairs,
-        "--model.heads": cfg.model.heads,
-        "--model.encoder-layers": cfg.model.encoder_layers,
-        "--model.decoder-layers": cfg.model.decoder_layers,
-        "--model.hidden": cfg.model.hidden,
-        "--eval.tasks": cfg.eval.tasks,
-        "--eval.episodes": cfg.eval.episodes,
-        "--eval.batch": cfg.eval.batch,
-        "--eval-during-tasks": cfg.eval_during_tasks,
-    }
-    for name, value in positive.items():
-        if not value > 0:  # also catches NaN
-            raise ConfigError(f"{name} must be positive (got {value})")
-    for name, value in {
-        "--eval-every-steps": cfg.eval_every_steps,
-        "--keep-every-steps": cfg.keep_every_steps,
-        "--threads": cfg.threads,
-    }.items():
-        if value < 0:
-            raise ConfigError(f"{name} must be zero or positive (got {value})")
-    for name, value in {"--ppo.goal-coef": cfg.ppo.goal_coef, "--ppo.hit-coef": cfg.ppo.hit_coef}.items():
-        if not value >= 0:
-            raise ConfigError(f"{name} must be zero or positive (got {value})")
-    if not 0 <= cfg.ppo.gamma <= 1 or not 0 <= cfg.ppo.gae_lambda <= 1:
-        raise ConfigError(
-            f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {cfg.ppo.gamma}, {cfg.ppo.gae_lambda})"
-        )
-    if cfg.model.encoder not in ENCODERS:
-        raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {cfg.model.encoder!r})")
-    if cfg.model.init not in ("orthogonal", "torch"):
-        raise ConfigError(f"--model.init must be one of orthogonal, torch (got {cfg.model.init!r})")
-    if cfg.model.bf16 not in ("auto", "on", "off"):
-        raise ConfigError(f"--model.bf16 must be one of auto, on, off (got {cfg.model.bf16!r})")
-    if cfg.model.embed_dim % cfg.model.heads:
-        raise ConfigError(
-            f"--model.embed-dim ({cfg.model.embed_dim}) must be a multiple of --model.heads ({cfg.model.heads})"
-        )
-    if cfg.device not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"--device must be one of auto, cpu, cuda (got {cfg.device!r})")
-    if cfg.train_context not in TRAIN_CONTEXTS:
-        raise ConfigError(f"--train-context must be one of {', '.join(TRAIN_CONTEXTS)} (got {cfg.train_context!r})")
-    if cfg.memory.write not in ("trial", "episode"):
-        raise ConfigError(f"--memory.write must be one of trial, episode (got {cfg.memory.write!r})")
-    if cfg.memory.write == "episode" and agent_spec(cfg.agent).memory_input == "concat":
-        raise ConfigError(
-            f"--memory.write episode is not supported by --agent {cfg.agent} (its bank is the start of its context); "
-            "use --memory.write trial"
-        )
     spec = agent_spec(cfg.agent)
+    check_env_name(cfg.env)
+    env_cfg = {"gridworld": cfg.gridworld, "miniworld": cfg.miniworld, "reacher": cfg.reacher}.get(cfg.env)
+    if env_cfg is not None:
+        env_cfg.validate()
+    check_choice("--preset", cfg.preset, tuple(PRESETS))
+    cfg.ppo.validate()
+    cfg.model.validate()
+    cfg.memory.validate()
+    check_positive(
+        {
+            "--total-steps": cfg.total_steps,
+            "--eval.tasks": cfg.eval.tasks,
+            "--eval.episodes": cfg.eval.episodes,
+            "--eval.batch": cfg.eval.batch,
+            "--eval-during-tasks": cfg.eval_during_tasks,
+        }
+    )
+    check_non_negative(
+        {
+            "--env-workers": cfg.env_workers,
+            "--eval-every-steps": cfg.eval_every_steps,
+            "--keep-every-steps": cfg.keep_every_steps,
+            "--threads": cfg.threads,
+        }
+    )
+    check_choice("--device", cfg.device, DEVICES)
+    check_choice("--train-context", cfg.train_context, TRAIN_CONTEXTS)
+    check_choice("--eval.context", cfg.eval.context, EVAL_CONTEXTS)
     if spec.memory_input == "concat":
+        if cfg.memory.write == "episode":
+            raise ConfigError(
+                f"--memory.write episode is not supported by --agent {cfg.agent} (its bank is the start of its "
+                "context); use --memory.write trial"
+            )
         ctx = train_context(cfg)
         if (spec.context if ctx == "agent" else ctx) == "episode":
             raise ConfigError(
@@ -328,10 +301,6 @@ def validate(cfg: TrainConfig) -> None:
                 "of its context, which each episode's reset would drop in rollouts but not in the update; "
                 "use --train-context agent or trial"
             )
-    if not 0 <= cfg.memory.forget <= 1:
-        raise ConfigError(f"--memory.forget must lie in [0, 1] (got {cfg.memory.forget})")
-    if cfg.eval.context not in ("episode", "trial", "agent"):
-        raise ConfigError(f"--eval.context must be one of agent, episode, trial (got {cfg.eval.context!r})")
 
 
 def to_dict(cfg) -> dict:

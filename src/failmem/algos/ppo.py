@@ -17,6 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from failmem.errors import ConfigError, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
 from failmem.trials import TrialBatch
@@ -65,6 +66,23 @@ class PPOConfig:
     """Weight of an auxiliary cross-entropy that predicts, from each stored episode's trajectory vector
     v_tau, which object that episode ended on (or none), so that the memory reader learns to read which
     block failed (the env's ``hit``, which the error modes use too; 0: off, the paper)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first option out of range."""
+        check_positive(
+            {
+                "--ppo.num-trials": self.num_trials,
+                "--ppo.trial-steps": self.trial_steps,
+                "--ppo.epochs": self.epochs,
+                "--ppo.minibatch-trials": self.minibatch_trials,
+                "--ppo.lr": self.lr,
+            }
+        )
+        check_non_negative({"--ppo.goal-coef": self.goal_coef, "--ppo.hit-coef": self.hit_coef})
+        if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ConfigError(
+                f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"
+            )
 
 
 def gae(

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from failmem.errors import ConfigError, check_choice, check_positive
 from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
@@ -69,6 +70,40 @@ class ModelConfig:
     memory_cnn_grad: bool = True
     """Train the CNN through the stored frames too (--model.no-memory-cnn-grad: the memory reader gets
     the CNN's features of its frames without a gradient into the CNN, which also saves their backward)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first option out of range."""
+        from failmem.models.encoders import ENCODERS
+
+        check_positive(
+            {
+                f"--model.{name.replace('_', '-')}": getattr(self, name)
+                for name in (
+                    "cnn_dim",
+                    "embed_dim",
+                    "tc_filters",
+                    "attn_key",
+                    "attn_value",
+                    "snail_pairs",
+                    "heads",
+                    "encoder_layers",
+                    "decoder_layers",
+                    "hidden",
+                )  # fmt: skip
+            }
+        )
+        check_choice("--model.encoder", self.encoder, tuple(ENCODERS))
+        check_choice("--model.init", self.init, INIT_RULES)
+        check_choice("--model.bf16", self.bf16, BF16_MODES)
+        if self.embed_dim % self.heads:
+            raise ConfigError(
+                f"--model.embed-dim ({self.embed_dim}) must be a multiple of --model.heads ({self.heads})"
+            )
+
+
+#: Allowed values of ModelConfig.init and ModelConfig.bf16.
+INIT_RULES = ("orthogonal", "torch")
+BF16_MODES = ("auto", "on", "off")
 
 
 @dataclass
