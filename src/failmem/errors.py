@@ -21,6 +21,11 @@ def check_positive(values: dict[str, float]) -> None:
             raise ConfigError(f"{name} must be positive (got {value})")
 
 
+def check_positive_fields(cfg, prefix: str, names: tuple[str, ...]) -> None:
+    """:func:`check_positive` for the fields ``names`` of a config, each named ``--{prefix}.{field-name}``."""
+    check_positive({f"--{prefix}.{name.replace('_', '-')}": getattr(cfg, name) for name in names})
+
+
 def check_non_negative(values: dict[str, float]) -> None:
     """ConfigError for the first option (flag -> value) that is negative (or NaN)."""
     for name, value in values.items():

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, task_splits
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_positive_fields
 
 #: RGB colours of the blocks, in order; block i has colour PALETTE[i].
 PALETTE = np.array(
@@ -76,9 +76,7 @@ class GridworldConfig:
             raise ConfigError(
                 f"--gridworld.num-blocks {self.num_blocks} does not fit on a {self.size}x{self.size} grid"
             )
-        for name in ("cell_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"--gridworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
+        check_positive_fields(self, "gridworld", ("cell_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"))
 
 
 @dataclass

@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import task_splits
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
 TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
@@ -59,12 +59,12 @@ class MiniWorldConfig:
     def validate(self) -> None:
         if not 1 <= self.num_boxes <= len(COLOURS):
             raise ConfigError(f"--miniworld.num-boxes must be between 1 and {len(COLOURS)} (got {self.num_boxes})")
-        for name in ("room_size", "box_size", "forward_step", "turn_deg"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"--miniworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
-        for name in ("obs_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"--miniworld.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
+        check_positive_fields(
+            self,
+            "miniworld",
+            ("room_size", "box_size", "forward_step", "turn_deg", "obs_px", "max_episode_steps")
+            + ("num_train_tasks", "num_test_tasks"),
+        )
 
 
 def layout(cfg: MiniWorldConfig, task_id: int) -> dict:

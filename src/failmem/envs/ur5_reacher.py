@@ -34,7 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import task_splits
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_choice, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
 STEP = 0.04
@@ -136,11 +136,8 @@ class ReacherConfig:
     def validate(self) -> None:
         if not 1 <= self.num_balls <= len(COLOURS):
             raise ConfigError(f"--reacher.num-balls must be between 1 and {len(COLOURS)} (got {self.num_balls})")
-        if self.arm not in ("primitive", "mesh"):
-            raise ConfigError(f"--reacher.arm must be one of primitive, mesh (got {self.arm!r})")
-        for name in ("obs_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"--reacher.{name.replace('_', '-')} must be positive (got {getattr(self, name)})")
+        check_choice("--reacher.arm", self.arm, ("primitive", "mesh"))
+        check_positive_fields(self, "reacher", ("obs_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"))
 
 
 def layout(cfg: ReacherConfig, task_id: int) -> dict:

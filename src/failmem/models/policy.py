@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from failmem.errors import ConfigError, check_choice, check_positive
+from failmem.errors import ConfigError, check_choice, check_positive_fields
 from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
@@ -75,22 +75,11 @@ class ModelConfig:
         """Raise ConfigError naming the first option out of range."""
         from failmem.models.encoders import ENCODERS
 
-        check_positive(
-            {
-                f"--model.{name.replace('_', '-')}": getattr(self, name)
-                for name in (
-                    "cnn_dim",
-                    "embed_dim",
-                    "tc_filters",
-                    "attn_key",
-                    "attn_value",
-                    "snail_pairs",
-                    "heads",
-                    "encoder_layers",
-                    "decoder_layers",
-                    "hidden",
-                )  # fmt: skip
-            }
+        check_positive_fields(
+            self,
+            "model",
+            ("cnn_dim", "embed_dim", "tc_filters", "attn_key", "attn_value", "snail_pairs", "heads")
+            + ("encoder_layers", "decoder_layers", "hidden"),
         )
         check_choice("--model.encoder", self.encoder, tuple(ENCODERS))
         check_choice("--model.init", self.init, INIT_RULES)
