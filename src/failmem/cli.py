@@ -12,7 +12,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import tyro
 
 from failmem.console import emit_json, json_stdout
@@ -107,6 +106,17 @@ def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> d
     return result
 
 
+def set_threads(threads: int) -> None:
+    """--threads of eval and video: torch's CPU threads (0: leave torch's default, every core)."""
+    from failmem.errors import check_non_negative
+
+    check_non_negative({"--threads": threads})
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
 # -- eval --------------------------------------------------------------------------------------------
 SCRIPTED_AGENTS = ("oracle", "random")
 
@@ -149,16 +159,12 @@ def eval_command(
             attention over the bank's slots and which slots were filled (trained runs;
             ``failmem.eval.trace`` describes the arrays).
     """
-    import torch
 
     from failmem.eval.report import print_table
     from failmem.eval.runner import evaluate_scripted
     from failmem.eval.trained import evaluate_checkpoint
 
-    if threads < 0:
-        raise ConfigError(f"--threads must be zero or positive (got {threads})")
-    if threads:
-        torch.set_num_threads(threads)
+    set_threads(threads)
     if trace is not None and run_dir is None:
         raise ConfigError("--trace needs a RUN_DIR (the scripted agents have no probabilities or attention)")
     tracer = None
@@ -228,21 +234,16 @@ def video_command(
         device: auto, cpu or cuda.
         threads: torch CPU threads (0: all cores).
     """
-    import torch
-
-    from failmem.config import from_dict
+    from failmem.algos.agents import agent_spec
     from failmem.eval.trace import Tracer
     from failmem.eval.trained import evaluate_checkpoint
     from failmem.eval.video import FrameComposer, task_video, write_video
-    from failmem.runs import find_checkpoint, load_checkpoint
+    from failmem.runs import find_checkpoint
 
-    if threads < 0:
-        raise ConfigError(f"--threads must be zero or positive (got {threads})")
-    if threads:
-        torch.set_num_threads(threads)
+    set_threads(threads)
     if fps < 1:
         raise ConfigError(f"--fps must be positive (got {fps})")
-    cfg = from_dict(load_checkpoint(find_checkpoint(run_dir))["config"])
+    find_checkpoint(run_dir)  # a bad run directory is one line before anything is written into it
     if out is None:
         (Path(run_dir) / "videos").mkdir(exist_ok=True)
         out = Path(run_dir) / "videos" / f"{split}.mp4"
@@ -252,24 +253,25 @@ def video_command(
         run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed, greedy=not sample,
         split=split, offset=offset, tracer=tracer,
     )  # fmt: skip
-    from failmem.algos.agents import agent_spec
-
-    spec = agent_spec(cfg.agent)
-    banks = [(admit, cfg.memory.capacity, cfg.memory.length) for admit, _ in spec.banks]
+    # Each bank's name, N and L, from the snapshots the trace recorded (the first is the start's).
+    reads = tracer.segments[0].banks[0][2]
+    banks = [
+        (admit, read.slot_mask.shape[1], read.step_mask.shape[0])
+        for (admit, _), read in zip(agent_spec(summary["agent"]).banks, reads)
+    ]
     action_names = object_names = None
-    if cfg.env == "gridworld":
+    if summary["env"] == "gridworld":
         from failmem.envs.gridworld import ACTION_NAMES, PALETTE_NAMES
 
         action_names, object_names = ACTION_NAMES, (lambda k: PALETTE_NAMES[k])
     first = tracer.segments[0].rows[0]
-    composer = FrameComposer(first["probs"].shape[-1] if "probs" in first else 0, banks, action_names, object_names)
-    if "probs" not in first:
-        composer.num_actions = 0
-    task_ids = np.concatenate([seg.task_ids for seg in tracer.segments])
+    num_actions = first["probs"].shape[-1] if "probs" in first else 0
+    composer = FrameComposer(num_actions, banks, action_names, object_names)
+    task_ids = tracer.task_ids
     written = []
     for i, task in enumerate(task_ids):
         path = out if len(task_ids) == 1 else out.with_name(f"{out.stem}-task{task}{out.suffix}")
-        write_video(task_video(tracer, i, composer, tracer.result, object_names), path, fps)
+        write_video(task_video(tracer, i, composer, tracer.result), path, fps)
         written.append(str(path))
     for path in written:
         print(path)

@@ -95,6 +95,11 @@ class Tracer:
         self.episodes, self.frames = episodes, frames
         self.segments: list[_Segment] = []
 
+    @property
+    def task_ids(self) -> np.ndarray:
+        """int64 [n]: the traced tasks, in the protocol's order (the trace's and the EvalResult's)."""
+        return np.concatenate([seg.task_ids for seg in self.segments])
+
     def wrap(self, agent) -> TracedAgent:
         return TracedAgent(agent, self.episodes, self.frames, self.segments)
 
@@ -103,7 +108,7 @@ class Tracer:
         steps = max(len(seg.rows) for seg in self.segments)
         n = sum(len(seg.task_ids) for seg in self.segments)
         keys = {k: v for seg in self.segments for row in seg.rows[:1] for k, v in row.items() if k != "obs"}
-        out = {"task_ids": np.concatenate([seg.task_ids for seg in self.segments])}
+        out = {"task_ids": self.task_ids}
         fill = {"probs": np.nan, "episode": self.episodes, "step": -1, "action": -1, "reward": 0.0}
         for key, example in keys.items():
             arr = np.full((steps, n, *example.shape[1:]), fill.get(key, 0), example.dtype)

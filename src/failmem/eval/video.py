@@ -48,7 +48,7 @@ class FrameComposer:
     Args:
         num_actions: A; action_names: their labels (default 0..A-1).
         banks: (name, N, L) of each bank the agent reads, in order.
-        object_names: hit index -> label (the gridworld's colours by default).
+        object_names: hit index -> label (default: the index itself).
     """
 
     def __init__(self, num_actions: int, banks: list[tuple[str, int, int]], action_names=None, object_names=None):
@@ -106,10 +106,11 @@ class FrameComposer:
         return np.asarray(img)
 
 
-def task_video(tracer: Tracer, i: int, composer: FrameComposer, result, object_names=None) -> list[np.ndarray]:
-    """The frames of task i of a trace recorded with ``frames=True``."""
-    names = object_names or (lambda k: str(k))
-    task_id = int(np.concatenate([seg.task_ids for seg in tracer.segments])[i])
+def task_video(tracer: Tracer, i: int, composer: FrameComposer, result) -> list[np.ndarray]:
+    """The frames of task i of a trace recorded with ``frames=True`` (``result``: the protocol's
+    EvalResult, for the outcomes of the earlier episodes; None leaves them out)."""
+    names = composer.object_names
+    task_id = int(tracer.task_ids[i])
     frames = []
     for _, row, b, reads in tracer.task_frames(i):
         k, t = int(row["episode"][b]), int(row["step"][b])
