@@ -18,6 +18,13 @@ import torch
 from torch import nn
 
 
+def _blocked_slots(slot_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(has_memory [...], blocked [..., N]) of slot_mask bool [..., N]: the slots the read's attention must
+    not see. An empty bank sees its padding instead (no row of -inf), and its read-out is zeroed after."""
+    has_memory = slot_mask.any(-1)
+    return has_memory, ~(slot_mask | ~has_memory[..., None])
+
+
 class MemoryReader(nn.Module):
     """Trajectory embedding and the gated attention read.
 
@@ -90,8 +97,7 @@ class MemoryReader(nn.Module):
         k = torch.nn.functional.linear(traj, w[e : 2 * e], bias[e : 2 * e])  # [N, B, E]
         k = k.permute(1, 0, 2).reshape(b, n, h, e // h).transpose(1, 2)  # [B, heads, N, E/h]
         scores = (q @ k.transpose(-1, -2))[:, :, 0] / (e // h) ** 0.5  # [B, heads, N]
-        has_memory = slot_mask.any(-1)
-        blocked = ~(slot_mask | ~has_memory[:, None])
+        has_memory, blocked = _blocked_slots(slot_mask)
         weights = scores.masked_fill(blocked[:, None], float("-inf")).softmax(-1)
         return weights * has_memory[:, None, None].to(weights.dtype)
 
@@ -112,11 +118,10 @@ class MemoryReader(nn.Module):
             obs_embed = obs_embed.unsqueeze(0)
         if slot_mask.dim() == 2:
             slot_mask = slot_mask.unsqueeze(0)  # the same slots for every step
-        has_memory = slot_mask.any(-1)  # [T or 1, B]
+        has_memory, blocked = _blocked_slots(slot_mask)  # [T or 1, B], [T or 1, B, N]
         if traj.shape[0] == 0:  # (an all-empty bank needs no branch, so no host sync: its m_o is zeroed below)
             out = torch.zeros_like(obs_embed)
             return out[0] if single else out
-        blocked = ~(slot_mask | ~has_memory[..., None])  # an empty bank attends to its padding, then is zeroed
         if blocked.shape[0] == 1:
             m_d, _ = self.attend(obs_embed, traj, traj, key_padding_mask=blocked[0], need_weights=False)
         else:  # per-step masks: [B * heads, T, N], batch-major as MultiheadAttention expects
