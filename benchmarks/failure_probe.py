@@ -4,8 +4,10 @@
 
 With the run's latest weights, frozen, on the first ``--tasks`` held-out gridworld tasks: for each trap k of
 each task, one first episode (greedy, the test-time rule) whose bank holds a single failed walk onto k, and
-the same tasks with an empty bank (:mod:`failmem.eval.probe`). Prints one JSON object; ``shown.on_shown``
-far below ``empty.on_shown`` (and below 1/3) means the agent avoids the trap its bank shows.
+the same tasks with a failure on every trap (``all``, the one onto k stored last) and with an empty bank
+(:mod:`failmem.eval.probe`). Prints one JSON object; ``shown.on_shown`` far below ``empty.on_shown`` (and
+below 1/3) means the agent avoids the trap its bank shows; ``all.on_goal`` near 1 means it reads every
+stored failure, ``all.on_other`` (the older trap) near ``shown.on_other`` that it reads the latest only.
 """
 
 from __future__ import annotations

@@ -167,7 +167,8 @@ def test_bad_aux_options_are_one_line_errors():
 
 def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     """The scripted oracle reads its bank: shown a failure on trap k, it never ends its first episode on k;
-    with an empty bank it walks to the nearest block, which is sometimes k."""
+    shown a failure on every trap, it goes to the goal; with an empty bank it walks to the nearest block,
+    which is sometimes k."""
     from failmem.eval.probe import failure_probe, walk_to
     from failmem.eval.scripted import GridworldOracle
 
@@ -189,30 +190,41 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     assert out["shown"]["on_shown"] == 0.0 and out["empty"]["on_shown"] > 0.2
     assert out["shown"]["on_goal"] > out["empty"]["on_goal"]
     assert out["shown"]["no_hit"] == out["empty"]["no_hit"] == 0.0
+    assert out["all"]["episodes"] == 80 and out["all"]["on_goal"] == 1.0
 
 
-def test_a_restart_embeds_again_only_the_slots_whose_bank_changed():
-    """A success leaves the failure bank as it was: NetAgent.restart skips those slots, and the state it
-    reaches equals refreshing every slot."""
+def test_a_restart_embeds_only_the_episodes_new_to_a_bank():
+    """A success leaves the failure bank as it was, and a failure added to a full bank only shifts the
+    others (FIFO): NetAgent.restart embeds just the new episodes, and the state it reaches (the vectors of
+    the stored slots, the slot masks and the next step's outputs) equals embedding every bank again."""
     torch.manual_seed(0)
     env = GridworldBatch(GridworldConfig(size=4, cell_px=1, num_train_tasks=50, num_test_tasks=10), 4)
     net = make_policy(agent_spec("memory"), env, TINY, 24, 4)
     bank = MemoryBank.for_env(env, 3, 4)
     tasks = np.array([0, 1, 2, 3])
     for t in tasks:
-        bank.add(t, np.zeros((2, 2), np.int16), [0, 1], [0.0, -1.0], False, hit=0)
-    agent = NetAgent(net, 4, 24)
+        for e in range(3 if t == 2 else 1):  # task 2's bank is full
+            bank.add(t, np.full((2, 2), e, np.int16), [0, 1], [0.0, -1.0], False, hit=0)
+    agent = NetAgent(net, 4, 24, deterministic=True)
     agent.start(tasks, [bank.read(tasks, env.render_states)])
-    calls = []
-    original = net.refresh_memory
-    net.refresh_memory = lambda state, mask, memory: (calls.append(mask.clone()), original(state, mask, memory))[1]
+    embedded = []
+    original = net.embed_bank
+    net.embed_bank = lambda i, mem, stored=None: (embedded.append(mem.step_mask.shape[1:]), original(i, mem, stored))[1]
     mask = np.array([True, True, True, False])
-    bank.add(1, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # only task 1 changed
-    agent.restart(mask, [bank.read(tasks[mask], env.render_states)], keep_context=True)
-    assert len(calls) == 1 and calls[0].tolist() == [False, True, False, False]
-    full = NetAgent(net, 4, 24)
+    bank.add(1, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # a second episode
+    bank.add(2, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # evicts the oldest
+    reads = [bank.read(tasks[mask], env.render_states)]
+    agent.restart(mask, reads, keep_context=True)
+    assert embedded == [(1, 2)]  # tasks 1 and 2: one new episode each, in one batch
+    full = NetAgent(net, 4, 24, deterministic=True)
     full.start(tasks, [bank.read(tasks, env.render_states)])
-    torch.testing.assert_close(agent.state.traj[0], full.state.traj[0], rtol=1e-5, atol=1e-6)
+    stored = full.state.slot_mask[0].T  # [N, B]
     assert torch.equal(agent.state.slot_mask[0], full.state.slot_mask[0])
-    agent.restart(mask, [bank.read(tasks[mask], env.render_states)], keep_context=True)  # nothing changed
-    assert len(calls) == 1
+    torch.testing.assert_close(agent.state.traj[0][stored], full.state.traj[0][stored], rtol=1e-5, atol=1e-6)
+    obs, _ = env.reset(tasks)
+    args = (np.zeros(4, np.int64), np.zeros(4, np.float32), np.ones(4, bool), {})
+    mine, theirs = agent.act(obs, *args)[1], full.act(obs, *args)[1]
+    np.testing.assert_allclose(mine["logprob"], theirs["logprob"], rtol=1e-5, atol=1e-6)
+    before = len(embedded)
+    agent.restart(mask, reads, keep_context=True)  # nothing changed: nothing is embedded
+    assert len(embedded) == before

@@ -89,6 +89,6 @@ def test_failure_probe_runs_on_a_trained_memory_agent(tmp_path):
     run("-m", "failmem.cli", "train", "--preset", "smoke", "--run-dir", str(run_dir), "--ppo.hit-coef", "0.5")
     out = json.loads(run("benchmarks/failure_probe.py", str(run_dir), "--tasks", "4").splitlines()[-1])
     assert out["agent"] == "memory" and out["shown"]["episodes"] == out["empty"]["episodes"] == 8
-    for cond in ("shown", "empty"):
+    for cond in ("shown", "all", "empty"):
         shares = out[cond]
         assert abs(shares["on_shown"] + shares["on_goal"] + shares["on_other"] + shares["no_hit"] - 1) < 1e-3

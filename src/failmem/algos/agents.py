@@ -158,13 +158,15 @@ class NetAgent:
         attention over its bank's slots (``attention{i}`` [B, heads, N], ``slot_mask{i}`` [B, N])."""
 
     @staticmethod
-    def _same(a: MemoryRead, b: MemoryRead) -> np.ndarray:
-        """bool [M]: slot j of snapshot a stores the same episodes as slot j of b (both of M slots)."""
-        same = (a.slot_mask == b.slot_mask).all(1)
+    def _episode_keys(read: MemoryRead) -> np.ndarray:
+        """void [B, N]: each slot's stored episode as bytes (states, actions, rewards and step mask), equal
+        exactly when two slots store the same episode; an empty slot's key is never used."""
+        parts = []
         for f in ("states", "actions", "rewards", "step_mask"):
-            x, y = getattr(a, f), getattr(b, f)
-            same &= (x == y).reshape(x.shape[0], x.shape[1], -1).all(axis=(0, 2))
-        return same
+            a = np.ascontiguousarray(np.moveaxis(getattr(read, f), 0, 2))  # [B, N, L, ...]
+            parts.append(a.reshape(a.shape[0], a.shape[1], -1).view(np.uint8))
+        raw = np.ascontiguousarray(np.concatenate(parts, -1))
+        return raw.view(np.dtype((np.void, raw.shape[-1])))[..., 0]
 
     def _tensors(self, memory: list[MemoryRead]) -> list[MemoryTensors]:
         return [MemoryTensors.from_read(read, self.device) for read in memory]
@@ -181,24 +183,52 @@ class NetAgent:
             if not keep_context:
                 self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
             return
-        if memory:
-            # Only slots whose banks changed are embedded again (a success leaves the failure bank as it
-            # was): the numbers are those of refreshing every slot, at a fraction of the cost.
-            idx = np.flatnonzero(mask)
-            changed = np.zeros(len(idx), bool)
-            for held, read in zip(self._held, memory):
-                changed |= ~self._same(held.index(idx), read)
-            if changed.any():
-                sub = np.zeros_like(np.asarray(mask, bool))
-                sub[idx[changed]] = True
-                keep = np.flatnonzero(changed)
-                self.net.refresh_memory(
-                    self.state, torch.as_tensor(sub, device=self.device), self._tensors([r.index(keep) for r in memory])
-                )
-                for held, read in zip(self._held, memory):
-                    held.assign(idx[changed], read.index(keep))
+        idx = np.flatnonzero(mask)
+        for i, (held, read) in enumerate(zip(self._held, memory)):
+            self._update_bank(i, idx, held, read)
         if not keep_context:
             self.state.cache.reset(mask_t)
+
+    def _update_bank(self, i: int, idx: np.ndarray, held: MemoryRead, read: MemoryRead) -> None:
+        """Bring bank i's v_tau of the slots idx to the snapshot ``read`` (of those slots). A stored
+        episode keeps its vector when it only moved (FIFO order): only episodes new to a slot's bank go
+        through the CNN and the trajectory Transformer, one batch for all slots. The vectors equal
+        embedding the whole snapshot (tested); empty slots hold zeros (the read never looks at them)."""
+        old_keys, new_keys = self._episode_keys(held.index(idx)), self._episode_keys(read)
+        old_mask, new_mask = held.slot_mask[idx], read.slot_mask
+        changed = np.flatnonzero((old_mask != new_mask).any(1) | ((old_keys != new_keys) & new_mask).any(1))
+        if len(changed) == 0:
+            return
+        traj = self.state.traj[i]  # [N, B, E]
+        n = traj.shape[0]
+        fresh = traj.new_zeros((n, len(changed), traj.shape[-1]))
+        reuse_dst, reuse_src, new_b, new_j = [], [], [], []
+        for c, b in enumerate(changed):
+            where = {old_keys[b, k].tobytes(): k for k in np.flatnonzero(old_mask[b])}
+            for j in np.flatnonzero(new_mask[b]):
+                k = where.get(new_keys[b, j].tobytes())
+                if k is None:
+                    new_b.append(b)
+                    new_j.append(j)
+                else:
+                    reuse_dst.append((j, c))
+                    reuse_src.append((k, idx[b]))
+        if reuse_dst:
+            dst, src = np.array(reuse_dst).T, np.array(reuse_src).T
+            fresh[dst[0], dst[1]] = traj[src[0], src[1]]
+        if new_b:
+            bb, jj = np.array(new_b), np.array(new_j)
+            # the new episodes as one snapshot of a single slot with M stored episodes: [L, 1, M, ...]
+            arrays = (read.obs, read.actions, read.rewards, read.step_mask)
+            new = [torch.as_tensor(a[:, bb, jj][:, None], device=self.device) for a in arrays]
+            episodes = MemoryTensors(*new, torch.ones(1, len(bb), dtype=torch.bool, device=self.device))
+            v = self.net.embed_bank(i, episodes)[:, 0]  # [M, E]
+            pos = {b: c for c, b in enumerate(changed)}
+            fresh[torch.as_tensor(jj), torch.as_tensor([pos[b] for b in bb])] = v.to(fresh.dtype)
+        slots = torch.as_tensor(idx[changed], device=self.device)
+        traj[:, slots] = fresh
+        self.state.slot_mask[i][slots] = torch.as_tensor(new_mask[changed], device=self.device)
+        held.assign(idx[changed], read.index(changed))
 
     def observe(self, reward, done):
         pass

@@ -71,15 +71,16 @@ def failure_probe(
         tasks: the held-out task ids.
         steps: steps of each trial (the first episode ends within the env's episode limit).
 
-    Returns ``shown`` (first episodes that started with one failure on a trap k) and ``empty`` (the same
-    tasks with an empty bank), each with the share of first episodes that ended on k (``on_shown``; for
-    ``empty``, on the same trap k), on the goal (``on_goal``), on the other traps (``on_other``) and on
-    nothing (``no_hit``), and the number of first episodes (``episodes``)."""
+    Returns ``shown`` (first episodes that started with one failure on a trap k), ``all`` (a failure on
+    every trap, the one on k stored last) and ``empty`` (the same tasks with an empty bank), each with the
+    share of first episodes that ended on k (``on_shown``; for ``empty``, on the same trap k), on the goal
+    (``on_goal``), on the other traps (``on_other``; for ``all``, the traps stored before k) and on nothing
+    (``no_hit``), and the number of first episodes (``episodes``)."""
     lay, size, x = env.tasks.layouts, env.cfg.size, env.cfg.num_blocks
     pairs = [(int(t), k) for t in tasks for k in range(x) if k != lay.goal[t]]
     b = env.num_envs
     out = {}
-    for condition in ("shown", "empty"):
+    for condition in ("shown", "all", "empty"):
         ends, shown, goals = [], [], []
         for start in range(0, len(pairs), b):
             chunk = pairs[start : start + b]
@@ -89,12 +90,15 @@ def failure_probe(
             reads = []
             for t, k in pad:
                 banks = make_bank()
-                if condition == "shown":
-                    states, actions = walk_to(lay.blocks[t], lay.agent[t], k, size)
+                stored = {"shown": [k], "empty": []}.get(condition)
+                if stored is None:  # all: every trap, k last
+                    stored = [j for j in range(x) if j not in (k, lay.goal[t])] + [k]
+                for j in stored:
+                    states, actions = walk_to(lay.blocks[t], lay.agent[t], j, size)
                     rewards = np.zeros(len(actions), np.float32)
                     rewards[-1] = -1.0
                     for bank in banks:
-                        bank.add(t, states, actions, rewards, success=False, hit=k)  # failure banks only
+                        bank.add(t, states, actions, rewards, success=False, hit=j)  # failure banks only
                 reads.append([bank.read(np.array([t]), env.render_states) for bank in banks])
             memory = [concat_reads([r[i] for r in reads]) for i in range(len(reads[0]))]
             batch = run_trials(env, make_agent(b), ids, steps, memory)

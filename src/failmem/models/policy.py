@@ -300,14 +300,19 @@ class TrialPolicy(nn.Module):
         """v_tau [N, B, E] and slot_mask [B, N] for each bank read by a memory reader (``stored``: the
         features of each snapshot's stored steps, see :meth:`encode_by_id`)."""
         trajs, masks = [], []
-        for i, (reader, mem) in enumerate(zip(self.readers if self.num_readers else [], memory)):
-            length, b, n = mem.step_mask.shape
-            feats = self._memory_feats(mem, None if stored is None else stored[i])
-            steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
-            v = reader.embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
-            trajs.append(v.reshape(b, n, -1).transpose(0, 1))
+        for i, mem in enumerate(memory[: self.num_readers]):
+            trajs.append(self.embed_bank(i, mem, None if stored is None else stored[i]))
             masks.append(mem.slot_mask)
         return trajs, masks
+
+    def embed_bank(self, i: int, mem: MemoryTensors, stored: torch.Tensor | None = None) -> torch.Tensor:
+        """v_tau [N, B, E] of a snapshot of bank i, each stored trajectory on its own (so a trajectory's
+        vector does not depend on its slot or on the others: rollouts embed only the new ones)."""
+        length, b, n = mem.step_mask.shape
+        feats = self._memory_feats(mem, stored)
+        steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
+        v = self.readers[i].embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
+        return v.reshape(b, n, -1).transpose(0, 1)
 
     @staticmethod
     def _visible_per_step(memory: list[MemoryTensors], masks, episode_number) -> list[torch.Tensor]:
