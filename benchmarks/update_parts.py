@@ -81,7 +81,7 @@ def main():
         "optimizer_step_ms": median_ms(ppo.optimizer.step, repeats),
         "clip_grad_norm_ms": median_ms(lambda: torch.nn.utils.clip_grad_norm_(net.parameters(), 0.5), repeats),
     }
-    if getattr(net, "num_readers", 0):
+    if net.memory.read_dim:  # memory readers
         stored = net.encode_by_id(shared.frames, shared.obs[:, idx], memory)[1]
         stored = [s.detach() for s in stored]
         out["memory_embedding_forward_backward_ms"] = median_ms(

@@ -43,7 +43,7 @@ def test_memory_length_is_an_option_of_the_memory_agents(tmp_path):
     trainer = Trainer(cfg, quiet=True)
     trainer.run()
     assert all(bank.length == 20 for bank in trainer.banks) and len(trainer.banks) == 2
-    assert trainer.net.readers[0].length == 20
+    assert trainer.net.memory.readers[0].length == 20
 
 
 def _finetune_setup(tmp_path):

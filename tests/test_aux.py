@@ -209,7 +209,7 @@ def test_a_restart_embeds_only_the_episodes_new_to_a_bank():
     agent.start(tasks, [bank.read(tasks, env.render_states)])
     embedded = []
     original = net.embed_bank
-    net.embed_bank = lambda i, mem, stored=None: (embedded.append(mem.step_mask.shape[1:]), original(i, mem, stored))[1]
+    net.embed_bank = lambda i, mem: (embedded.append(mem.step_mask.shape[1:]), original(i, mem))[1]
     mask = np.array([True, True, True, False])
     bank.add(1, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # a second episode
     bank.add(2, np.ones((3, 2), np.int16), [2, 2, 3], [0.0, 0.0, -1.0], False, hit=2)  # evicts the oldest

@@ -184,4 +184,23 @@ def test_memory_cnn_grad_decides_whether_stored_frames_train_the_cnn(grad):
     cnn_grads = [p.grad for p in net.encoder.parameters()]
     assert all(g is not None and g.abs().sum() > 0 for g in cnn_grads) == grad
     assert all(g is None for g in cnn_grads) == (not grad)
-    assert net.readers[0].query.grad is not None  # the reader itself still learns
+    assert net.memory.readers[0].query.grad is not None  # the reader itself still learns
+
+
+def test_checkpoints_from_before_the_memory_input_component_load():
+    """The reader's parts sat on the policy (``obs_embed``, ``memory_phi``, ``readers``) and the core was
+    called ``snail``: such a state dict loads into today's policy and computes the same numbers."""
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    renames = {"memory.obs_embed.": "obs_embed.", "memory.phi.": "memory_phi.", "memory.readers.": "readers."}
+    renames["core."] = "snail."
+    old = {}
+    for key, value in net.state_dict().items():
+        new_prefix = next((p for p in renames if key.startswith(p)), None)
+        old[key if new_prefix is None else renames[new_prefix] + key[len(new_prefix) :]] = value
+    assert "readers.0.query" in old and "memory.readers.0.query" not in old
+    loaded = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    loaded.load_state_dict(old)
+    obs = torch.randint(0, 255, (8, 3, 16, 16, 3), dtype=torch.uint8)
+    args = (obs, torch.randint(-1, 4, (8, 3)), torch.randn(8, 3), torch.rand(8, 3) > 0.7, [_memory()])
+    for a, b in zip(net(*args), loaded(*args)):
+        assert torch.equal(a, b)

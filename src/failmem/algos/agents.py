@@ -179,7 +179,7 @@ class NetAgent:
     @torch.no_grad()
     def restart(self, mask, memory, keep_context):
         mask_t = torch.as_tensor(mask, device=self.device)
-        if self.net.concat:  # the snapshot is the start of the context: a new one starts a new context
+        if self.net.memory.in_context:  # the snapshot is the start of the context: a new one starts a new one
             if not keep_context:
                 self.net.refresh_memory(self.state, mask_t, self._tensors(memory))
             return

@@ -1,10 +1,11 @@
 """The trial policy: pi = MLP[MLP(v_o) (+) m_o] with a value head (paper section 2.3).
 
 v_o = core(Phi(o, a_prev, r_prev, episode_start))_t carries the context (SNAIL over the trial for the
-paper's method); m_o, one per memory bank, comes from a :class:`MemoryReader` over that bank's stored
-trajectories. Every agent of ``failmem train --agent`` is this class with other options (see
+paper's method, :mod:`failmem.models.cores`); m_o, one per memory bank, comes from the memory input
+(:mod:`failmem.models.memory_input`: a :class:`MemoryReader` over each bank's stored trajectories for the
+paper's method). Every agent of ``failmem train --agent`` is this class with other options (see
 :mod:`failmem.algos.agents`): no bank is SNAIL, a GRU core is RL^2, no core is a memoryless policy, and
-``memory_input="concat"`` puts the bank's steps in front of SNAIL's sequence (SNAIL + CAT).
+``memory_input="concat"`` puts the bank's steps in front of SNAIL's sequence instead (SNAIL + CAT).
 
 Two ways to run it, with the same weights and the same numbers (tested):
 - ``forward``: whole trials, every input time-major [T, B, ...] (the PPO update);
@@ -24,7 +25,7 @@ from failmem.errors import ConfigError, check_choice, check_positive_fields
 from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
-from failmem.models.memory_reader import MemoryReader
+from failmem.models.memory_input import memory_input_class
 from failmem.models.snail import DenseBlock
 
 
@@ -163,11 +164,21 @@ class RolloutState:
     slot_mask: list[torch.Tensor]
 
 
-def _rename_snail_to_core(module, state_dict, prefix, *args) -> None:
-    """Checkpoints of failmem 0.1 before the history cores called the SNAIL module ``snail``."""
-    old = prefix + "snail."
-    for key in [k for k in state_dict if k.startswith(old)]:
-        state_dict[prefix + "core." + key[len(old) :]] = state_dict.pop(key)
+#: Module names of earlier checkpoints: failmem 0.1 called the core ``snail``, and before the memory inputs
+#: were one component the reader's parts sat on the policy itself.
+_RENAMED = {
+    "snail.": "core.",
+    "obs_embed.": "memory.obs_embed.",
+    "memory_phi.": "memory.phi.",
+    "readers.": "memory.readers.",
+}
+
+
+def _rename_old_modules(module, state_dict, prefix, *args) -> None:
+    """Load checkpoints written before the renames in _RENAMED."""
+    for old, new in _RENAMED.items():
+        for key in [k for k in state_dict if k.startswith(prefix + old)]:
+            state_dict[prefix + new + key[len(prefix + old) :]] = state_dict.pop(key)
 
 
 class TrialPolicy(nn.Module):
@@ -183,8 +194,9 @@ class TrialPolicy(nn.Module):
         core: the history model (:mod:`failmem.models.cores`): snail, attn, gru or none.
         context: ``trial`` (the core sees the whole trial) or ``episode`` (it sees the current episode only;
             the previous action and reward are blanked at an episode's first step).
-        memory_input: ``reader`` (one memory reader per bank, the paper's method) or ``concat`` (the bank's
-            stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank).
+        memory_input: ``reader`` (one memory reader per bank, the paper's method), ``concat`` (the bank's
+            stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
+            (:func:`failmem.models.memory_input.make_memory_input`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
         goal_classes: X > 0 adds the auxiliary goal head: logits [T, B, X] of which object is the task's
             goal, from the trunk (training only; ``forward(..., aux=True)``).
@@ -210,49 +222,36 @@ class TrialPolicy(nn.Module):
         super().__init__()
         if context not in ("trial", "episode"):
             raise ValueError(f"context must be trial or episode (got {context!r})")
-        if memory_input not in ("reader", "concat"):
-            raise ValueError(f"memory_input must be reader or concat (got {memory_input!r})")
-        if memory_input == "concat" and (num_banks != 1 or core not in ("snail", "attn")):
-            raise ValueError("memory_input=concat needs exactly one bank and a SNAIL core")
         bf16 = {"on": True, "off": False}.get(cfg.bf16, "auto" if cfg.encoder != "small" else False)
         self.cfg, self.num_actions, self.num_banks = cfg, num_actions, num_banks
         self.core_name, self.context, self.memory_input = core, context, memory_input
-        self.concat = memory_input == "concat"
         e = cfg.embed_dim
+        kind = memory_input_class(memory_input, num_banks, core)
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
-        self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=2 if self.concat else 1)
-        seq_len = trial_len + (memory_capacity * memory_length if self.concat else 0)
-        self.core = make_core(core, e, seq_len, cfg)
+        self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1 + kind.marks_memory_steps)
+        self.core = make_core(core, e, trial_len + kind.prefix_len(memory_capacity, memory_length), cfg)
         self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
-        self.num_readers = 0 if self.concat else num_banks
-        if self.num_readers:
-            self.obs_embed = nn.Sequential(nn.Linear(cfg.cnn_dim, e), nn.ReLU(), nn.Linear(e, e))  # v'_o
-            self.memory_phi = StepFeatures(cfg.cnn_dim, num_actions, e)
-            self.readers = nn.ModuleList(
-                MemoryReader(e, memory_length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers)
-                for _ in range(num_banks)
-            )
-        self.trunk = nn.Sequential(nn.Linear(cfg.hidden + self.num_readers * e, cfg.hidden), nn.ReLU())
+        self.memory = kind(num_banks, cfg.cnn_dim, num_actions, e, memory_length, memory_capacity, cfg)
+        self.trunk = nn.Sequential(nn.Linear(cfg.hidden + self.memory.read_dim, cfg.hidden), nn.ReLU())
         self.pi = nn.Linear(cfg.hidden, num_actions)
         self.v = nn.Linear(cfg.hidden, 1)
         # Auxiliary heads (training only; the policy and value never read them).
         self.goal_head = nn.Linear(cfg.hidden, goal_classes) if goal_classes else None
-        self.hit_head = nn.Linear(e, hit_classes) if hit_classes and self.num_readers else None
+        self.hit_head = nn.Linear(e, hit_classes) if hit_classes and self.memory.read_dim else None
         if cfg.init == "orthogonal":
             self._orthogonal_init()
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
         nn.init.orthogonal_(self.v.weight, 1.0)
         nn.init.zeros_(self.v.bias)
-        self.register_load_state_dict_pre_hook(_rename_snail_to_core)
+        self.register_load_state_dict_pre_hook(_rename_old_modules)
 
     def _orthogonal_init(self) -> None:
         """Orthogonal weights, zero biases: gain sqrt(2) for layers followed by a ReLU (the CNN, Phi, the
-        MLPs), 1 for SNAIL's gated convolutions and attention projections. The Transformer layers of the
-        memory reader and the GRU keep PyTorch's init."""
+        MLPs, the memory reader's v'_o and Phi), 1 for SNAIL's gated convolutions and attention projections.
+        The Transformer layers of the memory reader and the GRU keep PyTorch's init."""
         relu_parts = [self.encoder, self.phi, self.history, self.trunk]
-        if self.num_readers:
-            relu_parts += [self.obs_embed, self.memory_phi]
+        relu_parts += [self.memory.obs_embed, self.memory.phi] if self.memory.read_dim else []
         for part, gain in [(p, 2**0.5) for p in relu_parts] + [(self.core, 1.0)]:
             for m in part.modules():
                 if isinstance(m, (nn.Linear, nn.Conv2d)):
@@ -281,6 +280,12 @@ class TrialPolicy(nn.Module):
         feats[mem.step_mask] = stored
         return feats
 
+    def memory_feats(self, memory: list[MemoryTensors], stored: list[torch.Tensor] | None = None) -> list:
+        """The CNN features [L, B, N, cnn_dim] of each snapshot the memory input reads (``stored``: the
+        features of their stored steps, see :meth:`encode_by_id`)."""
+        read = memory[: self.memory.banks]
+        return [self._memory_feats(mem, None if stored is None else stored[i]) for i, mem in enumerate(read)]
+
     def encode_by_id(
         self, table: torch.Tensor, obs_ids: torch.Tensor, memory: list[MemoryTensors]
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -299,20 +304,12 @@ class TrialPolicy(nn.Module):
     ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """v_tau [N, B, E] and slot_mask [B, N] for each bank read by a memory reader (``stored``: the
         features of each snapshot's stored steps, see :meth:`encode_by_id`)."""
-        trajs, masks = [], []
-        for i, mem in enumerate(memory[: self.num_readers]):
-            trajs.append(self.embed_bank(i, mem, None if stored is None else stored[i]))
-            masks.append(mem.slot_mask)
-        return trajs, masks
+        return self.memory.embed(self.memory_feats(memory, stored), memory)
 
-    def embed_bank(self, i: int, mem: MemoryTensors, stored: torch.Tensor | None = None) -> torch.Tensor:
+    def embed_bank(self, i: int, mem: MemoryTensors) -> torch.Tensor:
         """v_tau [N, B, E] of a snapshot of bank i, each stored trajectory on its own (so a trajectory's
         vector does not depend on its slot or on the others: rollouts embed only the new ones)."""
-        length, b, n = mem.step_mask.shape
-        feats = self._memory_feats(mem, stored)
-        steps = self.memory_phi(feats, mem.actions, mem.rewards)  # [L, B, N, E]
-        v = self.readers[i].embed(steps.reshape(length, b * n, -1), mem.step_mask.reshape(length, b * n))
-        return v.reshape(b, n, -1).transpose(0, 1)
+        return self.memory.embed_bank(i, self._memory_feats(mem), mem)
 
     @staticmethod
     def _visible_per_step(memory: list[MemoryTensors], masks, episode_number) -> list[torch.Tensor]:
@@ -327,20 +324,6 @@ class TrialPolicy(nn.Module):
             out.append(mem.visible[k, torch.arange(k.shape[1], device=k.device).expand_as(k)])
         return out
 
-    def memory_prefix(
-        self, mem: MemoryTensors, stored: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """SNAIL + CAT: the snapshot as a sequence, oldest episode first: ([N*L, B, E], valid bool [N*L, B]).
-
-        Each stored step is Phi(frame, action, reward, first step of its episode, from memory = 1)."""
-        length, b, n = mem.step_mask.shape
-        before = torch.zeros_like(mem.step_mask)
-        before[1:] = mem.step_mask[:-1]
-        first = mem.step_mask & ~before  # right-aligned: the first stored step of each episode
-        x = self.phi(self._memory_feats(mem, stored), mem.actions, mem.rewards, first, torch.ones_like(first))
-        x = x.permute(2, 0, 1, 3).reshape(n * length, b, -1)
-        return x, mem.step_mask.permute(2, 0, 1).reshape(n * length, b)
-
     def _step_inputs(self, feats, prev_action, prev_reward, episode_start):
         """Phi of the context's steps, with the previous action and reward blanked where the context rule
         hides them (an episode's first step for ``episode``; always for the memoryless core)."""
@@ -349,21 +332,13 @@ class TrialPolicy(nn.Module):
         elif self.context == "episode":
             prev_action = torch.where(episode_start, torch.full_like(prev_action, -1), prev_action)
             prev_reward = torch.where(episode_start, torch.zeros_like(prev_reward), prev_reward)
-        extra = (episode_start, torch.zeros_like(episode_start)) if self.concat else (episode_start,)
+        extra = (episode_start, torch.zeros_like(episode_start)) if self.memory.marks_memory_steps else (episode_start,)
         return self.phi(feats, prev_action, prev_reward, *extra)
 
     def _heads(self, feats, v_o, trajs, masks, trace: dict | None = None):
-        parts = [self.history(v_o)]
-        if self.num_readers:
-            obs_e = self.obs_embed(feats)
-            parts += [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
-            if trace is not None:  # one step: each reader's attention over its bank's slots, [B, heads, N]
-                trace["attention"] = [
-                    reader.attention_weights(obs_e, traj, mask)
-                    for reader, traj, mask in zip(self.readers, trajs, masks)
-                ]
-                trace["slot_mask"] = [mask.clone() for mask in masks]
-        h = self.trunk(torch.cat(parts, -1))
+        """pi = MLP[MLP(v_o) (+) m_o] and the value, from the trunk h (also returned)."""
+        m_o = self.memory.read(feats, trajs, masks, trace)
+        h = self.trunk(torch.cat([self.history(v_o), *m_o], -1))
         return self.pi(h), self.v(h).squeeze(-1), h
 
     # -- whole trials ---------------------------------------------------------------------------------
@@ -384,18 +359,17 @@ class TrialPolicy(nn.Module):
         if frames is None:
             feats, stored = self.encode_frames(obs), None
         else:
-            feats, stored = self.encode_by_id(frames, obs, memory[: 1 if self.concat else self.num_readers])
+            feats, stored = self.encode_by_id(frames, obs, memory[: self.memory.banks])
+        mem_feats = self.memory_feats(memory, stored)
         x = self._step_inputs(feats, prev_action, prev_reward, episode_start)
-        if self.concat:
-            prefix, valid = self.memory_prefix(memory[0], None if stored is None else stored[0])
-            v_o = self.core(torch.cat([prefix, x]), prefix_valid=valid)[prefix.shape[0] :]
-            logits, values, h = self._heads(feats, v_o, [], [])
-            return (logits, values, self._aux(h, [])) if aux else (logits, values)
         episode_number = torch.cumsum(episode_start.long(), 0)  # [T, B], 1 for the trial's first episode
-        v_o = self.core(x, episode_number if self.context == "episode" else None)
-        trajs, masks = self.embed_memory(memory, stored)
-        masks = self._visible_per_step(memory, masks, episode_number)
-        logits, values, h = self._heads(feats, v_o, trajs, masks)
+        prefix = self.memory.prefix(self.phi, mem_feats, memory)
+        if prefix is None:
+            v_o = self.core(x, episode_number if self.context == "episode" else None)
+        else:  # the bank's steps before the trial's, in one sequence
+            v_o = self.core(torch.cat([prefix[0], x]), prefix_valid=prefix[1])[prefix[0].shape[0] :]
+        trajs, masks = self.memory.embed(mem_feats, memory)
+        logits, values, h = self._heads(feats, v_o, trajs, self._visible_per_step(memory, masks, episode_number))
         return (logits, values, self._aux(h, trajs)) if aux else (logits, values)
 
     def _aux(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
@@ -407,23 +381,26 @@ class TrialPolicy(nn.Module):
         return out
 
     # -- one step -------------------------------------------------------------------------------------
+    def _from_banks(self, memory: list[MemoryTensors]):
+        """What snapshots give a rollout: (the core's prefix or None, v_tau per bank, slot_mask per bank)."""
+        feats = self.memory_feats(memory)
+        return self.memory.prefix(self.phi, feats, memory), *self.memory.embed(feats, memory)
+
     def start(self, batch: int, memory: list[MemoryTensors], max_len: int) -> RolloutState:
         device = next(self.parameters()).device
         cache = self.core.new_cache(batch, max_len, device)
-        if self.concat:
-            self.core.prime(cache, torch.ones(batch, dtype=torch.bool, device=device), *self.memory_prefix(memory[0]))
-            return RolloutState(cache, [], [])
-        trajs, masks = self.embed_memory(memory)
+        prefix, trajs, masks = self._from_banks(memory)
+        if prefix is not None:
+            self.core.prime(cache, torch.ones(batch, dtype=torch.bool, device=device), *prefix)
         # refresh_memory writes into the masks: never into the caller's snapshot (from_read shares memory)
         return RolloutState(cache, trajs, [m.clone() for m in masks])
 
     def refresh_memory(self, state: RolloutState, mask: torch.Tensor, memory: list[MemoryTensors]) -> None:
-        """Replace the bank snapshot of the slots where mask (memory holds those slots only). With
-        ``concat`` the snapshot is the start of the context, so this also starts a new context there."""
-        if self.concat:
-            self.core.prime(state.cache, mask, *self.memory_prefix(memory[0]))
-            return
-        trajs, masks = self.embed_memory(memory)
+        """Replace the bank snapshot of the slots where mask (memory holds those slots only). Where the
+        bank is part of the context (``concat``) this also starts a new context there."""
+        prefix, trajs, masks = self._from_banks(memory)
+        if prefix is not None:
+            self.core.prime(state.cache, mask, *prefix)
         for i, (traj, slots) in enumerate(zip(trajs, masks)):
             n_old, n_new = state.traj[i].shape[0], traj.shape[0]
             if n_new != n_old:
