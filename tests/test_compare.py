@@ -160,3 +160,101 @@ def test_a_subset_aggregates_the_whole_folder_and_finished_only_leaves_training_
     assert json.loads((tmp_path / "compare.json").read_text())["seeds"] == [0, 1]
     cli(*args, "--finished-only")
     assert {r["variant"] for r in csv.DictReader(open(tmp_path / "learning_curves.csv"))} == {"memory"}
+
+
+def _smoke_with(monkeypatch, *variants):
+    """Register a smoke-size spec named ``test-spec`` with these variants (in this process)."""
+    from failmem.experiments import compare
+
+    monkeypatch.setitem(compare.SPECS, "test-spec", compare.replace(SPECS["smoke"], variants=variants, seeds=(0,)))
+
+
+def test_every_run_is_checked_before_any_starts(tmp_path, monkeypatch):
+    """A bad flag, or a value out of range, in any variant of a spec is a one-line error naming the run,
+    and no run has started."""
+    from failmem.experiments.compare import Variant, compare_command
+
+    for bad, why in (
+        (("--ppo.bogus", "3"), "run late-s0 of the spec: Unrecognized options: --ppo.bogus, 3"),
+        (("--memory.length", "0"), "run late-s0 of the spec: --memory.length must be positive"),
+    ):
+        _smoke_with(monkeypatch, Variant("memory", "memory"), Variant("late", "memory", bad))
+        with pytest.raises(ConfigError, match=why.replace(".", r"\.")):
+            compare_command("test-spec", out=tmp_path / "cmp", quiet=True)
+        assert not (tmp_path / "cmp" / "runs").exists()
+    with pytest.raises(ConfigError, match="--backend must be one of local, ray"):
+        compare_command("smoke", out=tmp_path / "cmp", backend="slurm", quiet=True)
+
+
+def test_a_failed_run_is_reported_with_its_log_and_the_others_go_on(tmp_path, monkeypatch, capsys):
+    """A run that fails only once it runs (no layout fits a 2x2 grid) is named with the end of its log; the
+    other run of the spec finishes, and the command ends with RunsFailed."""
+    from failmem.errors import RunsFailed
+    from failmem.experiments.compare import Variant, compare_command
+
+    _smoke_with(monkeypatch, Variant("tiny", "memory", ("--gridworld.size", "2")), Variant("memory", "memory"))
+    with pytest.raises(RunsFailed, match="1 runs failed: tiny-s0"):
+        compare_command("test-spec", out=tmp_path / "cmp", parallel=1, quiet=True)
+    err = capsys.readouterr().err
+    assert "FAILED tiny-s0 (exit 2); the end of its log:" in err and "no layout where every block" in err
+    assert (tmp_path / "cmp" / "runs" / "memory-s0" / "eval.json").is_file()
+
+
+def _pid_of_run(run_dir) -> int:
+    """The pid of the ``failmem train`` process training into run_dir."""
+    import os
+
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if b"train" in cmd and str(run_dir).encode() in cmd:
+            return int(pid)
+    raise AssertionError(f"no training process for {run_dir}")
+
+
+def test_ray_backend_finishes_a_run_whose_worker_was_killed(tmp_path):
+    """On a local Ray instance with 2 CPUs: the Ray worker training memory-s0 is killed mid-way. The command
+    reports that run (and finishes the other); run again, it resumes memory-s0 from its checkpoint, and the
+    result equals an uninterrupted run's (trained by the local backend)."""
+    import os
+    import signal
+    import time
+
+    if not os.environ.get("CI"):  # CI installs the ray extra: there, a missing Ray fails the test
+        pytest.importorskip("ray")
+
+    from failmem.runs import load_checkpoint
+
+    out = tmp_path / "ray"
+    args = ["compare", "--spec", "smoke", "--variants", "memory,snail", "--seeds", "0", "--total-steps", "2400"]
+    ray_args = [*args, "--out", str(out), "--backend", "ray", "--parallel", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "failmem.cli", *ray_args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    run_dir = out / "runs" / "memory-s0"
+    latest = run_dir / "checkpoints" / "latest.pt"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not (latest.exists() and load_checkpoint(latest)["env_steps"] >= 320):
+        time.sleep(0.1)
+    worker = int(open(f"/proc/{_pid_of_run(run_dir)}/stat").read().rsplit(")", 1)[1].split()[1])  # its parent
+    os.kill(worker, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1, stderr[-2000:]
+    assert "FAILED memory-s0 (" in stderr and "the end of its log:" in stderr
+    assert load_checkpoint(latest)["env_steps"] < 2400 and not (run_dir / "eval.json").exists()
+    assert (out / "runs" / "snail-s0" / "eval.json").is_file()
+    again = cli(*ray_args)
+    assert "1 runs finished, 1 to train" in again.stdout
+    assert "resuming" in (run_dir / "train.log").read_text()
+    cli(*args, "--out", str(tmp_path / "local"))
+    mine = json.loads((run_dir / "eval.json").read_text())
+    whole = json.loads((tmp_path / "local" / "runs" / "memory-s0" / "eval.json").read_text())
+    for key in ("success_by_episode", "return_by_episode", "length_by_episode", "error_modes", "env_steps"):
+        assert mine[key] == whole[key], key
+    losses = [
+        [r["policy_loss"] for r in csv.DictReader(open(d / "runs" / "memory-s0" / "progress.csv"))]
+        for d in (out, tmp_path / "local")
+    ]
+    assert losses[0] == losses[1] and len(losses[0]) == 30

@@ -1,10 +1,12 @@
 """``failmem compare``: agents x seeds on one env and preset, trained side by side, into one results folder.
 
 A comparison is a :class:`CompareSpec` (the paper's figures at CPU scale are named specs in ``SPECS``). Each
-run is a plain ``failmem train`` in a subprocess with one torch thread, ``parallel`` at a time, seed-major
-(every variant's seed 0 first), its log in ``OUT/runs/NAME-sSEED/train.log``. Stopping the comparison
-(Ctrl-C, a kill, the end of a session) loses at most each run's progress since its last checkpoint:
-running it again skips the finished runs and resumes the others (``failmem train --resume auto``).
+run is a plain ``failmem train`` in a subprocess with one torch thread, seed-major (every variant's seed 0
+first), its log in ``OUT/runs/NAME-sSEED/train.log``; ``parallel`` at a time on this machine, or as Ray
+tasks on a cluster (:mod:`failmem.experiments.backends`). Every run's flags are parsed and checked before
+any starts. Stopping the comparison (Ctrl-C, a kill, the end of a session) loses at most each run's
+progress since its last checkpoint: running it again skips the finished runs and resumes the others
+(``failmem train --resume auto``).
 
 The results folder::
 
@@ -27,15 +29,13 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from failmem.errors import ConfigError, RunsFailed
+from failmem.errors import ConfigError, RunsFailed, check_choice
 from failmem.eval.metrics import ERROR_MODES, flat_scores, mean_ci, summary_columns
 from failmem.eval.report import runs_markdown, summary_markdown, training_end
 
@@ -172,12 +172,9 @@ class Run:
         path = self.run_dir / "eval.json"
         return path.is_file() and json.loads(path.read_text()).get("env_steps", 0) >= total_steps
 
-    def command(self, spec: CompareSpec, threads: int) -> list[str]:
+    def train_args(self, spec: CompareSpec, threads: int) -> list[str]:
+        """The run's ``failmem train`` arguments."""
         return [
-            sys.executable,
-            "-m",
-            "failmem.cli",
-            "train",
             "--preset",
             spec.preset,
             "--env",
@@ -229,42 +226,60 @@ def select(spec: CompareSpec, variants: str | None, seeds: str | None, total_ste
     return spec
 
 
-def run_all(spec: CompareSpec, out: Path, parallel: int, threads: int, quiet: bool = False) -> list[Run]:
-    """Train every unfinished run, ``parallel`` at a time. Returns the runs that failed."""
-    runs = [r for r in plan(spec, out) if not r.done(spec.total_steps)]
-    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
-    say(f"{len(plan(spec, out)) - len(runs)} runs finished, {len(runs)} to train, {parallel} at a time")
-    active: list[tuple[Run, subprocess.Popen, float]] = []
-    failed = []
-    pending = list(runs)
-    try:
-        while pending or active:
-            while pending and len(active) < parallel:
-                run = pending.pop(0)
-                run.run_dir.mkdir(parents=True, exist_ok=True)
-                log = open(run.log, "a")
-                proc = subprocess.Popen(run.command(spec, threads), stdout=log, stderr=subprocess.STDOUT)
-                log.close()
-                active.append((run, proc, time.monotonic()))
-                say(f"started {run.name}")
-            time.sleep(0.2)
-            for item in list(active):
-                run, proc, began = item
-                if proc.poll() is None:
-                    continue
-                active.remove(item)
-                if proc.returncode == 0:
-                    say(f"finished {run.name} in {time.monotonic() - began:.0f} s")
-                else:
-                    failed.append(run)
-                    say(f"FAILED {run.name} (exit {proc.returncode}); see {run.log}")
-    except KeyboardInterrupt:
-        for _, proc, _ in active:
-            proc.terminate()
-        for _, proc, _ in active:
-            proc.wait()
-        raise
-    return failed
+def check_runs(spec: CompareSpec, runs: list[Run], threads: int) -> None:
+    """Parse and check every run's ``failmem train`` flags, before any run starts: ConfigError naming the
+    first run whose flags are bad (a bad flag in a spec is one line now, not a failed run hours later)."""
+    import contextlib
+    import io
+
+    from failmem.cli import parse_train_config
+    from failmem.config import validate
+
+    for run in runs:
+        printed = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(printed), contextlib.redirect_stdout(printed):
+                cfg = parse_train_config(run.train_args(spec, threads))
+            validate(cfg)
+        except SystemExit:  # tyro's message: a box whose first line of text is the error
+            lines = [ln.strip() for ln in printed.getvalue().splitlines() if ln.strip().strip("-")]
+            why = lines[1] if len(lines) > 1 else " ".join(lines)
+            raise ConfigError(f"run {run.name} of the spec: {why}") from None
+        except ConfigError as err:
+            raise ConfigError(f"run {run.name} of the spec: {err}") from None
+
+
+def run_all(
+    spec: CompareSpec,
+    out: Path,
+    parallel: int,
+    threads: int,
+    quiet: bool = False,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float = 0.0,
+) -> list[Run]:
+    """Train every unfinished run on the backend (``parallel`` at a time locally). Returns the runs that
+    failed, each reported with the end of its log."""
+    from failmem.experiments.backends import Job, run_jobs
+
+    planned = plan(spec, out)
+    check_runs(spec, planned, threads)
+    runs = [r for r in planned if not r.done(spec.total_steps)]
+
+    def say(line: str, error: bool = False) -> None:
+        if error:
+            print(line, file=sys.stderr, flush=True)
+        elif not quiet:
+            print(line, flush=True)
+
+    where = f"{parallel} at a time" if backend == "local" else f"as Ray tasks of {cpus_per_run:g} CPUs"
+    say(f"{len(planned) - len(runs)} runs finished, {len(runs)} to train, {where}")
+    jobs = [Job(r.name, r.train_args(spec, threads), r.log) for r in runs]
+    failures = run_jobs(backend, jobs, parallel, say, address, cpus_per_run, gpus_per_run)
+    by_name = {r.name: r for r in runs}
+    return [by_name[f.name] for f in failures]
 
 
 # -- aggregation ---------------------------------------------------------------------------------------
@@ -404,6 +419,10 @@ def compare_command(
     env: str | None = None,
     parallel: int = 2,
     threads: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float = 0.0,
     aggregate_only: bool = False,
     finished_only: bool = False,
     quiet: bool = False,
@@ -418,8 +437,15 @@ def compare_command(
         total_steps: env steps per run (default: the spec's); raising it later extends finished runs.
         env: the environment of every run instead of the spec's: a built-in name, ``package.module:factory``
             or an entry point of the ``failmem.envs`` group (docs/tasks.md).
-        parallel: runs trained at once.
+        parallel: runs trained at once (with ``--backend ray`` and no address: the local Ray instance gets
+            parallel * cpus_per_run CPUs).
         threads: torch threads per run.
+        backend: ``local`` (subprocesses on this machine) or ``ray`` (a Ray task per run; ``pip install -e
+            '.[ray]'``; docs/scaling.md). Either trains the same runs into the same folder.
+        address: the Ray cluster to join (``ray://HOST:10001`` or ``auto``); default: a local instance.
+            The run directories must be on storage every node can read (``--out`` on a shared file system).
+        cpus_per_run: CPUs each Ray task holds.
+        gpus_per_run: GPUs each Ray task holds (with ``--device cuda`` among the spec's flags, or ``auto``).
         aggregate_only: only rebuild the tables and plots from what the runs have written.
         finished_only: leave the runs still training out of the curves too, so that the folder can be rebuilt
             from its finished runs alone (what to commit while some runs are still training).
@@ -432,6 +458,15 @@ def compare_command(
         raise ConfigError(f"--spec must be one of {', '.join(SPECS)} (got {spec!r})")
     if parallel < 1 or threads < 1:
         raise ConfigError(f"--parallel and --threads must be positive (got {parallel}, {threads})")
+    from failmem.experiments.backends import BACKENDS
+
+    check_choice("--backend", backend, BACKENDS)
+    if cpus_per_run <= 0 or gpus_per_run < 0:
+        raise ConfigError(
+            f"--cpus-per-run must be positive and --gpus-per-run not negative (got {cpus_per_run}, {gpus_per_run})"
+        )
+    if backend == "local" and (address is not None or gpus_per_run > 0):
+        raise ConfigError("--address and --gpus-per-run are options of --backend ray")
     chosen = select(SPECS[spec], variants, seeds, total_steps)
     if env is not None:
         from failmem.envs.registry import check_env_name
@@ -442,7 +477,11 @@ def compare_command(
     out = Path(out) if out is not None else Path("runs") / f"compare-{spec}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(json.dumps({"spec": spec, **asdict(whole)}, indent=2, default=str))
-    failed = [] if aggregate_only else run_all(chosen, out, parallel, threads, quiet)
+    failed = (
+        []
+        if aggregate_only
+        else run_all(chosen, out, parallel, threads, quiet, backend, address, cpus_per_run, gpus_per_run)
+    )
     result = aggregate(whole, out, finished_only=finished_only)
     result["failed"] = [r.name for r in failed]
     if not quiet:
