@@ -258,3 +258,12 @@ def test_ray_backend_finishes_a_run_whose_worker_was_killed(tmp_path):
         for d in (out, tmp_path / "local")
     ]
     assert losses[0] == losses[1] and len(losses[0]) == 30
+
+
+def test_every_named_spec_passes_the_checks(tmp_path):
+    """The named specs, the paper-scale one included, parse and validate run by run."""
+    from failmem.experiments.compare import check_runs, plan
+
+    for name, spec in SPECS.items():
+        check_runs(spec, plan(spec, tmp_path / name), threads=1)
+    assert SPECS["gridworld-paper"].preset == "paper" and SPECS["gridworld-paper"].total_steps == 100_000_000

@@ -92,6 +92,15 @@ SPECS: dict[str, CompareSpec] = {
         "(27 runs of 3M steps, held-out error modes at 1M, 2M and 3M: about 12 hours of this 2-core "
         "machine, two at a time; resumable)",
     ),
+    "gridworld-paper": CompareSpec(
+        PAPER_GRIDWORLD,
+        preset="paper",
+        total_steps=100_000_000,
+        eval_every_steps=10_000_000,
+        description="the paper's gridworld comparison at its own scale: the paper preset (64x64 pixels, "
+        "IMPALA-CNN, 40,000 training tasks), 9 agents x 3 seeds, 100M steps each, for a cluster "
+        "(--backend ray, docs/scaling.md)",
+    ),
     "gridworld-cpu-speed": CompareSpec(
         (Variant("memory", "memory"), Variant("snail", "snail")),
         total_steps=3_000_000,
