@@ -155,9 +155,9 @@ def run_ray(
         raise ConfigError("--backend ray needs Ray: pip install -e '.[ray]'") from None
     init = {"address": address} if address else {"num_cpus": max(1, round(parallel * cpus_per_run))}
     ray.init(**init, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    pending = {}
     try:
         task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_train_in_worker)
-        pending = {}
         for job in jobs:
             ref = task.remote(job.args, str(job.log.resolve()), os.getpriority(os.PRIO_PROCESS, 0))
             pending[ref] = (job, time.monotonic())
