@@ -95,6 +95,15 @@ def start_training(args: Sequence[str], log: Path, niceness: int | None = None) 
         return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_child_setup(niceness))
 
 
+def _ended(job: Job, began: float, why: str | None, failed: list[Failure], say) -> None:
+    """Report a job that ended: finished (``why`` None), or failed, with the end of its log."""
+    if why is None:
+        say(f"finished {job.name} in {time.monotonic() - began:.0f} s")
+    else:
+        failed.append(Failure(job.name, why, log_tail(job.log)))
+        say(failed[-1].report(), error=True)
+
+
 def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[Failure]:
     """Train the jobs ``parallel`` at a time on this machine; returns those that failed."""
     active: list[tuple[Job, subprocess.Popen, float]] = []
@@ -112,11 +121,7 @@ def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[
                 if proc.poll() is None:
                     continue
                 active.remove(item)
-                if proc.returncode == 0:
-                    say(f"finished {job.name} in {time.monotonic() - began:.0f} s")
-                else:
-                    failed.append(Failure(job.name, f"exit {proc.returncode}", log_tail(job.log)))
-                    say(failed[-1].report(), error=True)
+                _ended(job, began, None if proc.returncode == 0 else f"exit {proc.returncode}", failed, say)
     except KeyboardInterrupt:
         for _, proc, _ in active:
             proc.terminate()
@@ -172,11 +177,7 @@ def run_ray(
                     why = None if code == 0 else f"exit {code}"
                 except ray.exceptions.RayError as err:  # the worker died, or the task could not run
                     why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
-                if why is None:
-                    say(f"finished {job.name} in {time.monotonic() - began:.0f} s")
-                else:
-                    failed.append(Failure(job.name, why, log_tail(job.log)))
-                    say(failed[-1].report(), error=True)
+                _ended(job, began, why, failed, say)
         return failed
     except KeyboardInterrupt:
         for ref in pending:
@@ -184,18 +185,3 @@ def run_ray(
         raise
     finally:
         ray.shutdown()
-
-
-def run_jobs(
-    backend: str,
-    jobs: list[Job],
-    parallel: int,
-    say: Callable[..., None],
-    address: str | None = None,
-    cpus_per_run: float = 1.0,
-    gpus_per_run: float = 0.0,
-) -> list[Failure]:
-    """Train the jobs on the chosen backend (BACKENDS)."""
-    if backend == "local":
-        return run_local(jobs, parallel, say)
-    return run_ray(jobs, parallel, say, address, cpus_per_run, gpus_per_run)
