@@ -202,7 +202,7 @@ class NetAgent:
         traj = self.state.traj[i]  # [N, B, E]
         n = traj.shape[0]
         fresh = traj.new_zeros((n, len(changed), traj.shape[-1]))
-        reuse_dst, reuse_src, new_b, new_j = [], [], [], []
+        reuse_dst, reuse_src, new_b, new_j, new_c = [], [], [], [], []
         for c, b in enumerate(changed):
             where = {old_keys[b, k].tobytes(): k for k in np.flatnonzero(old_mask[b])}
             for j in np.flatnonzero(new_mask[b]):
@@ -210,6 +210,7 @@ class NetAgent:
                 if k is None:
                     new_b.append(b)
                     new_j.append(j)
+                    new_c.append(c)
                 else:
                     reuse_dst.append((j, c))
                     reuse_src.append((k, idx[b]))
@@ -223,8 +224,7 @@ class NetAgent:
             new = [torch.as_tensor(a[:, bb, jj][:, None], device=self.device) for a in arrays]
             episodes = MemoryTensors(*new, torch.ones(1, len(bb), dtype=torch.bool, device=self.device))
             v = self.net.embed_bank(i, episodes)[:, 0]  # [M, E]
-            pos = {b: c for c, b in enumerate(changed)}
-            fresh[torch.as_tensor(jj), torch.as_tensor([pos[b] for b in bb])] = v.to(fresh.dtype)
+            fresh[torch.as_tensor(jj), torch.as_tensor(new_c)] = v.to(fresh.dtype)
         slots = torch.as_tensor(idx[changed], device=self.device)
         traj[:, slots] = fresh
         self.state.slot_mask[i][slots] = torch.as_tensor(new_mask[changed], device=self.device)

@@ -35,8 +35,9 @@ from failmem.models.memory_reader import MemoryReader
 MEMORY_INPUTS = ("reader", "concat", "none")
 
 
-class NoMemory(nn.Module):
-    """No bank: no prefix, nothing read."""
+class MemoryInput(nn.Module):
+    """The interface, with what an input does not use left empty: no prefix, nothing embedded or read, no
+    layers of its own for the policy's ReLU init (``relu_layers``)."""
 
     banks, read_dim, in_context, marks_memory_steps = 0, 0, False, False
 
@@ -56,8 +57,16 @@ class NoMemory(nn.Module):
     def read(self, obs_feats, trajs, masks, trace=None):
         return []
 
+    def relu_layers(self) -> list[nn.Module]:
+        """Its layers followed by a ReLU (the policy's orthogonal init gives them gain sqrt 2)."""
+        return []
 
-class BankReaders(nn.Module):
+
+class NoMemory(MemoryInput):
+    """No bank: no prefix, nothing read."""
+
+
+class BankReaders(MemoryInput):
     """One memory reader per bank (the paper's method).
 
     Args:
@@ -70,9 +79,6 @@ class BankReaders(nn.Module):
         cfg: :class:`failmem.models.policy.ModelConfig` (heads and Transformer depths).
     """
 
-    in_context, marks_memory_steps = False, False
-    prefix_len = NoMemory.prefix_len
-
     def __init__(self, banks: int, cnn_dim: int, num_actions: int, embed_dim: int, length: int, capacity: int, cfg):
         super().__init__()
         e = embed_dim
@@ -83,8 +89,8 @@ class BankReaders(nn.Module):
             MemoryReader(e, length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers) for _ in range(banks)
         )
 
-    def prefix(self, phi, feats, memory):
-        return None
+    def relu_layers(self) -> list[nn.Module]:
+        return [self.obs_embed, self.phi]
 
     def embed_bank(self, i: int, feats: torch.Tensor, mem) -> torch.Tensor:
         """v_tau [N, B, E] of a snapshot of bank i (``feats`` [L, B, N, F]), each stored trajectory on its
@@ -109,16 +115,13 @@ class BankReaders(nn.Module):
         return [reader.read(obs_e, traj, mask) for reader, traj, mask in zip(self.readers, trajs, masks)]
 
 
-class ConcatPrefix(nn.Module):
+class ConcatPrefix(MemoryInput):
     """SNAIL + CAT: one bank's stored steps as a prefix of the core's sequence (P = N * L steps at most).
 
     Each stored step is Phi(frame, action, reward, first step of its episode, from memory = 1), with the
     policy's own Phi; the trial's steps carry from memory = 0."""
 
-    banks, read_dim, in_context, marks_memory_steps = 1, 0, True, True
-
-    def __init__(self, *args):
-        super().__init__()
+    banks, in_context, marks_memory_steps = 1, True, True
 
     @staticmethod
     def prefix_len(capacity: int, length: int) -> int:
@@ -135,14 +138,8 @@ class ConcatPrefix(nn.Module):
         x = x.permute(2, 0, 1, 3).reshape(n * length, b, -1)
         return x, mem.step_mask.permute(2, 0, 1).reshape(n * length, b)
 
-    def embed(self, feats, memory):
-        return [], []
 
-    def read(self, obs_feats, trajs, masks, trace=None):
-        return []
-
-
-def memory_input_class(name: str, banks: int, core: str) -> type[nn.Module]:
+def memory_input_class(name: str, banks: int, core: str) -> type[MemoryInput]:
     """The memory input's class by name (``reader`` with no bank is :class:`NoMemory`); ConfigError for a
     name out of MEMORY_INPUTS or a combination the input cannot serve. The policy sizes Phi and its core
     from the class, then builds the input after the core (so that a seed draws the weights it drew before

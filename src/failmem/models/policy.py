@@ -196,7 +196,7 @@ class TrialPolicy(nn.Module):
             the previous action and reward are blanked at an episode's first step).
         memory_input: ``reader`` (one memory reader per bank, the paper's method), ``concat`` (the bank's
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
-            (:func:`failmem.models.memory_input.make_memory_input`).
+            (:func:`failmem.models.memory_input.memory_input_class`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
         goal_classes: X > 0 adds the auxiliary goal head: logits [T, B, X] of which object is the task's
             goal, from the trunk (training only; ``forward(..., aux=True)``).
@@ -251,7 +251,7 @@ class TrialPolicy(nn.Module):
         MLPs, the memory reader's v'_o and Phi), 1 for SNAIL's gated convolutions and attention projections.
         The Transformer layers of the memory reader and the GRU keep PyTorch's init."""
         relu_parts = [self.encoder, self.phi, self.history, self.trunk]
-        relu_parts += [self.memory.obs_embed, self.memory.phi] if self.memory.read_dim else []
+        relu_parts += self.memory.relu_layers()
         for part, gain in [(p, 2**0.5) for p in relu_parts] + [(self.core, 1.0)]:
             for m in part.modules():
                 if isinstance(m, (nn.Linear, nn.Conv2d)):
