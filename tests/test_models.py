@@ -100,9 +100,37 @@ def test_trajectory_embedding_ignores_padded_steps():
     assert torch.isfinite(reader.embed(steps, torch.zeros(5, 2, dtype=torch.bool))).all()  # empty slots
 
 
-@pytest.mark.parametrize("num_banks,encoder", [(0, "small"), (1, "small"), (2, "small"), (1, "keypoints")])
-def test_policy_step_equals_forward(num_banks, encoder):
-    cfg = replace(TINY, encoder=encoder)
+def test_max_pooled_read_ignores_padding_and_slot_order_and_sees_every_slot():
+    reader = MemoryReader(16, length=5, heads=2, pool="max")
+    obs_e = torch.randn(7, 3, 16)
+    traj = torch.randn(4, 3, 16)
+    slots = torch.tensor([[True, True, False, False], [True, False, False, False], [False] * 4])
+    m = reader.read(obs_e, traj, slots)
+    assert torch.equal(m[:, 2], torch.zeros(7, 16))
+    garbage = traj.clone()
+    garbage[2:, 0] = 1e3 * torch.randn(2, 16)
+    assert torch.allclose(reader.read(obs_e, garbage, slots), m, atol=1e-6)
+    swapped = traj.clone()
+    swapped[[0, 1], 0] = traj[[1, 0], 0]
+    assert torch.allclose(reader.read(obs_e, swapped, slots)[:, 0], m[:, 0], atol=1e-6)
+    # the pooled term alone: adding a slot changes it unless the new slot is dominated everywhere
+    p = reader.pool(traj[:2, 0])
+    assert torch.equal(p.amax(0), torch.maximum(p[0], p[1])) and not torch.equal(p.amax(0), p[0])
+
+
+def test_read_pool_is_checked_by_name():
+    from failmem.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--model.read-pool"):
+        replace(TINY, read_pool="sum").validate()
+
+
+@pytest.mark.parametrize(
+    "num_banks,encoder,pool",
+    [(0, "small", "none"), (1, "small", "none"), (2, "small", "none"), (1, "keypoints", "none"), (1, "small", "max")],
+)
+def test_policy_step_equals_forward(num_banks, encoder, pool):
+    cfg = replace(TINY, encoder=encoder, read_pool=pool)
     net = TrialPolicy((16, 16, 3), 4, cfg, trial_len=12, memory_length=5, num_banks=num_banks)
     t, b = 12, 3
     obs = torch.randint(0, 255, (t, b, 16, 16, 3), dtype=torch.uint8)
@@ -204,3 +232,14 @@ def test_checkpoints_from_before_the_memory_input_component_load():
     args = (obs, torch.randint(-1, 4, (8, 3)), torch.randn(8, 3), torch.rand(8, 3) > 0.7, [_memory()])
     for a, b in zip(net(*args), loaded(*args)):
         assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("pool", ["none", "max"])
+def test_read_with_per_step_slots_equals_each_step_read_alone(pool):
+    """Snapshots by episode: slot_mask [T, B, N] (each step its own subset) against one step at a time."""
+    reader = MemoryReader(16, length=5, heads=2, pool=pool)
+    obs_e, traj = torch.randn(6, 3, 16), torch.randn(4, 3, 16)
+    slots = torch.rand(6, 3, 4) > 0.4
+    m = reader.read(obs_e, traj, slots)
+    for t in range(6):
+        assert torch.allclose(m[t], reader.read(obs_e[t], traj, slots[t]), atol=1e-6)

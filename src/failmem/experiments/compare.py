@@ -125,6 +125,22 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 ("--memory.write", "episode", "--train-context", "episode", "--ppo.hit-coef", "0.5"),
             ),
+            Variant(
+                "memory-tested-aux-lr5e-4",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "5e-4"),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3"),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3-pool",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3")
+                + ("--model.read-pool", "max"),
+            ),
         ),
         total_steps=5_000_000,
         eval_every_steps=1_000_000,
@@ -139,6 +155,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory-tested-aux",
                 "memory",
                 ("--memory.write", "episode", "--train-context", "episode", *AUX),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3",
+                "memory",
+                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3"),
             ),
         ),
         total_steps=6_000_000,

@@ -86,7 +86,8 @@ class BankReaders(MemoryInput):
         self.obs_embed = nn.Sequential(nn.Linear(cnn_dim, e), nn.ReLU(), nn.Linear(e, e))  # v'_o
         self.phi = StepFeatures(cnn_dim, num_actions, e)  # Phi of a stored step
         self.readers = nn.ModuleList(
-            MemoryReader(e, length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers) for _ in range(banks)
+            MemoryReader(e, length, cfg.heads, cfg.encoder_layers, cfg.decoder_layers, pool=cfg.read_pool)
+            for _ in range(banks)
         )
 
     def relu_layers(self) -> list[nn.Module]:

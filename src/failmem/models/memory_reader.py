@@ -10,6 +10,10 @@
        y = tanh(W_g m_d + U_g (r * v'_o))  m_o = (1 - z) * y + z * v'_o
 
    m_o = 0 where the bank is empty.
+
+Beyond the paper (``pool="max"``, off by default): m_d + W_p max_n ReLU(U_p v_tau_n) replaces m_d, a
+max over the stored (unmasked) trajectories that says whether *some* slot holds a feature, however many
+slots there are and whichever the query attends to.
 """
 
 from __future__ import annotations
@@ -33,9 +37,13 @@ class MemoryReader(nn.Module):
         length: L, the stored steps per trajectory (positions are counted from the episode's end).
         heads: attention heads of every attention layer.
         encoder_layers, decoder_layers: depth of the trajectory Transformer.
+        pool: ``none`` (the paper's read) or ``max`` (a max-pool over the slots added to the read-out).
     """
 
-    def __init__(self, embed_dim: int, length: int, heads: int = 4, encoder_layers: int = 2, decoder_layers: int = 2):
+    def __init__(
+        self, embed_dim: int, length: int, heads: int = 4, encoder_layers: int = 2, decoder_layers: int = 2,
+        pool: str = "none",
+    ):  # fmt: skip
         super().__init__()
         e = embed_dim
         self.embed_dim, self.length = e, length
@@ -54,6 +62,10 @@ class MemoryReader(nn.Module):
         self.w_r, self.u_r = nn.Linear(e, e), nn.Linear(e, e, bias=False)
         self.w_z, self.u_z = nn.Linear(e, e), nn.Linear(e, e, bias=False)
         self.w_g, self.u_g = nn.Linear(e, e), nn.Linear(e, e, bias=False)
+        if pool not in ("none", "max"):
+            raise ValueError(f"pool must be 'none' or 'max' (got {pool!r})")
+        self.pool = nn.Sequential(nn.Linear(e, e), nn.ReLU()) if pool == "max" else None  # U_p
+        self.pool_out = nn.Linear(e, e, bias=False) if pool == "max" else None  # W_p
 
     def embed(self, steps: torch.Tensor, step_mask: torch.Tensor) -> torch.Tensor:
         """Trajectory vectors v_tau.
@@ -127,6 +139,10 @@ class MemoryReader(nn.Module):
         else:  # per-step masks: [B * heads, T, N], batch-major as MultiheadAttention expects
             per_step = blocked.transpose(0, 1).repeat_interleave(self.attend.num_heads, 0)
             m_d, _ = self.attend(obs_embed, traj, traj, attn_mask=per_step, need_weights=False)
+        if self.pool is not None:  # U_p v_tau >= 0, so a masked slot's 0 never wins the max over filled ones
+            p = self.pool(traj).transpose(0, 1)  # [B, N, E]
+            pooled = (p * slot_mask[..., None].to(p.dtype)).amax(-2)  # [T or 1, B, E]
+            m_d = m_d + self.pool_out(pooled)
         v = obs_embed
         r = torch.sigmoid(self.w_r(m_d) + self.u_r(v))
         z = torch.sigmoid(self.w_z(m_d) + self.u_z(v))

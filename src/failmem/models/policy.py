@@ -71,6 +71,10 @@ class ModelConfig:
     memory_cnn_grad: bool = True
     """Train the CNN through the stored frames too (--model.no-memory-cnn-grad: the memory reader gets
     the CNN's features of its frames without a gradient into the CNN, which also saves their backward)."""
+    read_pool: str = "none"
+    """Beyond the paper (issue 15): ``max`` adds to the memory reader's attention read-out a max-pool over
+    the bank's stored trajectories, W_p max_n ReLU(U_p v_tau_n), so that "some stored failure is on X"
+    is one feature whatever the number and order of the slots; ``none`` (the paper's read: attention only)."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
@@ -85,6 +89,7 @@ class ModelConfig:
         check_choice("--model.encoder", self.encoder, tuple(ENCODERS))
         check_choice("--model.init", self.init, INIT_RULES)
         check_choice("--model.bf16", self.bf16, BF16_MODES)
+        check_choice("--model.read-pool", self.read_pool, READ_POOLS)
         if self.embed_dim % self.heads:
             raise ConfigError(
                 f"--model.embed-dim ({self.embed_dim}) must be a multiple of --model.heads ({self.heads})"
@@ -94,6 +99,8 @@ class ModelConfig:
 #: Allowed values of ModelConfig.init and ModelConfig.bf16.
 INIT_RULES = ("orthogonal", "torch")
 BF16_MODES = ("auto", "on", "off")
+#: Allowed values of ModelConfig.read_pool.
+READ_POOLS = ("none", "max")
 
 
 @dataclass
