@@ -1,12 +1,14 @@
 """Where one PPO minibatch of the training loop spends its time, part by part.
 
-    python benchmarks/update_parts.py [--repeats 5] [failmem train options, e.g. --preset cpu --threads 2]
+    python benchmarks/update_parts.py [--repeats 5] [--compile-core] [failmem train options, e.g. --preset cpu --threads 2]
 
 Builds a scratch run of the given config, fills the banks of its next rollout (as ``failmem bench train``
 does), collects one rollout and times, on its first minibatch: the whole loss forward and forward+backward
 (each distinct frame encoded once, as the update does, and every frame encoded where it occurs, as before
 2026-12-15), the CNN on the minibatch's distinct frames, SNAIL, the memory reader's trajectory embedding,
 the optimizer step and the gradient clipping. Prints one JSON document (milliseconds, medians).
+``--compile-core`` then wraps the history core's forward in ``torch.compile`` and times the whole loss
+forward+backward again (and how long the first, compiling call took).
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ def median_ms(fn, repeats: int) -> float:
 def main():
     argv = sys.argv[1:]
     repeats = 5
+    compile_core = "--compile-core" in argv
+    argv = [a for a in argv if a != "--compile-core"]
     if "--repeats" in argv:
         i = argv.index("--repeats")
         repeats = int(argv[i + 1])
@@ -87,6 +91,12 @@ def main():
         out["memory_embedding_forward_backward_ms"] = median_ms(
             lambda: net.embed_memory(memory, stored)[0][0].sum().backward(), repeats
         )
+    if compile_core:
+        net.core.forward = torch.compile(net.core.forward)
+        start = time.perf_counter()
+        loss_backward(shared)
+        out["compile_s"] = round(time.perf_counter() - start, 1)
+        out["loss_forward_backward_core_compiled_ms"] = median_ms(lambda: loss_backward(shared), repeats)
     print(json.dumps(out))
 
 
