@@ -1,6 +1,7 @@
 """Where one PPO minibatch of the training loop spends its time, part by part.
 
-    python benchmarks/update_parts.py [--repeats 5] [--compile-core] [failmem train options, e.g. --preset cpu --threads 2]
+    python benchmarks/update_parts.py [--repeats 5] [--compile-core] [failmem train options,
+                                      e.g. --preset cpu --threads 2]
 
 Builds a scratch run of the given config, fills the banks of its next rollout (as ``failmem bench train``
 does), collects one rollout and times, on its first minibatch: the whole loss forward and forward+backward
