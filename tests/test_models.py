@@ -113,9 +113,10 @@ def test_max_pooled_read_ignores_padding_and_slot_order_and_sees_every_slot():
     swapped = traj.clone()
     swapped[[0, 1], 0] = traj[[1, 0], 0]
     assert torch.allclose(reader.read(obs_e, swapped, slots)[:, 0], m[:, 0], atol=1e-6)
-    # the pooled term alone: adding a slot changes it unless the new slot is dominated everywhere
-    p = reader.pool(traj[:2, 0])
-    assert torch.equal(p.amax(0), torch.maximum(p[0], p[1])) and not torch.equal(p.amax(0), p[0])
+    # the read sees the second filled slot: dropping it changes task 0's read-out
+    one = slots.clone()
+    one[0, 1] = False
+    assert not torch.allclose(reader.read(obs_e, traj, one)[:, 0], m[:, 0], atol=1e-4)
 
 
 def test_read_pool_is_checked_by_name():

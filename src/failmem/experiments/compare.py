@@ -82,6 +82,8 @@ PAPER_GRIDWORLD = (
 
 #: The auxiliary heads of issue 15: the goal's colour from the trunk and the failed block from v_tau.
 AUX = ("--ppo.goal-coef", "0.5", "--ppo.hit-coef", "0.5")
+#: Training as it is tested (docs/presets.md, "Training beyond the paper").
+TESTED = ("--memory.write", "episode", "--train-context", "episode")
 
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
@@ -112,34 +114,33 @@ SPECS: dict[str, CompareSpec] = {
     "gridworld-8x8": CompareSpec(
         (
             Variant("memory", "memory"),
-            Variant("memory-tested", "memory", ("--memory.write", "episode", "--train-context", "episode")),
+            Variant("memory-tested", "memory", TESTED),
             Variant("snail", "snail"),
             Variant(
                 "memory-tested-aux",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX),
+                (*TESTED, *AUX),
             ),
             Variant("memory-aux", "memory", AUX),
             Variant(
                 "memory-tested-hit",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", "--ppo.hit-coef", "0.5"),
+                (*TESTED, "--ppo.hit-coef", "0.5"),
             ),
             Variant(
                 "memory-tested-aux-lr5e-4",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "5e-4"),
+                (*TESTED, *AUX, "--ppo.lr", "5e-4"),
             ),
             Variant(
                 "memory-tested-aux-lr1e-3",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3"),
+                (*TESTED, *AUX, "--ppo.lr", "1e-3"),
             ),
             Variant(
                 "memory-tested-aux-lr1e-3-pool",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3")
-                + ("--model.read-pool", "max"),
+                (*TESTED, *AUX, "--ppo.lr", "1e-3", "--model.read-pool", "max"),
             ),
         ),
         total_steps=5_000_000,
@@ -154,12 +155,12 @@ SPECS: dict[str, CompareSpec] = {
             Variant(
                 "memory-tested-aux",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX),
+                (*TESTED, *AUX),
             ),
             Variant(
                 "memory-tested-aux-lr1e-3",
                 "memory",
-                ("--memory.write", "episode", "--train-context", "episode", *AUX, "--ppo.lr", "1e-3"),
+                (*TESTED, *AUX, "--ppo.lr", "1e-3"),
             ),
         ),
         total_steps=6_000_000,

@@ -21,6 +21,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+#: The reads beyond the attention (MemoryReader's ``pool``; ``--model.read-pool``).
+READ_POOLS = ("none", "max")
+
 
 def _blocked_slots(slot_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(has_memory [...], blocked [..., N]) of slot_mask bool [..., N]: the slots the read's attention must
@@ -62,8 +65,8 @@ class MemoryReader(nn.Module):
         self.w_r, self.u_r = nn.Linear(e, e), nn.Linear(e, e, bias=False)
         self.w_z, self.u_z = nn.Linear(e, e), nn.Linear(e, e, bias=False)
         self.w_g, self.u_g = nn.Linear(e, e), nn.Linear(e, e, bias=False)
-        if pool not in ("none", "max"):
-            raise ValueError(f"pool must be 'none' or 'max' (got {pool!r})")
+        if pool not in READ_POOLS:
+            raise ValueError(f"pool must be one of {READ_POOLS} (got {pool!r})")
         self.pool = nn.Sequential(nn.Linear(e, e), nn.ReLU()) if pool == "max" else None  # U_p
         self.pool_out = nn.Linear(e, e, bias=False) if pool == "max" else None  # W_p
 

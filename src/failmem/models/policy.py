@@ -26,6 +26,7 @@ from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_input import memory_input_class
+from failmem.models.memory_reader import READ_POOLS
 from failmem.models.snail import DenseBlock
 
 
@@ -99,8 +100,6 @@ class ModelConfig:
 #: Allowed values of ModelConfig.init and ModelConfig.bf16.
 INIT_RULES = ("orthogonal", "torch")
 BF16_MODES = ("auto", "on", "off")
-#: Allowed values of ModelConfig.read_pool.
-READ_POOLS = ("none", "max")
 
 
 @dataclass
