@@ -107,6 +107,17 @@ def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_p
     assert out["tasks"] == 6 and len(out["per_episode"]) == 5
     for e in out["per_episode"]:
         assert abs(e["success"] + e["trap"] + e["no_hit"] - 1) < 1e-3
+    # Every kept checkpoint, the last of them the run's latest: the same figures as `failmem eval`.
+    table = tmp_path / "checkpoints.json"
+    run("benchmarks/eval_checkpoints.py", str(run_dir), "--tasks", "4", "--out", str(table))
+    by_step = json.loads(table.read_text())
+    steps = [int(s) for s in by_step]
+    assert steps == sorted(steps) and len(steps) == len(set(steps))
+    final = run("-m", "failmem.cli", "eval", str(run_dir), "--tasks", "4", "--json")
+    final = json.loads(final.strip().splitlines()[-1])
+    assert steps[-1] == final["env_steps"]
+    assert by_step[str(steps[-1])]["success_by_episode"] == final["success_by_episode"]
+    assert by_step[str(steps[-1])]["error_modes"] == final["error_modes"]
 
 
 def test_episode_breakdown_separates_knowing_the_goal_from_walking_there():

@@ -147,6 +147,12 @@ SPECS: dict[str, CompareSpec] = {
                 (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.trunk-layers", "2"),
             ),
             Variant(
+                "memory-tested-aux-lr5e-4-trunk2-anneal-10M",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.trunk-layers", "2", "--ppo.anneal-lr"),
+                total_steps=10_000_000,
+            ),
+            Variant(
                 "memory-tested-aux-lr5e-4-film",
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.read-film"),
