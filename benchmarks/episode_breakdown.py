@@ -8,7 +8,9 @@ layouts of the run's held-out tasks, it separates the two things an agent must d
 which block is the goal, and walk there. Printed (and, with ``--out``, written as JSON):
 
 - per test episode: the share that ends on the goal, on a trap and on nothing (a timeout), and how long
-  the successful episodes are against the shortest walk to the goal;
+  the successful episodes are against the shortest walk to the goal; the timeouts split by their last 20
+  actions: one action repeated (a move into a wall, which the gridworld does not execute: the view stays
+  the same and so does the greedy action), two alternating (back and forth), anything else;
 - success of the third episode grouped by what the first two left: the distinct traps failed on, the
   timeouts and whether a success came first (with greedy actions and a bank that only changes on failures,
   an episode after a success repeats it exactly);
@@ -46,15 +48,44 @@ def episode_rows(trace: dict) -> dict:
     return {"first": first, "length": length}
 
 
+def timeout_kinds(trace: dict, tail: int = 20) -> np.ndarray:
+    """Per task and episode, int [n, K]: how a timeout ended, from its last ``tail`` actions: 1 the same
+    action every step (a move into a wall: the gridworld does not execute it, so the view and the greedy
+    action stay the same), 2 two actions alternating (back and forth), 3 anything else; 0 not a timeout."""
+    action, valid, ep, hit = trace["action"], trace["valid"], trace["episode"], trace["hit"]
+    n, k = hit.shape
+    kind = np.zeros((n, k), np.int64)
+    for i, j in zip(*np.nonzero(hit < 0)):
+        last = action[valid[:, i] & (ep[:, i] == j), i][-tail:]
+        if len(last) < 3:
+            kind[i, j] = 3
+        elif (last == last[0]).all():
+            kind[i, j] = 1
+        elif (last[2:] == last[:-2]).all():
+            kind[i, j] = 2
+        else:
+            kind[i, j] = 3
+    return kind
+
+
 def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -> dict:
     """The tables of the module docstring, from a trace (``failmem.eval.trace``), each traced task's goal
     index and shortest walk to it (in trace order) and the number of traps per task."""
     hit, success = trace["hit"], trace["success"].astype(bool)
     n, k = hit.shape
     rows = episode_rows(trace)
+    kinds = timeout_kinds(trace) if "action" in trace else None
     per_episode = []
     for j in range(k):
         s = success[:, j]
+        if kinds is not None:
+            stuck = {
+                "no_hit_wall": round(float((kinds[:, j] == 1).mean()), 4),
+                "no_hit_back_and_forth": round(float((kinds[:, j] == 2).mean()), 4),
+                "no_hit_other": round(float((kinds[:, j] == 3).mean()), 4),
+            }
+        else:
+            stuck = {}
         per_episode.append(
             {
                 "episode": j + 1,
@@ -64,6 +95,7 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
                 "success_length": round(float(rows["length"][s, j].mean()), 2) if s.any() else None,
                 "success_shortest": round(float(shortest[s].mean()), 2) if s.any() else None,
                 "success_optimal": round(float((rows["length"][s, j] == shortest[s]).mean()), 4) if s.any() else None,
+                **stuck,
             }
         )
 

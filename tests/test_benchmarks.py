@@ -147,7 +147,26 @@ def test_episode_breakdown_separates_knowing_the_goal_from_walking_there():
         (0, True): 1.0,
         (2, False): 0.5,
     }
+    assert "no_hit_wall" not in out["per_episode"][0]  # no actions in this trace
     known = out["every_trap_known"]
     assert known["episodes"] == 2 and known["success"] == 0.5 and known["on_the_last_failure"] == 0.5
     assert known["goal_head_right"] == 0.5 and known["success_if_head_right"] == 1.0
     assert known["success_if_head_wrong"] == 0.0 and known["first_move_max_prob"] == 0.25
+
+
+def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth():
+    """3 tasks, 1 episode of 24 steps each, all timeouts: task 0 repeats one action, task 1 alternates two,
+    task 2 walks a square (four actions in turn)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from episode_breakdown import timeout_kinds
+
+    action = np.stack([np.full(24, 2), np.tile([0, 1], 12), np.tile([0, 2, 1, 3], 6)], 1)  # [S, n]
+    trace = {
+        "hit": np.full((3, 1), -1),
+        "action": action,
+        "valid": np.ones((24, 3), bool),
+        "episode": np.zeros((24, 3), np.int64),
+    }
+    assert timeout_kinds(trace).tolist() == [[1], [2], [3]]
+    trace["hit"] = np.array([[0], [-1], [-1]])  # an episode that hit a block is not a timeout
+    assert timeout_kinds(trace).tolist() == [[0], [2], [3]]

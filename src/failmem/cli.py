@@ -141,7 +141,8 @@ def eval_command(
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
     Args:
-        run_dir: a training run directory; when given, its agent is evaluated and --agent/--env are ignored.
+        run_dir: a training run directory (its latest checkpoint) or one checkpoint file of it
+            (``RUN/checkpoints/step_*.pt``); when given, its agent is evaluated and --agent/--env are ignored.
         agent: scripted agent when no run_dir is given: oracle or random.
         env: environment of a scripted agent.
         tasks: number of held-out tasks.
