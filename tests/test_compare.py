@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -199,6 +200,33 @@ def test_a_failed_run_is_reported_with_its_log_and_the_others_go_on(tmp_path, mo
     err = capsys.readouterr().err
     assert "FAILED tiny-s0 (exit 2); the end of its log:" in err and "no layout where every block" in err
     assert (tmp_path / "cmp" / "runs" / "memory-s0" / "eval.json").is_file()
+
+
+def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
+    """SIGTERM to the process running the local queue: its run is stopped with it (no orphan keeps
+    training), and its output names the run and how long it had trained."""
+    import signal
+    import time
+
+    run_dir = tmp_path / "long"
+    script = (
+        "from pathlib import Path\n"
+        "from failmem.experiments.backends import Job, run_local\n"
+        f"args = ['--preset', 'smoke', '--total-steps', '100000000', '--run-dir', {str(run_dir)!r}]\n"
+        f"run_local([Job('long-s0', args, Path({str(tmp_path / 'long.log')!r}))], 1, lambda line, error=False: "
+        "print(line, flush=True))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (run_dir / "progress.csv").is_file():  # training has begun
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
+        time.sleep(0.2)
+    child = _pid_of_run(run_dir)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    assert "started long-s0" in out and "stopped long-s0 after" in out
+    assert not Path(f"/proc/{child}").exists()  # run_local waited for it
 
 
 def _pid_of_run(run_dir) -> int:

@@ -23,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -104,11 +105,19 @@ def _ended(job: Job, began: float, why: str | None, failed: list[Failure], say) 
         say(failed[-1].report(), error=True)
 
 
+def _interrupt_on_sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[Failure]:
-    """Train the jobs ``parallel`` at a time on this machine; returns those that failed."""
+    """Train the jobs ``parallel`` at a time on this machine; returns those that failed. Stopped (Ctrl-C or
+    SIGTERM), it stops its runs, says which and how long each had trained, and raises KeyboardInterrupt;
+    running the comparison again resumes them from their last checkpoints."""
     active: list[tuple[Job, subprocess.Popen, float]] = []
     failed: list[Failure] = []
     pending = list(jobs)
+    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
+    previous = signal.signal(signal.SIGTERM, _interrupt_on_sigterm) if main_thread else None
     try:
         while pending or active:
             while pending and len(active) < parallel:
@@ -125,9 +134,13 @@ def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[
     except KeyboardInterrupt:
         for _, proc, _ in active:
             proc.terminate()
-        for _, proc, _ in active:
+        for job, proc, began in active:
             proc.wait()
+            say(f"stopped {job.name} after {time.monotonic() - began:.0f} s (it resumes from its last checkpoint)")
         raise
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     return failed
 
 
