@@ -10,7 +10,8 @@ which block is the goal, and walk there. Printed (and, with ``--out``, written a
 - per test episode: the share that ends on the goal, on a trap and on nothing (a timeout), and how long
   the successful episodes are against the shortest walk to the goal; the timeouts split by their last 20
   actions: one action repeated (a move into a wall, which the gridworld does not execute: the view stays
-  the same and so does the greedy action), two alternating (back and forth), anything else;
+  the same and so does the greedy action; with the mean probability the policy gives that move at the
+  episode's last step), two alternating (back and forth), anything else;
 - success of the third episode grouped by what the first two left: the distinct traps failed on, the
   timeouts and whether a success came first (with greedy actions and a bank that only changes on failures,
   an episode after a success repeats it exactly);
@@ -79,10 +80,14 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
     for j in range(k):
         s = success[:, j]
         if kinds is not None:
+            wall = np.flatnonzero(kinds[:, j] == 1)
+            last = rows["first"][wall, j] + rows["length"][wall, j] - 1  # each wall timeout's last step
+            p_wall = trace["probs"][last, wall, trace["action"][last, wall]] if "probs" in trace else []
             stuck = {
                 "no_hit_wall": round(float((kinds[:, j] == 1).mean()), 4),
                 "no_hit_back_and_forth": round(float((kinds[:, j] == 2).mean()), 4),
                 "no_hit_other": round(float((kinds[:, j] == 3).mean()), 4),
+                "no_hit_wall_p_action": round(float(np.mean(p_wall)), 4) if len(p_wall) else None,
             }
         else:
             stuck = {}

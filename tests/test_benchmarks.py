@@ -168,5 +168,13 @@ def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth(
         "episode": np.zeros((24, 3), np.int64),
     }
     assert timeout_kinds(trace).tolist() == [[1], [2], [3]]
+    from episode_breakdown import breakdown
+
+    probs = np.full((24, 3, 4), 0.1, np.float32)
+    probs[:, 0, 2] = 0.7  # task 0's wall move
+    trace.update(success=np.zeros((3, 1), bool), probs=probs)
+    (ep1,) = breakdown(trace, np.zeros(3, np.int64), np.ones(3, np.int64), traps=2)["per_episode"]
+    assert ep1["no_hit"] == 1 and ep1["no_hit_back_and_forth"] == ep1["no_hit_wall"] == round(1 / 3, 4)
+    assert ep1["no_hit_wall_p_action"] == 0.7
     trace["hit"] = np.array([[0], [-1], [-1]])  # an episode that hit a block is not a timeout
     assert timeout_kinds(trace).tolist() == [[0], [2], [3]]
