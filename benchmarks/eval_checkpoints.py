@@ -4,8 +4,8 @@
 
 The test protocol (``failmem eval``: greedy actions, K episodes, an empty bank at the start) on each
 ``checkpoints/step_*.pt`` of the run from ``--from-step`` on, in order of env steps, plus ``latest.pt`` when
-it is newer than every kept one. Prints one line per checkpoint and a JSON object keyed by env steps (with
-``--out``, written there): success by test episode, the error modes and the 95% interval of Success over
+it is newer than every kept one. Prints one line per checkpoint, then one line of JSON keyed by env steps
+(with ``--out``, written there, indented): success by test episode, the error modes and the 95% interval of Success over
 tasks. Two checkpoints 1M steps apart of one run can differ by more than that interval (the 8x8 grid:
 0.702 and 0.788 at 8M and 9M, 0.690 at 10M), so a single final figure is read with the spread of its
 neighbours beside it.
@@ -69,10 +69,9 @@ def main():
         by_ep = " / ".join(f"{x:.3f}" for x in s["success_by_episode"])
         modes = ", ".join(f"{k} {v:.3f}" for k, v in s["error_modes"].items())
         print(f"{step:>11,d}  {by_ep}  ({modes})", flush=True)
-    text = json.dumps(result, indent=1)
-    print(text)
+    print(json.dumps(result))
     if args.out is not None:
-        args.out.write_text(text + "\n")
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
 
 
 if __name__ == "__main__":
