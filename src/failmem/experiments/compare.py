@@ -197,6 +197,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "1e-3"),
             ),
+            Variant(
+                "memory-tested-aux-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
