@@ -202,6 +202,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "5e-4"),
             ),
+            Variant(
+                "memory-tested-aux-gamma0.99",
+                "memory",
+                (*TESTED, *AUX, "--ppo.gamma", "0.99"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
