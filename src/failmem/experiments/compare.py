@@ -163,6 +163,11 @@ SPECS: dict[str, CompareSpec] = {
                 (*TESTED, *AUX, "--ppo.lr", "5e-4", "--memory.forget", "0.25"),
             ),
             Variant(
+                "memory-tested-aux-lr5e-4-forget0.1",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--memory.forget", "0.1"),
+            ),
+            Variant(
                 "memory-tested-aux-lr5e-4-gamma0.99",
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.gamma", "0.99"),
