@@ -49,20 +49,19 @@ def episode_rows(trace: dict) -> dict:
     return {"first": first, "length": length}
 
 
-def timeout_kinds(trace: dict, tail: int = 20) -> np.ndarray:
-    """Per task and episode, int [n, K]: how a timeout ended, from its last ``tail`` actions: 1 the same
-    action every step (a move into a wall: the gridworld does not execute it, so the view and the greedy
-    action stay the same), 2 two actions alternating (back and forth), 3 anything else; 0 not a timeout."""
-    action, valid, ep, hit = trace["action"], trace["valid"], trace["episode"], trace["hit"]
-    n, k = hit.shape
-    kind = np.zeros((n, k), np.int64)
+def timeout_kinds(trace: dict, rows: dict, tail: int = 20) -> np.ndarray:
+    """Per task and episode, int [n, K]: how a timeout ended, from its last ``tail`` actions (``rows``: the
+    episodes' first steps and lengths, :func:`episode_rows`): 1 the same action every step (a move into a
+    wall: the gridworld does not execute it, so the view and the greedy action stay the same), 2 two actions
+    alternating (back and forth), 3 anything else; 0 not a timeout."""
+    action, hit = trace["action"], trace["hit"]
+    kind = np.zeros(hit.shape, np.int64)
     for i, j in zip(*np.nonzero(hit < 0)):
-        last = action[valid[:, i] & (ep[:, i] == j), i][-tail:]
-        if len(last) < 3:
-            kind[i, j] = 3
-        elif (last == last[0]).all():
+        first, length = rows["first"][i, j], rows["length"][i, j]
+        last = action[first : first + length, i][-tail:]
+        if len(last) >= 3 and (last == last[0]).all():
             kind[i, j] = 1
-        elif (last[2:] == last[:-2]).all():
+        elif len(last) >= 3 and (last[2:] == last[:-2]).all():
             kind[i, j] = 2
         else:
             kind[i, j] = 3
@@ -75,7 +74,7 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
     hit, success = trace["hit"], trace["success"].astype(bool)
     n, k = hit.shape
     rows = episode_rows(trace)
-    kinds = timeout_kinds(trace) if "action" in trace else None
+    kinds = timeout_kinds(trace, rows) if "action" in trace else None
     per_episode = []
     for j in range(k):
         s = success[:, j]

@@ -158,7 +158,7 @@ def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth(
     """3 tasks, 1 episode of 24 steps each, all timeouts: task 0 repeats one action, task 1 alternates two,
     task 2 walks a square (four actions in turn)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from episode_breakdown import timeout_kinds
+    from episode_breakdown import episode_rows, timeout_kinds
 
     action = np.stack([np.full(24, 2), np.tile([0, 1], 12), np.tile([0, 2, 1, 3], 6)], 1)  # [S, n]
     trace = {
@@ -167,7 +167,7 @@ def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth(
         "valid": np.ones((24, 3), bool),
         "episode": np.zeros((24, 3), np.int64),
     }
-    assert timeout_kinds(trace).tolist() == [[1], [2], [3]]
+    assert timeout_kinds(trace, episode_rows(trace)).tolist() == [[1], [2], [3]]
     from episode_breakdown import breakdown
 
     probs = np.full((24, 3, 4), 0.1, np.float32)
@@ -177,4 +177,4 @@ def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth(
     assert ep1["no_hit"] == 1 and ep1["no_hit_back_and_forth"] == ep1["no_hit_wall"] == round(1 / 3, 4)
     assert ep1["no_hit_wall_p_action"] == 0.7
     trace["hit"] = np.array([[0], [-1], [-1]])  # an episode that hit a block is not a timeout
-    assert timeout_kinds(trace).tolist() == [[0], [2], [3]]
+    assert timeout_kinds(trace, episode_rows(trace)).tolist() == [[0], [2], [3]]
