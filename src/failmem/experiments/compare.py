@@ -136,6 +136,11 @@ SPECS: dict[str, CompareSpec] = {
                 (*TESTED, *AUX, "--ppo.lr", "5e-4"),
             ),
             Variant(
+                "memory-tested-aux-lr5e-4-anneal",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.anneal-lr"),
+            ),
+            Variant(
                 "memory-tested-aux-lr5e-4-10M",
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "5e-4"),
