@@ -211,9 +211,10 @@ def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
     run_dir = tmp_path / "long"
     script = (
         "from pathlib import Path\n"
-        "from failmem.experiments.backends import Job, run_local\n"
+        "from failmem.experiments.backends import Job, run_local, sigterm_as_interrupt\n"
         f"args = ['--preset', 'smoke', '--total-steps', '100000000', '--run-dir', {str(run_dir)!r}]\n"
-        f"run_local([Job('long-s0', args, Path({str(tmp_path / 'long.log')!r}))], 1, lambda line, error=False: "
+        "with sigterm_as_interrupt():  # as compare.run_all calls every backend\n"
+        f"    run_local([Job('long-s0', args, Path({str(tmp_path / 'long.log')!r}))], 1, lambda line, error=False: "
         "print(line, flush=True))\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -227,6 +228,20 @@ def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
     assert "started long-s0" in out and "stopped long-s0 after" in out
     assert not Path(f"/proc/{child}").exists()  # run_local waited for it
+
+
+def test_sigterm_as_interrupt_raises_inside_and_restores_the_handler_after():
+    import os
+    import signal
+    import time
+
+    from failmem.experiments.backends import sigterm_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt), sigterm_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)  # the handler runs before the next line
+        time.sleep(5)
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def _pid_of_run(run_dir) -> int:

@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,15 +110,32 @@ def _interrupt_on_sigterm(signum, frame):
     raise KeyboardInterrupt
 
 
+@contextmanager
+def sigterm_as_interrupt():
+    """Within the block, SIGTERM raises KeyboardInterrupt as Ctrl-C does, so that a backend stopped either
+    way stops its runs and says which (signal handlers live in the main thread only: elsewhere, no change)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _stopped(name: str, began: float, say) -> None:
+    say(f"stopped {name} after {time.monotonic() - began:.0f} s (it resumes from its last checkpoint)")
+
+
 def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[Failure]:
-    """Train the jobs ``parallel`` at a time on this machine; returns those that failed. Stopped (Ctrl-C or
-    SIGTERM), it stops its runs, says which and how long each had trained, and raises KeyboardInterrupt;
-    running the comparison again resumes them from their last checkpoints."""
+    """Train the jobs ``parallel`` at a time on this machine; returns those that failed. Interrupted
+    (Ctrl-C, or SIGTERM inside :func:`sigterm_as_interrupt`), it stops its runs, says which and how long
+    each had trained, and raises KeyboardInterrupt; running the comparison again resumes them from their
+    last checkpoints."""
     active: list[tuple[Job, subprocess.Popen, float]] = []
     failed: list[Failure] = []
     pending = list(jobs)
-    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
-    previous = signal.signal(signal.SIGTERM, _interrupt_on_sigterm) if main_thread else None
     try:
         while pending or active:
             while pending and len(active) < parallel:
@@ -136,11 +154,8 @@ def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[
             proc.terminate()
         for job, proc, began in active:
             proc.wait()
-            say(f"stopped {job.name} after {time.monotonic() - began:.0f} s (it resumes from its last checkpoint)")
+            _stopped(job.name, began, say)
         raise
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
     return failed
 
 
@@ -193,8 +208,9 @@ def run_ray(
                 _ended(job, began, why, failed, say)
         return failed
     except KeyboardInterrupt:
-        for ref in pending:
+        for ref, (job, began) in pending.items():
             ray.cancel(ref, force=True)
+            _stopped(job.name, began, say)  # submitted, maybe still queued: began is when it was submitted
         raise
     finally:
         ray.shutdown()

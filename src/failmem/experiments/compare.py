@@ -357,7 +357,7 @@ def run_all(
 ) -> list[Run]:
     """Train every unfinished run on the backend (``parallel`` at a time locally). Returns the runs that
     failed, each reported with the end of its log."""
-    from failmem.experiments.backends import Job, run_local, run_ray
+    from failmem.experiments.backends import Job, run_local, run_ray, sigterm_as_interrupt
 
     planned = plan(spec, out)
     check_runs(spec, planned, threads)
@@ -372,10 +372,11 @@ def run_all(
     where = f"{parallel} at a time" if backend == "local" else f"as Ray tasks of {cpus_per_run:g} CPUs"
     say(f"{len(planned) - len(runs)} runs finished, {len(runs)} to train, {where}")
     jobs = [Job(r.name, r.train_args(spec, threads), r.log) for r in runs]
-    if backend == "local":
-        failures = run_local(jobs, parallel, say)
-    else:
-        failures = run_ray(jobs, parallel, say, address, cpus_per_run, gpus_per_run)
+    with sigterm_as_interrupt():  # a stopped comparison (Ctrl-C or SIGTERM) stops its runs and names them
+        if backend == "local":
+            failures = run_local(jobs, parallel, say)
+        else:
+            failures = run_ray(jobs, parallel, say, address, cpus_per_run, gpus_per_run)
     by_name = {r.name: r for r in runs}
     return [by_name[f.name] for f in failures]
 
