@@ -8,6 +8,9 @@ the same tasks with a failure on every trap (``all``, the one onto k stored last
 (:mod:`failmem.eval.probe`). Prints one JSON object; ``shown.on_shown`` far below ``empty.on_shown`` (and
 below 1/3) means the agent avoids the trap its bank shows; ``all.on_goal`` near 1 means it reads every
 stored failure, ``all.on_other`` (the older trap) near ``shown.on_other`` that it reads the latest only.
+``shown_own`` is ``shown`` on the pairs whose empty-bank episode ended on k: shown the failure its own first
+choice makes (its second test episode after a failed first); ``shown_own.on_shown`` near 1 means the bank
+does not turn the greedy walk away from it.
 """
 
 from __future__ import annotations

@@ -205,6 +205,19 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     assert out["shown"]["on_goal"] > out["empty"]["on_goal"]
     assert out["shown"]["no_hit"] == out["empty"]["no_hit"] == 0.0
     assert out["all"]["episodes"] == 80 and out["all"]["on_goal"] == 1.0
+    # shown the trap its empty-bank walk ends on, it never goes back there: it ends on another block
+    own = out["shown_own"]
+    assert own["episodes"] == round(out["empty"]["on_shown"] * 80) > 0
+    assert own["on_shown"] == 0.0 and own["on_goal"] + own["on_other"] == 1.0
+    # an oracle that never sees the failure (its bank admits successes only) walks there again every time
+    blind = failure_probe(
+        env,
+        lambda n: GridworldOracle(n, 8, 3),
+        lambda: [MemoryBank.for_env(env, 8, 6, admit="successes")],
+        np.asarray(env.test_tasks),
+        80,
+    )
+    assert blind["shown_own"]["episodes"] == own["episodes"] and blind["shown_own"]["on_shown"] == 1.0
 
 
 def test_a_restart_embeds_only_the_episodes_new_to_a_bank():

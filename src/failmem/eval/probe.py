@@ -75,11 +75,14 @@ def failure_probe(
     every trap, the one on k stored last) and ``empty`` (the same tasks with an empty bank), each with the
     share of first episodes that ended on k (``on_shown``; for ``empty``, on the same trap k), on the goal
     (``on_goal``), on the other traps (``on_other``; for ``all``, the traps stored before k) and on nothing
-    (``no_hit``), and the number of first episodes (``episodes``)."""
+    (``no_hit``), and the number of first episodes (``episodes``). ``shown_own`` is ``shown`` on the pairs
+    (task, k) whose empty-bank episode ended on k: shown the failure its own first choice would make, as
+    in its second test episode after a failed first (an agent that reads its bank: ``on_shown`` near 0;
+    one that does not: near 1, since the greedy walk is the same)."""
     lay, size, x = env.tasks.layouts, env.cfg.size, env.cfg.num_blocks
     pairs = [(int(t), k) for t in tasks for k in range(x) if k != lay.goal[t]]
     b = env.num_envs
-    out = {}
+    out, ends_by = {}, {}
     for condition in ("shown", "all", "empty"):
         ends, shown, goals = [], [], []
         for start in range(0, len(pairs), b):
@@ -107,12 +110,22 @@ def failure_probe(
             shown.append(np.array([k for _, k in chunk]))
             goals.append(lay.goal[[t for t, _ in chunk]])
         end, k, goal = np.concatenate(ends), np.concatenate(shown), np.concatenate(goals)
-        other = (end >= 0) & (end != k) & (end != goal)
-        out[condition] = {
-            "episodes": int(len(end)),
-            "on_shown": round(float(np.mean(end == k)), 4),
-            "on_goal": round(float(np.mean(end == goal)), 4),
-            "on_other": round(float(np.mean(other)), 4),
-            "no_hit": round(float(np.mean(end < 0)), 4),
-        }
+        ends_by[condition] = end
+        out[condition] = _shares(end, k, goal)
+    own = ends_by["empty"] == k  # the same pairs in the same order in every condition
+    out["shown_own"] = _shares(ends_by["shown"][own], k[own], goal[own])
     return out
+
+
+def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
+    """How first episodes ended (``end``: the object, -1 none) against the shown trap k and the goal."""
+    if len(end) == 0:
+        return {"episodes": 0, "on_shown": None, "on_goal": None, "on_other": None, "no_hit": None}
+    other = (end >= 0) & (end != k) & (end != goal)
+    return {
+        "episodes": int(len(end)),
+        "on_shown": round(float(np.mean(end == k)), 4),
+        "on_goal": round(float(np.mean(end == goal)), 4),
+        "on_other": round(float(np.mean(other)), 4),
+        "no_hit": round(float(np.mean(end < 0)), 4),
+    }
