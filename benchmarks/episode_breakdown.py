@@ -11,7 +11,10 @@ which block is the goal, and walk there. Printed (and, with ``--out``, written a
   the successful episodes are against the shortest walk to the goal; the timeouts split by their last 20
   actions: one action repeated (a move into a wall, which the gridworld does not execute: the view stays
   the same and so does the greedy action; with the mean probability the policy gives that move at the
-  episode's last step), two alternating (back and forth), anything else;
+  episode's last step), two alternating (back and forth), anything else; and of the episodes that follow
+  a failure on a trap (no success yet), the share that ends on that same trap again (``same_trap_again``:
+  the per-episode repetition that EndSame, which needs all K episodes on one trap, hides wherever an
+  episode times out);
 - success of the third episode grouped by what the first two left: the distinct traps failed on, the
   timeouts and whether a success came first (with greedy actions and a bank that only changes on failures,
   an episode after a success repeats it exactly);
@@ -90,6 +93,14 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
             }
         else:
             stuck = {}
+        repeat = {}
+        if j > 0:  # after a failure on a trap (no success before): the same trap again?
+            after = (hit[:, j - 1] >= 0) & ~success[:, :j].any(1)
+            again = after & (hit[:, j] == hit[:, j - 1])
+            repeat = {
+                "after_a_trap": int(after.sum()),
+                "same_trap_again": round(float(again.sum() / after.sum()), 4) if after.any() else None,
+            }
         per_episode.append(
             {
                 "episode": j + 1,
@@ -100,6 +111,7 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
                 "success_shortest": round(float(shortest[s].mean()), 2) if s.any() else None,
                 "success_optimal": round(float((rows["length"][s, j] == shortest[s]).mean()), 4) if s.any() else None,
                 **stuck,
+                **repeat,
             }
         )
 

@@ -148,6 +148,12 @@ def test_episode_breakdown_separates_knowing_the_goal_from_walking_there():
         (2, False): 0.5,
     }
     assert "no_hit_wall" not in out["per_episode"][0]  # no actions in this trace
+    # after a failure on a trap: episode 2 never the same trap (tasks 0, 1); episode 3 task 1 does it again
+    assert [(e.get("after_a_trap"), e.get("same_trap_again")) for e in out["per_episode"]] == [
+        (None, None),
+        (2, 0.0),
+        (2, 0.5),
+    ]
     known = out["every_trap_known"]
     assert known["episodes"] == 2 and known["success"] == 0.5 and known["on_the_last_failure"] == 0.5
     assert known["goal_head_right"] == 0.5 and known["success_if_head_right"] == 1.0
