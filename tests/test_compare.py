@@ -258,6 +258,40 @@ def _pid_of_run(run_dir) -> int:
     raise AssertionError(f"no training process for {run_dir}")
 
 
+def test_a_stopped_ray_comparison_says_which_runs_it_stopped(tmp_path):
+    """SIGTERM to ``failmem compare --backend ray``: run_all turns it into an interrupt, the Ray backend
+    cancels its task, says which run it stopped, and the run's training process goes with its worker."""
+    import os
+    import signal
+    import time
+
+    if not os.environ.get("CI"):  # CI installs the ray extra: there, a missing Ray fails the test
+        pytest.importorskip("ray")
+
+    out = tmp_path / "ray"
+    args = ["compare", "--spec", "smoke", "--variants", "memory", "--seeds", "0", "--total-steps", "100000000"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "failmem.cli", *args, "--out", str(out), "--backend", "ray", "--parallel", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    run_dir = out / "runs" / "memory-s0"
+    deadline = time.monotonic() + 180
+    while not (run_dir / "progress.csv").is_file():  # training has begun
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
+        time.sleep(0.2)
+    child = _pid_of_run(run_dir)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode != 0, stderr[-2000:]
+    assert "submitted memory-s0" in stdout and "stopped memory-s0 after" in stdout, stdout[-2000:]
+    deadline = time.monotonic() + 30
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:  # killed with its worker
+        time.sleep(0.2)
+    assert not Path(f"/proc/{child}").exists()
+
+
 def test_ray_backend_finishes_a_run_whose_worker_was_killed(tmp_path):
     """On a local Ray instance with 2 CPUs: the Ray worker training memory-s0 is killed mid-way. The command
     reports that run (and finishes the other); run again, it resumes memory-s0 from its checkpoint, and the

@@ -172,6 +172,28 @@ def _train_in_worker(args: list[str], log: str, niceness: int) -> int:
             proc.kill()
 
 
+def _wait_for_ray(ray, jobs, cpus_per_run, gpus_per_run, pending: dict, say) -> list[Failure]:
+    """Submit every job as a Ray task (recorded in ``pending``: ref -> (job, submitted at)) and wait for
+    them all; the failures."""
+    task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_train_in_worker)
+    for job in jobs:
+        ref = task.remote(job.args, str(job.log.resolve()), os.getpriority(os.PRIO_PROCESS, 0))
+        pending[ref] = (job, time.monotonic())
+        say(f"submitted {job.name}")
+    failed: list[Failure] = []
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            job, began = pending.pop(ref)
+            try:
+                code = ray.get(ref)
+                why = None if code == 0 else f"exit {code}"
+            except ray.exceptions.RayError as err:  # the worker died, or the task could not run
+                why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
+            _ended(job, began, why, failed, say)
+    return failed
+
+
 def run_ray(
     jobs: list[Job],
     parallel: int,
@@ -181,7 +203,9 @@ def run_ray(
     gpus_per_run: float = 0.0,
 ) -> list[Failure]:
     """Train each job as a Ray task with its own resources; returns those that failed (exit status, or a
-    worker that died: a task is never retried by Ray, running the comparison again resumes it)."""
+    worker that died: a task is never retried by Ray, running the comparison again resumes it). Stopped
+    (Ctrl-C or SIGTERM), it cancels its tasks (their training processes die with their workers), says
+    which runs it stopped and raises KeyboardInterrupt."""
     try:
         import ray
     except ImportError:
@@ -190,23 +214,8 @@ def run_ray(
     ray.init(**init, include_dashboard=False, log_to_driver=False, configure_logging=False)
     pending = {}
     try:
-        task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_train_in_worker)
-        for job in jobs:
-            ref = task.remote(job.args, str(job.log.resolve()), os.getpriority(os.PRIO_PROCESS, 0))
-            pending[ref] = (job, time.monotonic())
-            say(f"submitted {job.name}")
-        failed: list[Failure] = []
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                job, began = pending.pop(ref)
-                try:
-                    code = ray.get(ref)
-                    why = None if code == 0 else f"exit {code}"
-                except ray.exceptions.RayError as err:  # the worker died, or the task could not run
-                    why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
-                _ended(job, began, why, failed, say)
-        return failed
+        with sigterm_as_interrupt():  # ray.init replaced the handler with its own, which exits at once
+            return _wait_for_ray(ray, jobs, cpus_per_run, gpus_per_run, pending, say)
     except KeyboardInterrupt:
         for ref, (job, began) in pending.items():
             ray.cancel(ref, force=True)
