@@ -205,9 +205,6 @@ def test_a_failed_run_is_reported_with_its_log_and_the_others_go_on(tmp_path, mo
 def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
     """SIGTERM to the process running the local queue: its run is stopped with it (no orphan keeps
     training), and its output names the run and how long it had trained."""
-    import signal
-    import time
-
     run_dir = tmp_path / "long"
     script = (
         "from pathlib import Path\n"
@@ -218,13 +215,7 @@ def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
         "print(line, flush=True))\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (run_dir / "progress.csv").is_file():  # training has begun
-        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
-        time.sleep(0.2)
-    child = _pid_of_run(run_dir)
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
+    child, out, err = _sigterm_once_training(proc, run_dir)
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
     assert "started long-s0" in out and "stopped long-s0 after" in out
     assert not Path(f"/proc/{child}").exists()  # run_local waited for it
@@ -242,6 +233,22 @@ def test_sigterm_as_interrupt_raises_inside_and_restores_the_handler_after():
         os.kill(os.getpid(), signal.SIGTERM)  # the handler runs before the next line
         time.sleep(5)
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def _sigterm_once_training(proc, run_dir, timeout: float = 180) -> tuple[int, str, str]:
+    """Wait until ``proc`` (a comparison or queue, text pipes) has begun training into run_dir, send it
+    SIGTERM and wait for it to end: (the training process's pid, stdout, stderr)."""
+    import signal
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not (run_dir / "progress.csv").is_file():  # training has begun
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
+        time.sleep(0.2)
+    child = _pid_of_run(run_dir)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    return child, stdout, stderr
 
 
 def _pid_of_run(run_dir) -> int:
@@ -262,7 +269,6 @@ def test_a_stopped_ray_comparison_says_which_runs_it_stopped(tmp_path):
     """SIGTERM to ``failmem compare --backend ray``: run_all turns it into an interrupt, the Ray backend
     cancels its task, says which run it stopped, and the run's training process goes with its worker."""
     import os
-    import signal
     import time
 
     if not os.environ.get("CI"):  # CI installs the ray extra: there, a missing Ray fails the test
@@ -276,14 +282,7 @@ def test_a_stopped_ray_comparison_says_which_runs_it_stopped(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    run_dir = out / "runs" / "memory-s0"
-    deadline = time.monotonic() + 180
-    while not (run_dir / "progress.csv").is_file():  # training has begun
-        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
-        time.sleep(0.2)
-    child = _pid_of_run(run_dir)
-    proc.send_signal(signal.SIGTERM)
-    stdout, stderr = proc.communicate(timeout=120)
+    child, stdout, stderr = _sigterm_once_training(proc, out / "runs" / "memory-s0")
     assert proc.returncode != 0, stderr[-2000:]
     assert "submitted memory-s0" in stdout and "stopped memory-s0 after" in stdout, stdout[-2000:]
     deadline = time.monotonic() + 30
