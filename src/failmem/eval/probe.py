@@ -81,10 +81,12 @@ def failure_probe(
     one that does not: near 1, since the greedy walk is the same)."""
     lay, size, x = env.tasks.layouts, env.cfg.size, env.cfg.num_blocks
     pairs = [(int(t), k) for t in tasks for k in range(x) if k != lay.goal[t]]
+    trap = np.array([k for _, k in pairs])  # the shown trap of each pair, in every condition
+    goal = lay.goal[[t for t, _ in pairs]]
     b = env.num_envs
     out, ends_by = {}, {}
     for condition in ("shown", "all", "empty"):
-        ends, shown, goals = [], [], []
+        ends = []
         for start in range(0, len(pairs), b):
             chunk = pairs[start : start + b]
             pad = chunk + [chunk[-1]] * (b - len(chunk))  # fill every slot; the padding is dropped
@@ -105,15 +107,11 @@ def failure_probe(
                 reads.append([bank.read(np.array([t]), env.render_states) for bank in banks])
             memory = [concat_reads([r[i] for r in reads]) for i in range(len(reads[0]))]
             batch = run_trials(env, make_agent(b), ids, steps, memory)
-            n = len(chunk)
-            ends.append(first_episode_ends(batch)[:n])
-            shown.append(np.array([k for _, k in chunk]))
-            goals.append(lay.goal[[t for t, _ in chunk]])
-        end, k, goal = np.concatenate(ends), np.concatenate(shown), np.concatenate(goals)
-        ends_by[condition] = end
-        out[condition] = _shares(end, k, goal)
-    own = ends_by["empty"] == k  # the same pairs in the same order in every condition
-    out["shown_own"] = _shares(ends_by["shown"][own], k[own], goal[own])
+            ends.append(first_episode_ends(batch)[: len(chunk)])
+        ends_by[condition] = np.concatenate(ends)
+        out[condition] = _shares(ends_by[condition], trap, goal)
+    own = ends_by["empty"] == trap
+    out["shown_own"] = _shares(ends_by["shown"][own], trap[own], goal[own])
     return out
 
 
