@@ -172,28 +172,6 @@ def _train_in_worker(args: list[str], log: str, niceness: int) -> int:
             proc.kill()
 
 
-def _wait_for_ray(ray, jobs, cpus_per_run, gpus_per_run, pending: dict, say) -> list[Failure]:
-    """Submit every job as a Ray task (recorded in ``pending``: ref -> (job, submitted at)) and wait for
-    them all; the failures."""
-    task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_train_in_worker)
-    for job in jobs:
-        ref = task.remote(job.args, str(job.log.resolve()), os.getpriority(os.PRIO_PROCESS, 0))
-        pending[ref] = (job, time.monotonic())
-        say(f"submitted {job.name}")
-    failed: list[Failure] = []
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1)
-        for ref in ready:
-            job, began = pending.pop(ref)
-            try:
-                code = ray.get(ref)
-                why = None if code == 0 else f"exit {code}"
-            except ray.exceptions.RayError as err:  # the worker died, or the task could not run
-                why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
-            _ended(job, began, why, failed, say)
-    return failed
-
-
 def run_ray(
     jobs: list[Job],
     parallel: int,
@@ -215,7 +193,23 @@ def run_ray(
     pending = {}
     try:
         with sigterm_as_interrupt():  # ray.init replaced the handler with its own, which exits at once
-            return _wait_for_ray(ray, jobs, cpus_per_run, gpus_per_run, pending, say)
+            task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_train_in_worker)
+            for job in jobs:
+                ref = task.remote(job.args, str(job.log.resolve()), os.getpriority(os.PRIO_PROCESS, 0))
+                pending[ref] = (job, time.monotonic())
+                say(f"submitted {job.name}")
+            failed: list[Failure] = []
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    job, began = pending.pop(ref)
+                    try:
+                        code = ray.get(ref)
+                        why = None if code == 0 else f"exit {code}"
+                    except ray.exceptions.RayError as err:  # the worker died, or the task could not run
+                        why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
+                    _ended(job, began, why, failed, say)
+            return failed
     except KeyboardInterrupt:
         for ref, (job, began) in pending.items():
             ray.cancel(ref, force=True)
