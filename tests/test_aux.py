@@ -1,5 +1,7 @@
-"""The auxiliary heads of --ppo.goal-coef and --ppo.hit-coef: their labels, their losses, and that they
-leave the policy's function alone."""
+"""The auxiliary heads of --ppo.goal-coef, --ppo.hit-coef and --ppo.path-coef: their labels, their losses,
+and that they leave the policy's function alone."""
+
+from collections import deque
 
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from torch.nn import functional as F
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, aux_losses
 from failmem.config import TrainConfig, smoke_preset, validate
-from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, pool_by_episode
 from failmem.models.policy import MemoryTensors, ModelConfig
@@ -52,7 +54,7 @@ def _rollout(write: str):
     env = GridworldBatch(cfg, 4)
     spec = agent_spec("memory")
     banks = make_banks(spec, env, 8, 4)
-    net = make_policy(spec, env, TINY, 24, 4, goal_classes=3, hit_classes=4)
+    net = make_policy(spec, env, TINY, 24, 4, goal_classes=3, hit_classes=4, path_head=True)
     gen = torch.Generator().manual_seed(0)
     tasks = np.array([0, 1, 2, 3])
     for _ in range(2):
@@ -111,11 +113,74 @@ def test_the_heads_leave_the_policy_and_the_cached_step_unchanged():
         logits2, values2, heads = net(*args, aux=True)
     assert torch.equal(logits, logits2) and torch.equal(values, values2)
     assert heads["goal"].shape == (24, 4, 3) and heads["hit"][0].shape == (8, 4, 4)
+    assert heads["path"].shape == (24, 4, 4)
     # The rollout's log-probabilities (the cached step) are the full pass's: the first ratio is 1.
-    ppo = PPO(net, PPOConfig(epochs=1, minibatch_trials=4, goal_coef=0.5, hit_coef=0.5))
-    stats = ppo.update(RolloutTensors.from_batch(batch, ppo.cfg, "cpu"), torch.Generator().manual_seed(0))
+    ppo = PPO(net, PPOConfig(epochs=1, minibatch_trials=4, goal_coef=0.5, hit_coef=0.5, path_coef=0.5))
+    moves = env.goal_moves(batch.task_ids, batch.states)
+    data = RolloutTensors.from_batch(batch, ppo.cfg, "cpu", goal_moves=moves)
+    stats = ppo.update(data, torch.Generator().manual_seed(0))
     assert stats["first_ratio_dev"] < 1e-5
     assert 0 < stats["goal_loss"] and 0 <= stats["goal_acc"] <= 1 and stats["hit_loss"] > 0
+    assert 0 < stats["path_loss"] and 0 <= stats["path_acc"] <= 1
+    with pytest.raises(ValueError, match="path head"):  # a label the env did not give is an error, not a 0
+        ppo.update(RolloutTensors.from_batch(batch, ppo.cfg, "cpu"), torch.Generator().manual_seed(0))
+
+
+def _walk_lengths(blocks: np.ndarray, goal: int, size: int) -> np.ndarray:
+    """Breadth-first search from the goal over free cells (the other blocks are walls): int [W, W], -1 where
+    the goal cannot be reached and on the traps."""
+    dist = np.full((size, size), -1)
+    traps = {tuple(c) for k, c in enumerate(blocks) if k != goal}
+    dist[tuple(blocks[goal])] = 0
+    queue = deque([tuple(blocks[goal])])
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in MOVES:
+            n = (r + dr, c + dc)
+            if 0 <= n[0] < size and 0 <= n[1] < size and dist[n] < 0 and n not in traps:
+                dist[n] = dist[r, c] + 1
+                queue.append(n)
+    return dist
+
+
+def test_goal_moves_are_the_first_steps_of_the_shortest_walks_to_the_goal():
+    """The path head's label against a breadth-first search, on every free cell of 30 tasks (walls
+    included: a move off the grid stays put and is never on a shortest walk)."""
+    size = 6
+    env = GridworldBatch(GridworldConfig(size=size, cell_px=1, num_train_tasks=30, num_test_tasks=5), 30)
+    lay, tasks = env.tasks.layouts, np.arange(30)
+    cells = np.stack(np.meshgrid(np.arange(size), np.arange(size), indexing="ij"), -1).reshape(-1, 1, 2)
+    moves = env.goal_moves(tasks, np.broadcast_to(cells, (size * size, 30, 2)))  # [W * W, B, A]
+    checked = 0
+    for b in tasks:
+        dist = _walk_lengths(lay.blocks[b], int(lay.goal[b]), size)
+        for i, (r, c) in enumerate(cells[:, 0]):
+            want = np.zeros(len(MOVES), bool)
+            if dist[r, c] > 0:
+                for a, (dr, dc) in enumerate(MOVES):
+                    n = (min(max(r + dr, 0), size - 1), min(max(c + dc, 0), size - 1))
+                    want[a] = dist[n] == dist[r, c] - 1
+                assert want.any()
+                checked += 1
+            assert moves[i, b].tolist() == want.tolist(), (b, r, c)
+    assert checked > 25 * 30
+
+
+def test_the_path_loss_is_minus_the_log_probability_of_the_set_of_shortest_moves():
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 3, 4, generator=gen)
+    moves = torch.zeros(2, 3, 4, dtype=torch.bool)
+    moves[0, 0, 1] = True  # one shortest move
+    moves[0, 1, [0, 3]] = True  # two
+    moves[1, 2, :] = True  # every move
+    # (0, 2), (1, 0) and (1, 1): on a block or cut off from the goal, no label
+    out = aux_losses({"path": logits}, None, [], moves)
+    p = torch.softmax(logits, -1)
+    expect = -(p[0, 0, 1].log() + (p[0, 1, 0] + p[0, 1, 3]).log() + p[1, 2].sum().log()) / 3
+    torch.testing.assert_close(out["path_loss"], expect)
+    top = logits.argmax(-1)
+    right = int(top[0, 0] == 1) + int(top[0, 1] in (0, 3)) + 1
+    torch.testing.assert_close(out["path_acc"], torch.tensor(right / 3))
 
 
 def test_the_traced_goal_probabilities_are_the_full_passs_goal_head(plain_and_traced):
@@ -177,6 +242,15 @@ def test_bad_aux_options_are_one_line_errors():
     )
     with pytest.raises(ConfigError, match="--ppo.hit-coef.*--agent snail"):
         Trainer(bad, quiet=True)
+    with pytest.raises(ConfigError, match="--ppo.path-coef"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=-0.5)}))
+    from failmem.algos.train import policy_for
+
+    class NoWalks:  # an env that names its objects but cannot tell the way to the goal
+        num_objects = 3
+
+    with pytest.raises(ConfigError, match="--ppo.path-coef needs an env that reports shortest walks"):
+        policy_for(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=0.5)}), agent_spec("memory"), NoWalks())
 
 
 def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
@@ -255,3 +329,19 @@ def test_a_restart_embeds_only_the_episodes_new_to_a_bank():
     before = len(embedded)
     agent.restart(mask, reads, keep_context=True)  # nothing changed: nothing is embedded
     assert len(embedded) == before
+
+
+def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path):
+    """--ppo.path-coef end to end: the trainer asks the env for each rollout's labels and logs the head."""
+    import csv
+    from dataclasses import replace
+
+    from failmem.algos.train import Trainer
+    from failmem.config import preset
+
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5))
+    Trainer(cfg, quiet=True).run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert len(rows) == 2 and all(float(r["path_loss"]) > 0 and 0 <= float(r["path_acc"]) <= 1 for r in rows)
+    assert rows[0]["goal_loss"] == ""  # the other heads stay off

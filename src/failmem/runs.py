@@ -47,6 +47,8 @@ PROGRESS_FIELDS = [
     "goal_acc",
     "hit_loss",
     "hit_acc",
+    "path_loss",
+    "path_acc",
     "lr",
     "rollout_s",
     "update_s",

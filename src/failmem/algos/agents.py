@@ -107,11 +107,12 @@ def make_policy(
     context: str = "agent",
     goal_classes: int = 0,
     hit_classes: int = 0,
+    path_head: bool = False,
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
-    :func:`failmem.config.train_context`). ``goal_classes`` / ``hit_classes``: the auxiliary heads of
-    :class:`TrialPolicy` (0: none)."""
+    :func:`failmem.config.train_context`). ``goal_classes`` / ``hit_classes`` / ``path_head``: the auxiliary
+    heads of :class:`TrialPolicy` (0 / False: none)."""
     context = spec.context if context == "agent" else context
     return TrialPolicy(
         env.single_observation_space.shape,
@@ -126,6 +127,7 @@ def make_policy(
         memory_capacity=memory_capacity,
         goal_classes=goal_classes,
         hit_classes=hit_classes,
+        path_head=path_head,
     )
 
 

@@ -66,6 +66,11 @@ class PPOConfig:
     """Weight of an auxiliary cross-entropy that predicts, from each stored episode's trajectory vector
     v_tau, which object that episode ended on (or none), so that the memory reader learns to read which
     block failed (the env's ``hit``, which the error modes use too; 0: off, the paper)."""
+    path_coef: float = 0.0
+    """Weight of an auxiliary cross-entropy that predicts, at every step, a move that starts a shortest walk
+    to the task's goal (around its traps) from the policy's trunk: the log of the probability the head puts
+    on the set of such moves (privileged: the env's ``goal_moves``, the gridworld's; training only; 0: off,
+    the paper). It teaches the trunk "which way" to the block it believes is the goal."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
@@ -78,7 +83,9 @@ class PPOConfig:
                 "--ppo.lr": self.lr,
             }
         )
-        check_non_negative({"--ppo.goal-coef": self.goal_coef, "--ppo.hit-coef": self.hit_coef})
+        check_non_negative(
+            {"--ppo.goal-coef": self.goal_coef, "--ppo.hit-coef": self.hit_coef, "--ppo.path-coef": self.path_coef}
+        )
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
                 f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"
@@ -138,9 +145,14 @@ class RolloutTensors:
     frames: torch.Tensor | None = None
     goal: torch.Tensor | None = None
     """int64 [B], each trial's goal object (the auxiliary goal head's label), where the env reports it."""
+    goal_moves: torch.Tensor | None = None
+    """bool [T, B, A], the moves from each step's cell that start a shortest walk to the goal (the path
+    head's label; ``--ppo.path-coef``)."""
 
     @classmethod
-    def from_batch(cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True) -> RolloutTensors:
+    def from_batch(
+        cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True, goal_moves: np.ndarray | None = None
+    ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
         adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
@@ -168,6 +180,7 @@ class RolloutTensors:
             memory=[MemoryTensors.from_read(r, device, vis) for r, vis in zip(reads, visible)],
             frames=None if frames is None else t(frames),
             goal=None if batch.goal is None else t(batch.goal),
+            goal_moves=None if goal_moves is None else t(goal_moves),
         )
 
 
@@ -246,16 +259,21 @@ def ppo_loss(
     return loss, stats
 
 
-def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensors]) -> dict:
+def aux_losses(
+    heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensors], goal_moves: torch.Tensor | None = None
+) -> dict:
     """The auxiliary cross-entropies and accuracies of :meth:`TrialPolicy.forward` (``aux=True``).
 
     Args:
-        heads: ``goal`` logits [T, B, X] and/or ``hit``, one [N, B, X + 1] per bank read.
+        heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
         goal: int64 [B], each trial's goal object.
         memory: the snapshots the heads read; ``hits`` [B, N] labels each slot (-1: none, class X).
+        goal_moves: bool [T, B, A], the moves that start a shortest walk to the goal.
 
-    Returns ``goal_loss`` / ``goal_acc`` (mean over every step) and ``hit_loss`` / ``hit_acc`` (mean over
-    the stored episodes; 0 when no bank holds one), for the heads that exist."""
+    Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
+    the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
+    probability of the set of shortest-walk moves, and how often its top move is one of them, mean over the
+    steps from which the goal can be reached), for the heads that exist."""
     out = {}
     if "goal" in heads:
         if goal is None:
@@ -278,6 +296,16 @@ def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensor
         n = torch.stack(count).sum().clamp(min=1.0)
         out["hit_loss"] = torch.stack(losses).sum() / n
         out["hit_acc"] = torch.stack(right).sum() / n
+    if "path" in heads:
+        if goal_moves is None:
+            raise ValueError("the path head needs each step's shortest-walk moves (the env reports none)")
+        logits = heads["path"].float()
+        valid = goal_moves.any(-1)  # [T, B]
+        on_path = torch.logsumexp(logits.masked_fill(~goal_moves, float("-inf")), -1)
+        nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
+        n = valid.sum().clamp(min=1)
+        out["path_loss"] = nll.sum() / n
+        out["path_acc"] = (goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).squeeze(-1) & valid).sum() / n
     return out
 
 
@@ -306,7 +334,7 @@ class PPO:
         """PPO loss on the trials idx (columns of the [T, B] arrays)."""
         cfg = self.cfg
         memory = [m.index(idx) for m in data.memory]
-        aux = cfg.goal_coef > 0 or cfg.hit_coef > 0
+        aux = cfg.goal_coef > 0 or cfg.hit_coef > 0 or cfg.path_coef > 0
         out = self.net(
             data.obs[:, idx],
             data.prev_actions[:, idx],
@@ -331,8 +359,11 @@ class PPO:
             norm_adv=cfg.norm_adv,
         )
         if aux:
-            extra = aux_losses(out[2], None if data.goal is None else data.goal[idx], memory)
-            loss = loss + cfg.goal_coef * extra.get("goal_loss", 0.0) + cfg.hit_coef * extra.get("hit_loss", 0.0)
+            goal = None if data.goal is None else data.goal[idx]
+            moves = None if data.goal_moves is None else data.goal_moves[:, idx]
+            extra = aux_losses(out[2], goal, memory, moves)
+            for name, coef in (("goal", cfg.goal_coef), ("hit", cfg.hit_coef), ("path", cfg.path_coef)):
+                loss = loss + coef * extra.get(f"{name}_loss", 0.0)
             stats.update({k: v.detach() for k, v in extra.items()})
         return loss, stats
 

@@ -37,7 +37,8 @@ from failmem.trials import run_trials, write_trials
 
 
 def policy_for(cfg: TrainConfig, spec, env):
-    """The run's network, with the auxiliary heads that --ppo.goal-coef / --ppo.hit-coef train."""
+    """The run's network, with the auxiliary heads that --ppo.goal-coef / --ppo.hit-coef / --ppo.path-coef
+    train."""
     x = env.num_objects
     if (cfg.ppo.goal_coef > 0 or cfg.ppo.hit_coef > 0) and not x:
         raise ConfigError(
@@ -49,10 +50,16 @@ def policy_for(cfg: TrainConfig, spec, env):
             f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {cfg.agent} has none "
             "(use memory, memory-sf or memory-sf-mix)"
         )
+    if cfg.ppo.path_coef > 0 and not callable(getattr(env, "goal_moves", None)):
+        raise ConfigError(
+            f"--ppo.path-coef needs an env that reports shortest walks to the goal (goal_moves: the gridworld); "
+            f"{cfg.env} does not"
+        )
     return make_policy(
         spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg),
         goal_classes=x if cfg.ppo.goal_coef > 0 else 0,
         hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
+        path_head=cfg.ppo.path_coef > 0,
     )  # fmt: skip
 
 
@@ -161,7 +168,8 @@ class Trainer:
         t0 = time.perf_counter()
         batch = self.collect()
         t1 = time.perf_counter()
-        data = RolloutTensors.from_batch(batch, self.cfg.ppo, self.device)
+        moves = self.env.goal_moves(batch.task_ids, batch.states) if self.cfg.ppo.path_coef > 0 else None
+        data = RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, goal_moves=moves)
         lr = self.lr_now()
         self.ppo.set_lr(lr)
         try:

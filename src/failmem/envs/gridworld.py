@@ -46,6 +46,9 @@ AGENT = np.uint8(0)
 MOVES = np.array([[0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int16)
 ACTION_NAMES = ("left", "right", "up", "down")
 
+#: Path length of a cell from which a block cannot be reached (see :func:`distance_fields`).
+UNREACHABLE = np.int32(1 << 20)
+
 
 @dataclass(frozen=True)
 class GridworldConfig:
@@ -174,6 +177,35 @@ def count_layouts(size: int, num_blocks: int) -> int:
     for k in range(num_blocks + 1):
         total *= cells - k
     return max(total, 0)
+
+
+def distance_fields(blocks: np.ndarray, size: int) -> np.ndarray:
+    """Path lengths to each block, walking only on free cells.
+
+    Args:
+        blocks: int [B, X, 2] block cells.
+
+    Returns:
+        int32 [B, X, W, W]: steps from each cell to block x without touching another block
+        (UNREACHABLE where no such path exists, and on the other blocks' cells).
+    """
+    b, x = blocks.shape[:2]
+    occupied = np.zeros((b, size, size), bool)
+    occupied[np.arange(b)[:, None], blocks[..., 0], blocks[..., 1]] = True
+    dist = np.full((b, x, size, size), UNREACHABLE, np.int32)
+    bi, xi = np.meshgrid(np.arange(b), np.arange(x), indexing="ij")
+    dist[bi, xi, blocks[..., 0], blocks[..., 1]] = 0
+    passable = ~occupied[:, None]  # a path runs over free cells and ends on its target
+    while True:
+        nb = np.full_like(dist, UNREACHABLE)
+        nb[..., 1:, :] = np.minimum(nb[..., 1:, :], dist[..., :-1, :])
+        nb[..., :-1, :] = np.minimum(nb[..., :-1, :], dist[..., 1:, :])
+        nb[..., :, 1:] = np.minimum(nb[..., :, 1:], dist[..., :, :-1])
+        nb[..., :, :-1] = np.minimum(nb[..., :, :-1], dist[..., :, 1:])
+        new = np.where(passable, np.minimum(dist, nb + 1), dist)
+        if np.array_equal(new, dist):
+            return dist
+        dist = new
 
 
 class GridworldTasks:
@@ -305,6 +337,29 @@ class GridworldBatch:
     def render_states(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
         """Observations of stored states (agent cells): task_ids [M], states [M, 2] -> uint8 [M, H, W, 3]."""
         return self.render_layout(task_ids, states)
+
+    def goal_moves(self, task_ids: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Privileged training label (``--ppo.path-coef``): which moves start a shortest walk to the task's
+        goal, around its traps.
+
+        Args:
+            task_ids: int [B].
+            cells: int [..., B, 2], the agent's cells (e.g. a trial record's ``states`` [T, B, 2]).
+
+        Returns:
+            bool [..., B, A]: move a (:data:`MOVES`) from the cell brings the agent one step closer to the
+            goal; all False on a block and where the goal cannot be reached. (About 10 ms for B = 64 on the
+            8x8 grid: the B goals' path lengths are computed at each call.)
+        """
+        task_ids = self.tasks.check_task_ids(task_ids)
+        lay, w, b = self.tasks.layouts, self.cfg.size, len(task_ids)
+        dist = distance_fields(lay.blocks[task_ids].astype(np.int64), w)[np.arange(b), lay.goal[task_ids]]
+        cells = np.asarray(cells, np.int64)
+        col = np.broadcast_to(np.arange(b), cells.shape[:-1])
+        here = dist[col, cells[..., 0], cells[..., 1]]  # [..., B]
+        nxt = np.clip(cells[..., None, :] + MOVES, 0, w - 1)  # [..., B, A, 2]
+        there = dist[col[..., None], nxt[..., 0], nxt[..., 1]]
+        return (here[..., None] < UNREACHABLE) & (there == here[..., None] - 1)
 
     # -- TaskEnv --------------------------------------------------------------------------------------
     def _info(self, is_success: np.ndarray, hit: np.ndarray) -> dict:

@@ -13,10 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS
-from failmem.envs.gridworld import MOVES
+from failmem.envs.gridworld import MOVES, UNREACHABLE, distance_fields  # noqa: F401 (re-exported)
 from failmem.memory.bank import MemoryRead
-
-UNREACHABLE = np.int32(1 << 20)
 
 
 class RandomAgent:
@@ -37,35 +35,6 @@ class RandomAgent:
 
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         return self.rng.integers(0, self.num_actions, self.num_envs), {}
-
-
-def distance_fields(blocks: np.ndarray, size: int) -> np.ndarray:
-    """Path lengths to each block, walking only on free cells.
-
-    Args:
-        blocks: int [B, X, 2] block cells.
-
-    Returns:
-        int32 [B, X, W, W]: steps from each cell to block x without touching another block
-        (UNREACHABLE where no such path exists, and on the other blocks' cells).
-    """
-    b, x = blocks.shape[:2]
-    occupied = np.zeros((b, size, size), bool)
-    occupied[np.arange(b)[:, None], blocks[..., 0], blocks[..., 1]] = True
-    dist = np.full((b, x, size, size), UNREACHABLE, np.int32)
-    bi, xi = np.meshgrid(np.arange(b), np.arange(x), indexing="ij")
-    dist[bi, xi, blocks[..., 0], blocks[..., 1]] = 0
-    passable = ~occupied[:, None]  # a path runs over free cells and ends on its target
-    while True:
-        nb = np.full_like(dist, UNREACHABLE)
-        nb[..., 1:, :] = np.minimum(nb[..., 1:, :], dist[..., :-1, :])
-        nb[..., :-1, :] = np.minimum(nb[..., :-1, :], dist[..., 1:, :])
-        nb[..., :, 1:] = np.minimum(nb[..., :, 1:], dist[..., :, :-1])
-        nb[..., :, :-1] = np.minimum(nb[..., :, :-1], dist[..., :, 1:])
-        new = np.where(passable, np.minimum(dist, nb + 1), dist)
-        if np.array_equal(new, dist):
-            return dist
-        dist = new
 
 
 class GridworldOracle:

@@ -136,6 +136,11 @@ SPECS: dict[str, CompareSpec] = {
                 (*TESTED, *AUX, "--ppo.lr", "5e-4"),
             ),
             Variant(
+                "memory-tested-aux-lr5e-4-path",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.path-coef", "0.5"),
+            ),
+            Variant(
                 "memory-tested-aux-lr5e-4-anneal",
                 "memory",
                 (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.anneal-lr"),

@@ -221,6 +221,8 @@ class TrialPolicy(nn.Module):
             goal, from the trunk (training only; ``forward(..., aux=True)``).
         hit_classes: X + 1 > 0 adds the auxiliary hit head: logits of which object each stored episode
             ended on (class X: none), from its trajectory vector v_tau (training only).
+        path_head: adds the auxiliary path head: logits [T, B, A] of a move that starts a shortest walk
+            to the task's goal, from the trunk (training only).
     """
 
     def __init__(
@@ -237,6 +239,7 @@ class TrialPolicy(nn.Module):
         memory_capacity: int = 8,
         goal_classes: int = 0,
         hit_classes: int = 0,
+        path_head: bool = False,
     ):
         super().__init__()
         if context not in ("trial", "episode"):
@@ -265,6 +268,7 @@ class TrialPolicy(nn.Module):
         # Auxiliary heads (training only; the policy and value never read them).
         self.goal_head = nn.Linear(cfg.hidden, goal_classes) if goal_classes else None
         self.hit_head = nn.Linear(e, hit_classes) if hit_classes and self.memory.read_dim else None
+        self.path_head = nn.Linear(cfg.hidden, num_actions) if path_head else None
         if cfg.init == "orthogonal":
             self._orthogonal_init()
         nn.init.orthogonal_(self.pi.weight, 0.01)
@@ -380,7 +384,8 @@ class TrialPolicy(nn.Module):
         self, obs, prev_action, prev_reward, episode_start, memory: list[MemoryTensors], frames=None, aux=False
     ):
         """Logits [T, B, A] and values [T, B] for whole trials (and, with ``aux``, a dict of the auxiliary
-        heads' logits: ``goal`` [T, B, X] and ``hit`` one [N, B, X + 1] per bank read, where built).
+        heads' logits: ``goal`` [T, B, X], ``hit`` one [N, B, X + 1] per bank read and ``path`` [T, B, A],
+        where built).
 
         Args:
             obs: uint8 [T, B, H, W, C]; prev_action int [T, B] (-1: none); prev_reward [T, B];
@@ -412,6 +417,8 @@ class TrialPolicy(nn.Module):
             out["goal"] = self.goal_head(h)
         if self.hit_head is not None:
             out["hit"] = [self.hit_head(v) for v in trajs]
+        if self.path_head is not None:
+            out["path"] = self.path_head(h)
         return out
 
     # -- one step -------------------------------------------------------------------------------------
