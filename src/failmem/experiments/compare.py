@@ -222,6 +222,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.gamma", "0.99"),
             ),
+            Variant(
+                "memory-tested-aux-path",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
