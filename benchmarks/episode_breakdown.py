@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from failmem.envs.gridworld import distance_fields
 from failmem.errors import ConfigError
-from failmem.eval.scripted import distance_fields
 
 
 def episode_rows(trace: dict) -> dict:

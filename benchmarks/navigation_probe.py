@@ -24,8 +24,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
-from failmem.eval.scripted import distance_fields
+from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig, distance_fields
 from failmem.models.encoders import make_encoder
 
 

@@ -17,8 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from failmem.envs.gridworld import MOVES, GridworldBatch
-from failmem.eval.scripted import distance_fields
+from failmem.envs.gridworld import MOVES, GridworldBatch, distance_fields
 from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.trials import Outcome, run_trials
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS
-from failmem.envs.gridworld import MOVES, UNREACHABLE, distance_fields  # noqa: F401 (re-exported)
+from failmem.envs.gridworld import MOVES, UNREACHABLE, distance_fields
 from failmem.memory.bank import MemoryRead
 
 
