@@ -305,7 +305,7 @@ def aux_losses(
         nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
         n = valid.sum().clamp(min=1)
         out["path_loss"] = nll.sum() / n
-        out["path_acc"] = (goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).squeeze(-1) & valid).sum() / n
+        out["path_acc"] = goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
     return out
 
 
