@@ -22,7 +22,10 @@ which block is the goal, and walk there. Printed (and, with ``--out``, written a
   yet), where the answer is in the bank: its outcomes and, for runs trained with a goal head
   (``--ppo.goal-coef``), how often that head, read from the same trunk as the policy, names the goal at the
   episode's first step. A head that knows the goal while the episode still fails points at the walk, not
-  at the reading of the bank.
+  at the reading of the bank;
+- of the tasks whose first episode ended on a trap, the second episode's repeat grouped by how far that
+  trap lies from the start (``repeat_by_trap_distance``), with the goal head's probability of that trap
+  and the policy's least confident step in the episodes that repeat it and in those that turn away.
 """
 
 from __future__ import annotations
@@ -71,9 +74,13 @@ def timeout_kinds(trace: dict, rows: dict, tail: int = 20) -> np.ndarray:
     return kind
 
 
-def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -> dict:
+def breakdown(
+    trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int, block_distance: np.ndarray | None = None
+) -> dict:
     """The tables of the module docstring, from a trace (``failmem.eval.trace``), each traced task's goal
-    index and shortest walk to it (in trace order) and the number of traps per task."""
+    index and shortest walk to it (in trace order) and the number of traps per task; ``block_distance``
+    (int [n, X], optional): the walk from each task's start to each of its blocks, for the repeat by
+    distance."""
     hit, success = trace["hit"], trace["success"].astype(bool)
     n, k = hit.shape
     rows = episode_rows(trace)
@@ -170,7 +177,49 @@ def breakdown(trace: dict, goal: np.ndarray, shortest: np.ndarray, traps: int) -
             )
         probs = trace["probs"][rows["first"][i, j], i]  # [m, A]
         both["first_move_max_prob"] = round(float(np.nanmax(probs, -1).mean()), 4) if probs.size else None
-    return {"tasks": n, "per_episode": per_episode, "episode3_by_history": groups, "every_trap_known": both}
+    out = {"tasks": n, "per_episode": per_episode, "episode3_by_history": groups, "every_trap_known": both}
+    if block_distance is not None and k >= 2:
+        out["repeat_by_trap_distance"] = repeat_by_distance(trace, rows, block_distance)
+    return out
+
+
+#: Bins of the walk from the start to the trap that episode 1 ended on (``repeat_by_distance``).
+DISTANCE_BINS = ((1, 1), (2, 2), (3, 3), (4, 5), (6, 10**6))
+
+
+def repeat_by_distance(trace: dict, rows: dict, block_distance: np.ndarray) -> list[dict]:
+    """Of the tasks whose first episode ended on a trap, grouped by how far that trap lies from the start
+    (DISTANCE_BINS, in steps): how many, the share whose second episode ends on it again, and for those
+    that do and those that do not, the goal head's probability of that trap at episode 2's first step (a
+    trunk that knows the trap is not the goal says about 0) and the policy's lowest top-action
+    probability over episode 2's steps (how close the greedy walk came to turning away)."""
+    hit, success = trace["hit"], trace["success"].astype(bool)
+    failed = np.flatnonzero((hit[:, 0] >= 0) & ~success[:, 0])
+    trap = hit[failed, 0]
+    dist = block_distance[failed, trap]
+    again = hit[failed, 1] == trap
+    first = rows["first"][failed, 1]
+    p_trap = trace["goal_probs"][first, failed, trap] if "goal_probs" in trace else None
+    low = None
+    if "probs" in trace:
+        top = np.nanmax(trace["probs"], -1)  # [S, n]
+        here = trace["valid"] & (trace["episode"] == 1)
+        low = np.array([top[here[:, i], i].min() if here[:, i].any() else np.nan for i in failed])
+    table = []
+    for lo, hi in DISTANCE_BINS:
+        m = (dist >= lo) & (dist <= hi)
+        row = {
+            "distance": f"{lo}" if lo == hi else (f"{lo}-{hi}" if hi < 10**6 else f">={lo}"),
+            "tasks": int(m.sum()),
+            "same_trap_again": round(float(again[m].mean()), 4) if m.any() else None,
+        }
+        for name, sel in (("again", m & again), ("turned", m & ~again)):
+            if p_trap is not None:
+                row[f"goal_head_p_trap_{name}"] = round(float(p_trap[sel].mean()), 4) if sel.any() else None
+            if low is not None:
+                row[f"lowest_top_prob_{name}"] = round(float(np.nanmean(low[sel])), 4) if sel.any() else None
+        table.append(row)
+    return table
 
 
 def main():
@@ -195,11 +244,12 @@ def main():
     goal = lay.goal[ids].astype(np.int64)
     fields = distance_fields(lay.blocks[ids].astype(np.int64), cfg.gridworld.size)  # [n, X, W, W]
     start = lay.agent[ids].astype(np.int64)
-    shortest = fields[np.arange(len(ids)), goal, start[:, 0], start[:, 1]]
+    to_blocks = fields[np.arange(len(ids)), :, start[:, 0], start[:, 1]]  # [n, X]
+    shortest = to_blocks[np.arange(len(ids)), goal]
     out = {
         "run": str(args.run_dir),
         "trace": str(args.trace),
-        **breakdown(trace, goal, shortest, traps=cfg.gridworld.num_blocks - 1),
+        **breakdown(trace, goal, shortest, traps=cfg.gridworld.num_blocks - 1, block_distance=to_blocks),
     }
     text = json.dumps(out)
     print(text)

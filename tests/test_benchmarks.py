@@ -184,3 +184,39 @@ def test_episode_breakdown_tells_a_walk_into_a_wall_from_walking_back_and_forth(
     assert ep1["no_hit_wall_p_action"] == 0.7
     trace["hit"] = np.array([[0], [-1], [-1]])  # an episode that hit a block is not a timeout
     assert timeout_kinds(trace, episode_rows(trace)).tolist() == [[0], [2], [3]]
+
+
+def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
+    """4 tasks, 2 episodes of 2 steps (goal 2): tasks 0 and 1 fail on trap 0 at distance 1, task 0 walks
+    onto it again and task 1 turns away; task 2 fails on trap 1 at distance 4 and repeats it; task 3 succeeds
+    first and is left out."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from episode_breakdown import breakdown
+
+    hit = np.array([[0, 0], [0, 2], [1, 1], [2, 2]])
+    goal = np.full(4, 2)
+    dist = np.array([[1, 5, 6], [1, 3, 3], [2, 4, 5], [3, 3, 1]])
+    goal_probs = np.full((4, 4, 3), 1 / 3, np.float32)
+    goal_probs[2:, 0] = [0.1, 0.3, 0.6]  # episode 2's first step: task 0 gives trap 0 p 0.1
+    goal_probs[2:, 1] = [0.3, 0.1, 0.6]
+    goal_probs[2:, 2] = [0.2, 0.3, 0.5]
+    probs = np.full((4, 4, 4), 0.2, np.float32)
+    probs[:, :, 0] = 0.4
+    probs[3, 0, 0] = 0.7  # task 0's episode 2: its least confident step has top probability 0.4
+    trace = {
+        "hit": hit,
+        "success": hit == goal[:, None],
+        "valid": np.ones((4, 4), bool),
+        "episode": np.repeat(np.arange(2), 2)[:, None].repeat(4, 1),
+        "goal_probs": goal_probs,
+        "probs": probs,
+    }
+    out = breakdown(trace, goal, shortest=dist[:, 2], traps=2, block_distance=dist)
+    rows = {r["distance"]: r for r in out["repeat_by_trap_distance"]}
+    assert [r["tasks"] for r in out["repeat_by_trap_distance"]] == [2, 0, 0, 1, 0]
+    assert rows["1"]["same_trap_again"] == 0.5 and rows["4-5"]["same_trap_again"] == 1.0
+    assert rows["2"]["same_trap_again"] is None
+    assert rows["1"]["goal_head_p_trap_again"] == 0.1 and rows["1"]["goal_head_p_trap_turned"] == 0.3
+    assert rows["4-5"]["goal_head_p_trap_again"] == 0.3 and rows["4-5"]["goal_head_p_trap_turned"] is None
+    assert rows["1"]["lowest_top_prob_again"] == 0.4
+    assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
