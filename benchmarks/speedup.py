@@ -9,6 +9,10 @@ rollout, then ``--rollouts`` timed ones) alternately with the code of ``--base``
 times each, so that both see the same machine within the same minutes. It prints one JSON document: the
 median env-steps/s of each side, every single measurement, and the ratio of the medians. The default base
 is the last commit before the faster loop (``docs/performance.md``).
+
+The preset ``cpu`` means the same work on both sides: this tree's ``cpu-paper-rule``, the CPU preset as
+it was before it gained the training beyond the paper on 2026-12-17 (today's ``cpu`` has no
+counterpart in such a base).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = "91459fb"  # main before the faster loop (2026-12-15)
+#: The name on this tree of a preset that a base of before 2026-12-17 knows under another name.
+NEW_TREE_PRESET = {"cpu": "cpu-paper-rule"}
 
 
 def extract(rev: str, into: Path) -> Path:
@@ -71,7 +77,8 @@ def main():
             runs = {"base": [], "new": []}
             for _ in range(args.repeats):
                 for side, src in (("base", base_src), ("new", ROOT / "src")):
-                    r = bench(src, agent, preset, args.rollouts, args.threads, args.extra.split())
+                    name = NEW_TREE_PRESET.get(preset, preset) if side == "new" else preset
+                    r = bench(src, agent, name, args.rollouts, args.threads, args.extra.split())
                     runs[side].append(r)
             base = statistics.median(r["env_steps_per_s"] for r in runs["base"])
             new = statistics.median(r["env_steps_per_s"] for r in runs["new"])

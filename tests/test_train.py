@@ -191,7 +191,7 @@ def test_nan_loss_stops_with_a_checkpoint_and_the_step(tmp_path):
     [
         (["--env", "atari"], "--env must be one of gridworld"),
         (["--agent", "dqn"], "--agent must be one of memory, snail"),
-        (["--preset", "huge"], "--preset must be one of cpu, paper, smoke"),
+        (["--preset", "huge"], "--preset must be one of cpu, cpu-paper-rule, paper, smoke"),
         (["--total-steps", "0"], "--total-steps must be positive"),
         (["--ppo.num-trials", "-1"], "--ppo.num-trials must be positive"),
         (["--memory.length", "0"], "--memory.length must be positive"),
@@ -221,6 +221,59 @@ def test_presets_parse_and_override():
     cfg = parse_train_config(["--preset", "paper", "--ppo.lr", "1e-3"])
     assert cfg.preset == "paper" and cfg.model.encoder == "impala" and cfg.gridworld.cell_px == 4 and cfg.ppo.lr == 1e-3
     assert parse_train_config([]).preset == "cpu"
+
+
+def test_the_cpu_preset_is_the_measured_recovery_training():
+    """The default is exactly what docs/results/gridworld-cpu-tested.md measured: the old CPU preset
+    (cpu-paper-rule) with the spec's variant memory-tested-aux-path's flags, the context resolved."""
+    from failmem.config import to_dict, train_context
+    from failmem.experiments.compare import SPECS
+
+    (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == "memory-tested-aux-path"]
+    measured = parse_train_config(["--preset", "cpu-paper-rule", *variant.args])
+    default = parse_train_config([])
+    assert train_context(default) == train_context(measured) == "episode"
+    same = {"preset": "cpu", "train_context": default.train_context}
+    assert to_dict(replace(measured, **same)) == to_dict(default)
+    assert SPECS["gridworld-cpu-tested"].preset == "cpu-paper-rule"
+
+
+def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
+    """The default's options together, at the smoke preset's size: every head trains and logs, and the
+    first epoch's ratio is still 1 (the first rollout's banks are empty: no hit labels yet)."""
+    from failmem.config import with_recovery_training
+
+    cfg = replace(with_recovery_training(preset("smoke")), run_dir=tmp_path / "run", threads=1, total_steps=160)
+    summary = Trainer(cfg, quiet=True).run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert len(rows) == 2 and summary["n_tasks"] == 16
+    for name in ("goal", "hit", "path"):  # the hit head has labels once the banks hold episodes
+        assert all(np.isfinite(float(r[f"{name}_loss"])) for r in rows) and float(rows[-1][f"{name}_loss"]) > 0
+    assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
+
+
+@pytest.mark.parametrize(
+    "argv, context, write, heads",
+    [
+        (["--agent", "snail"], "trial", "trial", (0.5, 0.0, 0.5)),  # no reader: no hit head
+        (["--agent", "snail-cat"], "agent", "trial", (0.5, 0.0, 0.5)),  # its bank starts its context
+        (["--agent", "ppo-finetune"], "episode", "trial", (0.5, 0.0, 0.5)),
+        (["--agent", "memory-sf"], "episode", "episode", (0.5, 0.5, 0.5)),
+        (["--preset", "cpu-paper-rule"], "agent", "trial", (0.0, 0.0, 0.0)),
+        (["--preset", "paper"], "agent", "trial", (0.0, 0.0, 0.0)),
+        (["--env", "miniworld"], "agent", "trial", (0.0, 0.0, 0.0)),  # measured on the gridworld only
+        (["--env", "my_pkg.envs:make"], "agent", "trial", (0.0, 0.0, 0.0)),
+        (["--ppo.path-coef", "0"], "episode", "episode", (0.5, 0.5, 0.0)),  # a flag still overrides
+    ],
+)
+def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, context, write, heads):
+    from failmem.config import train_context, validate
+
+    cfg = parse_train_config(argv)
+    if ":" not in cfg.env:
+        validate(cfg)  # every agent's default is a valid config
+    assert (train_context(cfg), cfg.memory.write) == (context, write)
+    assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
 
 
 def test_a_run_directory_in_use_is_refused(tmp_path):

@@ -54,10 +54,15 @@ def _flag_from_argv(argv: list[str], flag: str, default: str) -> str:
 
 
 def parse_train_config(argv: list[str], prog: str = "failmem train"):
-    """``--preset NAME`` (for ``--env ENV``) picks the defaults; every other flag overrides a field."""
+    """``--preset NAME`` (for ``--env ENV`` and ``--agent AGENT``) picks the defaults; every other flag
+    overrides a field."""
     from failmem.config import TrainConfig, preset
 
-    base = preset(_flag_from_argv(argv, "--preset", "cpu"), _flag_from_argv(argv, "--env", "gridworld"))
+    base = preset(
+        _flag_from_argv(argv, "--preset", "cpu"),
+        _flag_from_argv(argv, "--env", "gridworld"),
+        _flag_from_argv(argv, "--agent", "memory"),
+    )
     return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
 
 

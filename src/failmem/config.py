@@ -4,8 +4,11 @@
 (``failmem train --help`` lists them). Presets:
 
 - ``cpu`` (the default): the gridworld at 16x16x3 pixels with a keypoint encoder, 10,000 training tasks,
-  6M env steps, sized for an hour on a 2-core CPU; ``docs/presets.md`` says what differs from the paper
-  and why.
+  6M env steps, sized for an hour on a 2-core CPU, and on the gridworld trained beyond the paper's rule
+  (trained as it is tested, with the goal, hit and path heads: RECOVERY_TRAINING); ``docs/presets.md``
+  says what differs from the paper and why.
+- ``cpu-paper-rule``: the same sizes with the paper's training rule (the ``cpu`` preset before
+  2026-12-17, which every comparison spec measured before then uses).
 - ``paper``: the paper's settings (64x64x3 pixels, IMPALA-CNN, 48 parallel trials, minibatches of 12
   trials, Adam 2.5e-4, gamma 0.999, entropy 0.004, N = 8, L = 6).
 - ``smoke``: a tiny run that checks the whole pipeline in seconds.
@@ -63,7 +66,9 @@ MEMORY_WRITE_RULES = ("trial", "episode")
 class TrainConfig:
     """One training run: an agent trained with PPO over trials on one environment.
 
-    Its field defaults are the ``cpu`` preset; the other presets override fields (see PRESETS)."""
+    Its field defaults are the ``cpu-paper-rule`` preset (every option beyond the paper off, so that a
+    config.json written before an option existed reads back without it); the other presets override
+    fields (see PRESETS and :func:`preset`)."""
 
     env: str = "gridworld"
     """Environment: gridworld, miniworld, reacher, a factory as ``package.module:function``, or the name
@@ -84,8 +89,8 @@ class TrainConfig:
     """What the history core sees in training: ``agent`` (the agent's training rule: the whole trial for
     memory, snail, rl2), ``test`` (the agent's test-time rule: the current episode for the memory agents,
     the trial for snail and rl2), ``trial`` or ``episode``."""
-    preset: str = "cpu"
-    """The preset these defaults came from (cpu, paper or smoke)."""
+    preset: str = "cpu-paper-rule"
+    """The preset these defaults came from (cpu, cpu-paper-rule, paper or smoke)."""
     total_steps: int = 6_000_000
     """Env steps to train for (rounded up to whole rollouts)."""
     seed: int = 0
@@ -146,9 +151,53 @@ class TrainConfig:
         )
 
 
+def cpu_paper_rule_preset() -> TrainConfig:
+    """The field defaults of TrainConfig: the CPU preset's sizes, trained by the paper's rule."""
+    return TrainConfig(preset="cpu-paper-rule")
+
+
+#: What the ``cpu`` preset adds to ``cpu-paper-rule`` on the gridworld (docs/presets.md, "Training beyond
+#: the paper"; measured in docs/results/gridworld-cpu-tested.md): the history core sees what the test shows
+#: it (the current episode for the memory agents), failures enter the bank when their episode ends, and
+#: three auxiliary heads (privileged labels, training only) predict the task's goal, each stored
+#: episode's end (agents with a memory reader only) and a shortest move to the goal.
+RECOVERY_TRAINING = {
+    "train_context": "test",
+    "memory.write": "episode",
+    "ppo.goal_coef": 0.5,
+    "ppo.hit_coef": 0.5,
+    "ppo.path_coef": 0.5,
+}
+
+
 def cpu_preset() -> TrainConfig:
-    """The field defaults of TrainConfig are the CPU preset."""
-    return TrainConfig(preset="cpu")
+    """The CPU preset for the memory agent on the gridworld (:func:`preset` adapts it to other agents and
+    envs)."""
+    return with_recovery_training(dataclasses.replace(cpu_paper_rule_preset(), preset="cpu"))
+
+
+def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConfig:
+    """``cfg`` with RECOVERY_TRAINING's options, as far as ``agent`` takes them: the hit head needs a memory
+    reader (stored episodes to label) and writing the bank each episode only matters with one; an agent
+    whose bank is the start of its context (snail-cat) keeps the paper's context and bank rule, which it
+    requires (:func:`validate`). Unknown agent names get everything (validate names them)."""
+    from failmem.algos.agents import AGENTS
+
+    spec = AGENTS.get(agent)
+    reader = spec is None or (bool(spec.banks) and spec.memory_input == "reader")
+    prefix = spec is not None and spec.memory_input == "concat"
+    r = RECOVERY_TRAINING
+    return dataclasses.replace(
+        cfg,
+        train_context=cfg.train_context if prefix else r["train_context"],
+        memory=dataclasses.replace(cfg.memory, write=r["memory.write"]) if reader else cfg.memory,
+        ppo=dataclasses.replace(
+            cfg.ppo,
+            goal_coef=r["ppo.goal_coef"],
+            hit_coef=r["ppo.hit_coef"] if reader else 0.0,
+            path_coef=r["ppo.path_coef"],
+        ),
+    )
 
 
 def paper_preset() -> TrainConfig:
@@ -188,7 +237,7 @@ def smoke_preset() -> TrainConfig:
     )
 
 
-PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
+PRESETS = {"cpu": cpu_preset, "cpu-paper-rule": cpu_paper_rule_preset, "paper": paper_preset, "smoke": smoke_preset}
 
 TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
 #: The evaluation's context rules at training time (``agent``: the agent's own).
@@ -233,11 +282,18 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     )
 
 
-def preset(name: str, env: str = "gridworld") -> TrainConfig:
-    """The preset ``name`` for ``env`` (the gridworld's, adapted for the 3D room and the arm)."""
+def preset(name: str, env: str = "gridworld", agent: str = "memory") -> TrainConfig:
+    """The preset ``name`` for ``env`` and ``agent`` (the gridworld's, adapted for the 3D room and the arm).
+
+    The ``cpu`` preset's training beyond the paper (RECOVERY_TRAINING) was measured on the gridworld with
+    the memory agent: other envs get the paper's rule (the path head needs the gridworld's shortest walks),
+    other agents what they can take (:func:`with_recovery_training`)."""
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
     cfg = PRESETS[name]()
+    if name == "cpu":
+        plain = dataclasses.replace(cpu_paper_rule_preset(), preset="cpu")
+        cfg = with_recovery_training(plain, agent) if env == "gridworld" else plain
     return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
 
 

@@ -59,7 +59,9 @@ class CompareSpec:
     variants: tuple[Variant, ...]
     seeds: tuple[int, ...] = (0, 1, 2)
     env: str = "gridworld"
-    preset: str = "cpu"
+    preset: str = "cpu-paper-rule"
+    """Every spec measured before 2026-12-17 ran on what is now ``cpu-paper-rule`` (then ``cpu``): its
+    variants name the options beyond the paper they add."""
     total_steps: int = 1_000_000
     eval_every_steps: int = 250_000
     """Held-out evaluations during training (the error modes over training)."""
