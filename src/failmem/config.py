@@ -290,10 +290,11 @@ def preset(name: str, env: str = "gridworld", agent: str = "memory") -> TrainCon
     other agents what they can take (:func:`with_recovery_training`)."""
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
-    cfg = PRESETS[name]()
     if name == "cpu":
         plain = dataclasses.replace(cpu_paper_rule_preset(), preset="cpu")
         cfg = with_recovery_training(plain, agent) if env == "gridworld" else plain
+    else:
+        cfg = PRESETS[name]()
     return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
 
 
