@@ -170,10 +170,11 @@ RECOVERY_TRAINING = {
 }
 
 
-def cpu_preset() -> TrainConfig:
-    """The CPU preset for the memory agent on the gridworld (:func:`preset` adapts it to other agents and
-    envs)."""
-    return with_recovery_training(dataclasses.replace(cpu_paper_rule_preset(), preset="cpu"))
+def cpu_preset(env: str = "gridworld", agent: str = "memory") -> TrainConfig:
+    """``cpu-paper-rule`` with RECOVERY_TRAINING for ``agent`` on the gridworld; the paper's rule on other envs
+    (:func:`preset` then adapts the sizes to the 3D room and the arm)."""
+    plain = dataclasses.replace(cpu_paper_rule_preset(), preset="cpu")
+    return with_recovery_training(plain, agent) if env == "gridworld" else plain
 
 
 def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConfig:
@@ -184,7 +185,7 @@ def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConf
     from failmem.algos.agents import AGENTS
 
     spec = AGENTS.get(agent)
-    reader = spec is None or (bool(spec.banks) and spec.memory_input == "reader")
+    reader = spec is None or spec.has_reader
     prefix = spec is not None and spec.memory_input == "concat"
     r = RECOVERY_TRAINING
     return dataclasses.replace(
@@ -290,11 +291,7 @@ def preset(name: str, env: str = "gridworld", agent: str = "memory") -> TrainCon
     other agents what they can take (:func:`with_recovery_training`)."""
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
-    if name == "cpu":
-        plain = dataclasses.replace(cpu_paper_rule_preset(), preset="cpu")
-        cfg = with_recovery_training(plain, agent) if env == "gridworld" else plain
-    else:
-        cfg = PRESETS[name]()
+    cfg = cpu_preset(env, agent) if name == "cpu" else PRESETS[name]()
     return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
 
 
@@ -345,7 +342,7 @@ def validate(cfg: TrainConfig) -> None:
     check_choice("--device", cfg.device, DEVICES)
     check_choice("--train-context", cfg.train_context, TRAIN_CONTEXTS)
     check_choice("--eval.context", cfg.eval.context, EVAL_CONTEXTS)
-    if cfg.model.read_film and (spec.memory_input != "reader" or not spec.banks):
+    if cfg.model.read_film and not spec.has_reader:
         raise ConfigError(f"--model.read-film needs an agent with a memory reader (--agent {cfg.agent} has none)")
     if spec.memory_input == "concat":
         if cfg.memory.write == "episode":

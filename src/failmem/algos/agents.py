@@ -35,6 +35,11 @@ class AgentSpec:
     memory_input: str = "reader"
     finetune: bool = False
 
+    @property
+    def has_reader(self) -> bool:
+        """Whether the agent reads its banks through memory readers (trajectory vectors v_tau per slot)."""
+        return bool(self.banks) and self.memory_input == "reader"
+
 
 FAILURES = ("failures", "evict_oldest")
 

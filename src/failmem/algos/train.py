@@ -45,7 +45,7 @@ def policy_for(cfg: TrainConfig, spec, env):
             f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
             f"(num_objects); {cfg.env} does not"
         )
-    if cfg.ppo.hit_coef > 0 and (not spec.banks or spec.memory_input != "reader"):
+    if cfg.ppo.hit_coef > 0 and not spec.has_reader:
         raise ConfigError(
             f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {cfg.agent} has none "
             "(use memory, memory-sf or memory-sf-mix)"
