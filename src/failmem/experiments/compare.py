@@ -229,6 +229,16 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.path-coef", "0.5"),
             ),
+            Variant(  # the CPU preset with 2 optimiser epochs instead of 3: a faster loop, is it as good?
+                "memory-tested-aux-path-epochs2",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.epochs", "2"),
+            ),
+            Variant(  # the CPU preset with the path head weighted 1.0 instead of 0.5
+                "memory-tested-aux-path1",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "1.0"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
