@@ -220,3 +220,16 @@ def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
     assert rows["4-5"]["goal_head_p_trap_again"] == 0.3 and rows["4-5"]["goal_head_p_trap_turned"] is None
     assert rows["1"]["lowest_top_prob_again"] == 0.4
     assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
+
+
+def test_act_by_head_acting_by_the_policy_gives_the_evaluation(tmp_path):
+    run_dir = tmp_path / "path"
+    run("-m", "failmem.cli", "train", "--preset", "smoke", "--run-dir", str(run_dir), "--ppo.path-coef", "0.5")
+    out = json.loads(run("benchmarks/act_by_head.py", str(run_dir), "--tasks", "4").splitlines()[-1])
+    final = run("-m", "failmem.cli", "eval", str(run_dir), "--tasks", "4", "--json")
+    final = json.loads(final.strip().splitlines()[-1])
+    assert out["policy"]["success_by_episode"] == final["success_by_episode"]
+    assert out["policy"]["error_modes"] == final["error_modes"]
+    for mode in ("path", "both"):
+        assert len(out[mode]["success_by_episode"]) == 5
+        assert abs(sum(out[mode]["error_modes"].values()) - 1) < 1e-6

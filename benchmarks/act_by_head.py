@@ -1,0 +1,75 @@
+"""Does the path head know a better walk than the policy takes? (a diagnostic for issue 15)
+
+    python benchmarks/act_by_head.py RUN_DIR [--tasks 500] [--threads 1] [--out act_by_head.json]
+
+The evaluation protocol (``failmem eval``: 5 episodes on held-out tasks, an empty bank at the start, greedy
+actions) on a run's latest weights three ways, each acting by the argmax of other logits from one trunk h:
+
+- ``policy``: the policy's logits, as trained (the same figures as ``failmem eval RUN_DIR``);
+- ``path``: the path head's (``--ppo.path-coef``), trained on the privileged label "which moves start a
+  shortest walk to the goal" but computed from the trunk alone, so a policy a deployed agent could run;
+- ``both``: the sum of the two heads' log-probabilities.
+
+``path`` well above ``policy`` means the trunk knows the way and the policy head does not follow it (a
+reading-out problem: more weight on the path head, or distilling it into the policy, would help); ``path``
+near ``policy`` means both read the same trunk as well as it allows, and what limits the walk is the trunk's
+features. Needs a run trained with the path head. Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import types
+from pathlib import Path
+
+import torch
+
+from failmem.config import eval_context
+from failmem.eval.trained import evaluate_policy, load_run
+
+MODES = ("policy", "path", "both")
+
+
+def act_by(net, mode: str) -> None:
+    """Make ``net`` (a TrialPolicy with a path head) act by ``mode``'s logits; values and the trunk unchanged."""
+    heads = type(net)._heads
+
+    def _heads(self, feats, v_o, trajs, masks, trace=None):
+        logits, values, h = heads(self, feats, v_o, trajs, masks, trace)
+        if mode == "path":
+            logits = self.path_head(h)
+        elif mode == "both":
+            logits = torch.log_softmax(logits.float(), -1) + torch.log_softmax(self.path_head(h).float(), -1)
+        return logits, values, h
+
+    net._heads = types.MethodType(_heads, net)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--tasks", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    out = {"run": str(args.run_dir), "tasks": args.tasks}
+    for mode in MODES:
+        cfg, net, env, state, _ = load_run(args.run_dir, "cpu")
+        if net.path_head is None:
+            raise SystemExit(f"{args.run_dir} was trained without the path head (--ppo.path-coef 0): nothing to act by")
+        if args.tasks < 1 or args.tasks > len(env.test_tasks):
+            raise SystemExit(f"--tasks must be between 1 and {len(env.test_tasks)} (got {args.tasks})")
+        act_by(net, mode)
+        s = evaluate_policy(cfg, net, args.tasks, 5, eval_context(cfg), env.test_tasks)
+        out["env_steps"] = state["env_steps"]
+        out[mode] = {k: s[k] for k in ("success_by_episode", "success_by_episode_ci95", "error_modes")}
+    text = json.dumps(out)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
