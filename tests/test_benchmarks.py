@@ -88,7 +88,7 @@ def test_device_check_runs_its_checks_on_the_cpu():
 
 def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_path):
     run_dir = tmp_path / "mem"
-    heads = ("--ppo.hit-coef", "0.5", "--ppo.goal-coef", "0.5")
+    heads = ("--ppo.hit-coef", "0.5", "--ppo.goal-coef", "0.5", "--ppo.path-coef", "0.5")
     run("-m", "failmem.cli", "train", "--preset", "smoke", "--run-dir", str(run_dir), *heads)
     probe = tmp_path / "probe.json"
     printed = run("benchmarks/failure_probe.py", str(run_dir), "--tasks", "4", "--out", str(probe))
@@ -118,6 +118,13 @@ def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_p
     assert steps[-1] == final["env_steps"]
     assert by_step[str(steps[-1])]["success_by_episode"] == final["success_by_episode"]
     assert by_step[str(steps[-1])]["error_modes"] == final["error_modes"]
+    # Acting by the policy's logits is the evaluation; by the path head or both, another valid one.
+    by_head = json.loads(run("benchmarks/act_by_head.py", str(run_dir), "--tasks", "4").splitlines()[-1])
+    assert by_head["policy"]["success_by_episode"] == final["success_by_episode"]
+    assert by_head["policy"]["error_modes"] == final["error_modes"]
+    for mode in ("path", "both"):
+        assert len(by_head[mode]["success_by_episode"]) == 5
+        assert abs(sum(by_head[mode]["error_modes"].values()) - 1) < 1e-6
 
 
 def test_episode_breakdown_separates_knowing_the_goal_from_walking_there():
@@ -221,15 +228,3 @@ def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
     assert rows["1"]["lowest_top_prob_again"] == 0.4
     assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
 
-
-def test_act_by_head_acting_by_the_policy_gives_the_evaluation(tmp_path):
-    run_dir = tmp_path / "path"
-    run("-m", "failmem.cli", "train", "--preset", "smoke", "--run-dir", str(run_dir), "--ppo.path-coef", "0.5")
-    out = json.loads(run("benchmarks/act_by_head.py", str(run_dir), "--tasks", "4").splitlines()[-1])
-    final = run("-m", "failmem.cli", "eval", str(run_dir), "--tasks", "4", "--json")
-    final = json.loads(final.strip().splitlines()[-1])
-    assert out["policy"]["success_by_episode"] == final["success_by_episode"]
-    assert out["policy"]["error_modes"] == final["error_modes"]
-    for mode in ("path", "both"):
-        assert len(out[mode]["success_by_episode"]) == 5
-        assert abs(sum(out[mode]["error_modes"].values()) - 1) < 1e-6
