@@ -121,6 +121,7 @@ SPECS: dict[str, CompareSpec] = {
             Variant("memory", "memory"),
             Variant("memory-tested", "memory", TESTED),
             Variant("snail", "snail"),
+            Variant("rl2", "rl2"),  # issue 15, part 2: memory against SNAIL and RL^2, each the paper's way
             Variant(
                 "memory-tested-aux",
                 "memory",
