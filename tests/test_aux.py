@@ -183,6 +183,28 @@ def test_the_path_loss_is_minus_the_log_probability_of_the_set_of_shortest_moves
     torch.testing.assert_close(out["path_acc"], torch.tensor(right / 3))
 
 
+def test_act_by_head_makes_the_net_act_by_the_path_head_or_both():
+    """benchmarks/act_by_head.py swaps the logits the net acts by, and nothing else."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from act_by_head import act_by
+
+    env, net, batch = _rollout("trial")
+    data = RolloutTensors.from_batch(batch, PPOConfig(), "cpu", share_frames=False)
+    args = (data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory)
+    with torch.no_grad():
+        logits, values, heads = net(*args, aux=True)
+        act_by(net, "path")
+        by_path, values_path = net(*args)
+        act_by(net, "both")
+        by_both, _ = net(*args)
+    torch.testing.assert_close(by_path, heads["path"])
+    assert torch.equal(values_path, values) and not torch.allclose(by_path, logits)
+    torch.testing.assert_close(by_both, torch.log_softmax(logits, -1) + torch.log_softmax(heads["path"], -1))
+
+
 def test_the_traced_goal_probabilities_are_the_full_passs_goal_head(plain_and_traced):
     """``failmem eval --trace`` records the goal head's belief at every step (goal_probs): the cached step's
     numbers are the full pass's, and tracing leaves the actions alone."""

@@ -227,4 +227,3 @@ def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
     assert rows["4-5"]["goal_head_p_trap_again"] == 0.3 and rows["4-5"]["goal_head_p_trap_turned"] is None
     assert rows["1"]["lowest_top_prob_again"] == 0.4
     assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
-
