@@ -54,16 +54,15 @@ def main():
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    out = {"run": str(args.run_dir), "tasks": args.tasks}
+    cfg, net, env, state, _ = load_run(args.run_dir, "cpu")
+    if net.path_head is None:
+        raise SystemExit(f"{args.run_dir} was trained without the path head (--ppo.path-coef 0): nothing to act by")
+    if args.tasks < 1 or args.tasks > len(env.test_tasks):
+        raise SystemExit(f"--tasks must be between 1 and {len(env.test_tasks)} (got {args.tasks})")
+    out = {"run": str(args.run_dir), "tasks": args.tasks, "env_steps": state["env_steps"]}
     for mode in MODES:
-        cfg, net, env, state, _ = load_run(args.run_dir, "cpu")
-        if net.path_head is None:
-            raise SystemExit(f"{args.run_dir} was trained without the path head (--ppo.path-coef 0): nothing to act by")
-        if args.tasks < 1 or args.tasks > len(env.test_tasks):
-            raise SystemExit(f"--tasks must be between 1 and {len(env.test_tasks)} (got {args.tasks})")
-        act_by(net, mode)
+        act_by(net, mode)  # replaces the previous mode's swap: each wraps the class's own _heads
         s = evaluate_policy(cfg, net, args.tasks, 5, eval_context(cfg), env.test_tasks)
-        out["env_steps"] = state["env_steps"]
         out[mode] = {k: s[k] for k in ("success_by_episode", "success_by_episode_ci95", "error_modes")}
     text = json.dumps(out)
     print(text)
