@@ -71,6 +71,11 @@ class CompareSpec:
     extra_args: tuple[str, ...] = ()
     """Flags given to every run."""
     description: str = ""
+    claims_of: str | None = "memory"
+    """The variant whose claims against the baselines (``failmem.eval.claims``: C1, C3, C4) go to claims.md;
+    None: no claims."""
+    claims_against: tuple[str, ...] = ("snail", "rl2")
+    """The baselines of those claims, each trained the paper's way like ``claims_of``."""
 
 
 PAPER_GRIDWORLD = (
@@ -438,6 +443,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     runs = [run for run in planned if run.done(spec)] if finished_only else planned
     k = None
     run_rows, curves, during, task_ci, held_out, training = [], {}, {}, {}, {}, {}
+    finished: dict[str, list[tuple[list[dict], list[dict], dict]]] = {}  # variant: (progress, evals, eval.json)
     for run in runs:
         progress = _read_csv(run.run_dir / "progress.csv")
         training[(run.variant.name, run.seed)] = training_end(progress, window)
@@ -451,6 +457,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             held_out.setdefault((run.variant.name, run.seed), {})[int(r["env_steps"])] = float(r["Success"])
         if run.done(spec):
             ev = json.loads((run.run_dir / "eval.json").read_text())
+            finished.setdefault(run.variant.name, []).append((progress, evals, ev))
             if ev["env_steps"] > max((int(r["env_steps"]) for r in evals), default=0):  # the curve's last point
                 during.setdefault(run.variant.name, {}).setdefault(ev["env_steps"], []).append(ev["error_modes"])
             k = len(ev["success_by_episode"])
@@ -515,6 +522,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
                 row[mode] = round(mean_ci(float(r[mode]) for r in rows)[0], 4)
             during_rows.append(row)
     _write_csv(out / "error_modes_during.csv", during_rows)
+    write_claims(spec, finished, out)
     from failmem.config import preset
     from failmem.eval.plots import plot_comparison  # matplotlib only when there is something to draw
 
@@ -530,6 +538,32 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
         k,
     )
     return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
+
+
+def write_claims(spec: CompareSpec, finished: dict[str, list[tuple[list[dict], list[dict], dict]]], out: Path) -> None:
+    """claims.md and claims.json: ``spec.claims_of`` against each of ``spec.claims_against`` with finished runs,
+    over the env steps every one of those runs reached."""
+    from failmem.eval.claims import claims_markdown, judge, seed_numbers
+
+    against = [name for name in spec.claims_against if finished.get(name)]
+    if spec.claims_of is None or not finished.get(spec.claims_of) or not against:
+        return
+    compared = [spec.claims_of, *against]
+    horizon = min(ev["env_steps"] for name in compared for _, _, ev in finished[name])
+    numbers = {name: [seed_numbers(*run, horizon) for run in finished[name]] for name in compared}
+    by_baseline = {name: judge(numbers[spec.claims_of], numbers[name]) for name in against}
+    (out / "claims.md").write_text(claims_markdown(spec.claims_of, by_baseline, horizon))
+    (out / "claims.json").write_text(
+        json.dumps(
+            {
+                "ours": spec.claims_of,
+                "horizon_env_steps": horizon,
+                "per_seed": numbers,
+                "parts": {name: [asdict(p) for p in parts] for name, parts in by_baseline.items()},
+            },
+            indent=2,
+        )
+    )
 
 
 def compare_command(

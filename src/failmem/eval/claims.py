@@ -1,0 +1,179 @@
+"""The paper's claims about the memory agent against a baseline, each marked held / not held / not decided.
+
+A claim compares one number per seed (the same number for both agents, over the same env steps) between
+the memory agent (``ours``) and a baseline. Its 95% interval of the difference of the two means over seeds
+(Welch's t) decides the mark: **held** when the whole interval lies on the claimed side of 0, **not held**
+when it lies on the other side, **not decided** when it contains 0 or a side has fewer than 2 seeds. A
+claim with several parts is held when every part is, not held when any part is, and not decided otherwise.
+
+The claims (the paper's section 5.1, gridworld):
+
+- **C1**, learns faster (Figure 3a): the mean training success over the run (the area under the
+  learning curve divided by its length), higher.
+- **C3**, better test success by episode, with lower variance (Figure 3b): the mean success over test
+  episodes 2..K on the held-out tasks (those after the first, the episodes a bank can help), higher;
+  and the spread over seeds of the held-out Success, lower (the variance ratio against the two-sided 95%
+  F quantile, for equal seed counts).
+- **C4**, fewer EndDiff and EndSame during training (Figures 3c, 3d): each mode's share of the held-out
+  tasks averaged over the evaluations during training and the final one, lower.
+
+Per-seed inputs are each run's ``progress.csv`` rows, ``eval_during.csv`` rows and ``eval.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from failmem.eval.metrics import T975
+
+HELD, NOT_HELD, NOT_DECIDED = "held", "not held", "not decided"
+
+#: Two-sided 95% quantiles of F(d, d) (the 97.5% point) for d = 1..9 degrees of freedom on each side.
+F975_EQUAL = (647.79, 39.0, 15.439, 9.6045, 7.1464, 5.8198, 4.9949, 4.4333, 4.0260)
+
+
+@dataclass(frozen=True)
+class Part:
+    """One compared number of a claim: its per-seed values for ours and the baseline, and the mark."""
+
+    claim: str
+    part: str
+    better: str  # "higher" or "lower"
+    ours: tuple[float, ...]
+    base: tuple[float, ...]
+    diff: float  # mean(ours) - mean(base); for a variance part, the ratio var(ours) / var(base)
+    lo: float
+    hi: float
+    mark: str
+
+
+def t975(df: float) -> float:
+    """Student's t 97.5% quantile at ``floor(df)`` degrees of freedom (rounding down: a wider interval)."""
+    d = max(1, int(math.floor(df + 1e-9)))
+    return T975[d - 1] if d <= len(T975) else 1.96
+
+
+def welch_interval(a, b) -> tuple[float, float, float]:
+    """Difference of means ``mean(a) - mean(b)`` and its 95% Welch interval (needs 2 or more values each)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    d = float(a.mean() - b.mean())
+    se2 = va + vb
+    if se2 == 0.0:
+        return d, d, d
+    df = se2**2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = t975(df) * math.sqrt(se2)
+    return d, d - half, d + half
+
+
+def _mark(lo: float, hi: float, better: str) -> str:
+    if lo > 0 or hi < 0:
+        above = lo > 0
+        return HELD if above == (better == "higher") else NOT_HELD
+    return NOT_DECIDED
+
+
+def mean_part(claim: str, part: str, better: str, ours, base) -> Part:
+    """A part that compares means over seeds."""
+    ours, base = tuple(float(x) for x in ours), tuple(float(x) for x in base)
+    if len(ours) < 2 or len(base) < 2:
+        d = (np.mean(ours) - np.mean(base)) if ours and base else float("nan")
+        return Part(claim, part, better, ours, base, float(d), float("nan"), float("nan"), NOT_DECIDED)
+    d, lo, hi = welch_interval(ours, base)
+    return Part(claim, part, better, ours, base, d, lo, hi, _mark(lo, hi, better))
+
+
+def variance_part(claim: str, part: str, ours, base) -> Part:
+    """A part that asks for a lower spread over seeds: var(ours) / var(base) against the F quantiles."""
+    ours, base = tuple(float(x) for x in ours), tuple(float(x) for x in base)
+    n = len(ours)
+    if n < 2 or len(base) != n or n - 1 > len(F975_EQUAL):
+        return Part(claim, part, "lower", ours, base, float("nan"), float("nan"), float("nan"), NOT_DECIDED)
+    vo, vb = np.var(ours, ddof=1), np.var(base, ddof=1)
+    f = F975_EQUAL[n - 2]
+    ratio = float(vo / vb) if vb > 0 else (float("inf") if vo > 0 else float("nan"))
+    # The ratio's 95% interval: ratio / f .. ratio * f; below 1 throughout: held, above 1: not held.
+    lo, hi = ratio / f, ratio * f
+    mark = NOT_DECIDED if ratio != ratio else HELD if hi < 1 else NOT_HELD if lo > 1 else NOT_DECIDED
+    return Part(claim, part, "lower", ours, base, ratio, lo, hi, mark)
+
+
+def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon: int) -> dict[str, float]:
+    """The per-seed numbers the claims compare, over env steps up to ``horizon`` (the shortest compared run).
+
+    Args:
+        progress: ``progress.csv`` rows (``env_steps``, ``train_success``).
+        during: ``eval_during.csv`` rows (``env_steps`` and the error modes).
+        final: ``eval.json`` (``env_steps``, ``success_by_episode``, ``error_modes``).
+    """
+    train = [float(r["train_success"]) for r in progress if int(r["env_steps"]) <= horizon]
+    evals = [r for r in during if int(r["env_steps"]) <= horizon]
+    if final["env_steps"] <= horizon and all(int(r["env_steps"]) < final["env_steps"] for r in evals):
+        evals = evals + [dict(final["error_modes"], env_steps=final["env_steps"])]
+    later = final["success_by_episode"][1:]
+    return {
+        "train_success_mean": float(np.mean(train)) if train else float("nan"),
+        "test_success_later": float(np.mean(later)) if later else float("nan"),
+        "Success": float(final["error_modes"]["Success"]),
+        "EndDiff_during": float(np.mean([float(r["EndDiff"]) for r in evals])) if evals else float("nan"),
+        "EndSame_during": float(np.mean([float(r["EndSame"]) for r in evals])) if evals else float("nan"),
+    }
+
+
+def judge(ours: list[dict], base: list[dict]) -> list[Part]:
+    """Every part of C1, C3 and C4, from ``seed_numbers`` of each seed of ours and of the baseline."""
+
+    def col(rows, key):
+        return [r[key] for r in rows]
+
+    def both(key):
+        return col(ours, key), col(base, key)
+
+    return [
+        mean_part("C1", "training success, mean over the run", "higher", *both("train_success_mean")),
+        mean_part("C3", "test success, mean of episodes 2..K", "higher", *both("test_success_later")),
+        variance_part("C3", "spread of test Success over seeds (variance ratio)", *both("Success")),
+        mean_part("C4", "EndDiff during training", "lower", *both("EndDiff_during")),
+        mean_part("C4", "EndSame during training", "lower", *both("EndSame_during")),
+    ]
+
+
+def claim_marks(parts: list[Part]) -> dict[str, str]:
+    """One mark per claim: held if every part is held, not held if any part is not held, else not decided."""
+    marks: dict[str, str] = {}
+    for claim in dict.fromkeys(p.claim for p in parts):
+        mine = [p.mark for p in parts if p.claim == claim]
+        marks[claim] = HELD if all(m == HELD for m in mine) else NOT_HELD if NOT_HELD in mine else NOT_DECIDED
+    return marks
+
+
+def _fmt(values) -> str:
+    return ", ".join(f"{v:.3f}" for v in values)
+
+
+def claims_markdown(ours_name: str, by_baseline: dict[str, list[Part]], horizon: int) -> str:
+    """The claims table: one row per part and baseline, with the per-seed numbers behind each mark."""
+    lines = [
+        f"Claims of `{ours_name}` against each baseline over the first {horizon:,} env steps "
+        "(`failmem.eval.claims`: 95% Welch interval of the difference of means over seeds; a variance part: "
+        "the variance ratio and its 95% F interval).",
+        "",
+        "| claim | vs | part | better | ours (per seed) | baseline (per seed) | difference [95%] | mark |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, parts in by_baseline.items():
+        for p in parts:
+            interval = "" if p.lo != p.lo else f" [{p.lo:.3f}, {p.hi:.3f}]"
+            value = "" if p.diff != p.diff else f"ratio {p.diff:.3f}" if "variance" in p.part else f"{p.diff:+.3f}"
+            lines.append(
+                f"| {p.claim} | {name} | {p.part} | {p.better} | {_fmt(p.ours)} | {_fmt(p.base)} | "
+                f"{value}{interval} | {p.mark} |"
+            )
+    lines += ["", "| claim | " + " | ".join(by_baseline) + " |", "| --- |" + " --- |" * len(by_baseline)]
+    marks = {name: claim_marks(parts) for name, parts in by_baseline.items()}
+    for claim in dict.fromkeys(p.claim for parts in by_baseline.values() for p in parts):
+        lines.append(f"| {claim} | " + " | ".join(marks[name].get(claim, "") for name in by_baseline) + " |")
+    return "\n".join(lines) + "\n"
