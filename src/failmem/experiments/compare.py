@@ -22,6 +22,9 @@ The results folder::
     OUT/learning_curves.csv          per variant and env step: training success, mean and 95% interval
     OUT/error_modes_during.csv       per variant and env step: the error modes on held-out tasks (the
                                      evaluations during training, then each finished run's final one)
+    OUT/claims.md, OUT/claims.json   the paper's claims C1, C3, C4 of ``claims_of`` against each baseline in
+                                     ``claims_against``, marked held / not held / not decided
+                                     (:mod:`failmem.eval.claims`)
     OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
 """
 
