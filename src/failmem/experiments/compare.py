@@ -252,7 +252,8 @@ SPECS: dict[str, CompareSpec] = {
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
         description="issue 15 on the 16x16 grid at the CPU preset's budget (6M steps): the memory agent trained "
-        "by the paper's rule against trained as it is tested with the auxiliary goal and hit heads",
+        "by the paper's rule against trained as it is tested with the auxiliary heads (goal, hit and, in the "
+        "-path variants, the way to the goal: memory-tested-aux-path is the default `failmem train`)",
     ),
     "smoke": CompareSpec(
         (
