@@ -110,3 +110,36 @@ class GymTaskAdapter:
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+class StateRenderer:
+    """The memory bank's renderer for an env that reports a compact state: a copy of the env of its own,
+    built on first use, draws ``(task_ids [M], states [M, ...])`` with its ``render_states``."""
+
+    def __init__(self, make_env: Callable[[], gym.Env]):
+        self.make_env, self.env = make_env, None
+
+    def __call__(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
+        if self.env is None:
+            self.env = self.make_env()
+        return self.env.render_states(task_ids, states)
+
+
+def compact_state_adapter(make_env: Callable[[], gym.Env], cfg, num_envs: int, num_objects: int, state_dim: int):
+    """``num_envs`` copies of a built-in env that reports a compact state of ``state_dim`` floats (and draws
+    it with ``render_states``), on the train/test split of its config ``cfg`` (``validate()``,
+    ``num_train_tasks``, ``num_test_tasks``, ``max_episode_steps``)."""
+    from failmem.envs.base import task_splits
+
+    cfg.validate()
+    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
+    return GymTaskAdapter(
+        make_env,
+        num_envs,
+        train,
+        test,
+        num_objects=num_objects,
+        max_episode_steps=cfg.max_episode_steps,
+        state_space=gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
+        render=StateRenderer(make_env),
+    )

@@ -255,34 +255,11 @@ class MiniWorldBoxesEnv(gym.Env):
         self.world.close()
 
 
-class _Renderer:
-    """The memory bank's renderer: a room of its own, built on first use."""
-
-    def __init__(self, cfg: MiniWorldConfig):
-        self.cfg, self.env = cfg, None
-
-    def __call__(self, task_ids, states):
-        if self.env is None:
-            self.env = MiniWorldBoxesEnv(cfg=self.cfg)
-        return self.env.render_states(task_ids, states)
-
-
 def make_adapter(cfg: MiniWorldConfig, num_envs: int):
     """``num_envs`` rooms in this process, as a TaskEnv."""
-    from failmem.envs.adapter import GymTaskAdapter
+    from failmem.envs.adapter import compact_state_adapter
 
-    cfg.validate()
-    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
-    return GymTaskAdapter(
-        partial(MiniWorldBoxesEnv, cfg=cfg),
-        num_envs,
-        train,
-        test,
-        num_objects=cfg.num_boxes,
-        max_episode_steps=cfg.max_episode_steps,
-        state_space=spaces.Box(-np.inf, np.inf, (3,), np.float32),
-        render=_Renderer(cfg),
-    )
+    return compact_state_adapter(partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3)
 
 
 class MiniWorldOracle:

@@ -334,32 +334,11 @@ class URReacherEnv(gym.Env):
             pass
 
 
-class _Renderer:
-    def __init__(self, cfg: ReacherConfig):
-        self.cfg, self.env = cfg, None
-
-    def __call__(self, task_ids, states):
-        if self.env is None:
-            self.env = URReacherEnv(cfg=self.cfg)
-        return self.env.render_states(task_ids, states)
-
-
 def make_adapter(cfg: ReacherConfig, num_envs: int):
     """``num_envs`` arms in this process, as a TaskEnv."""
-    from failmem.envs.adapter import GymTaskAdapter
+    from failmem.envs.adapter import compact_state_adapter
 
-    cfg.validate()
-    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
-    return GymTaskAdapter(
-        partial(URReacherEnv, cfg=cfg),
-        num_envs,
-        train,
-        test,
-        num_objects=cfg.num_balls,
-        max_episode_steps=cfg.max_episode_steps,
-        state_space=spaces.Box(-np.inf, np.inf, (9,), np.float32),
-        render=_Renderer(cfg),
-    )
+    return compact_state_adapter(partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9)
 
 
 class ReacherOracle:
