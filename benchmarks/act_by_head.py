@@ -18,12 +18,10 @@ features. Needs a run trained with the path head. Prints one JSON object.
 
 from __future__ import annotations
 
-import argparse
-import json
 import types
-from pathlib import Path
 
 import torch
+from run_cli import emit, parse, run_parser
 
 from failmem.config import eval_context
 from failmem.eval.trained import evaluate_policy, load_run
@@ -47,13 +45,7 @@ def act_by(net, mode: str) -> None:
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--tasks", type=int, default=500)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse(run_parser(__doc__, tasks=500))
     cfg, net, env, state, _ = load_run(args.run_dir, "cpu")
     if net.path_head is None:
         raise SystemExit(f"{args.run_dir} was trained without the path head (--ppo.path-coef 0): nothing to act by")
@@ -64,10 +56,7 @@ def main():
         act_by(net, mode)  # replaces the previous mode's swap: each wraps the class's own _heads
         s = evaluate_policy(cfg, net, args.tasks, 5, eval_context(cfg), env.test_tasks)
         out[mode] = {k: s[k] for k in ("success_by_episode", "success_by_episode_ci95", "error_modes")}
-    text = json.dumps(out)
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text + "\n")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

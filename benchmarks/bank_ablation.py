@@ -14,13 +14,11 @@ mean trial return, the success rate of ended episodes and of the trial's first e
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-from pathlib import Path
 
 import numpy as np
 import torch
+from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent
 from failmem.eval.trained import trainer_from_run
@@ -36,12 +34,7 @@ def first_episode_success(batch) -> float:
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--tasks", type=int, default=512)
-    p.add_argument("--threads", type=int, default=1)
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse(run_parser(__doc__, tasks=512))
     trainer = trainer_from_run(args.run_dir)
     cfg = trainer.cfg
     b, t = cfg.ppo.num_trials, cfg.ppo.trial_steps
@@ -88,7 +81,7 @@ def main():
             "success": round(float(np.mean(succ)), 3),
             "first_episode_success": round(float(np.mean(first)), 3),
         }
-    print(json.dumps(out))
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

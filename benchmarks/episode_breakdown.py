@@ -30,12 +30,12 @@ which block is the goal, and walk there. Printed (and, with ``--out``, written a
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from run_cli import emit, parse, run_parser
 
 from failmem.envs.gridworld import distance_fields
 from failmem.errors import ConfigError
@@ -223,11 +223,9 @@ def repeat_by_distance(trace: dict, rows: dict, block_distance: np.ndarray) -> l
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
+    p = run_parser(__doc__, threads=False)
     p.add_argument("trace", type=Path, help="a failmem eval --trace file of this run")
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    args = p.parse_args()
+    args = parse(p)
     from failmem.config import from_dict
     from failmem.envs.gridworld import GridworldTasks
 
@@ -251,10 +249,7 @@ def main():
         "trace": str(args.trace),
         **breakdown(trace, goal, shortest, traps=cfg.gridworld.num_blocks - 1, block_distance=to_blocks),
     }
-    text = json.dumps(out)
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text + "\n")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,10 @@ neighbours beside it.
 
 from __future__ import annotations
 
-import argparse
-import json
 import re
 from pathlib import Path
 
-import torch
+from run_cli import emit, parse, run_parser
 
 from failmem.errors import ConfigError
 from failmem.eval.trained import evaluate_checkpoint
@@ -44,14 +42,9 @@ def kept_checkpoints(run_dir: Path, from_step: int = 0) -> list[tuple[int, Path]
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--tasks", type=int, default=500)
-    p.add_argument("--threads", type=int, default=1)
+    p = run_parser(__doc__, tasks=500)
     p.add_argument("--from-step", type=int, default=0, help="skip checkpoints before this many env steps")
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse(p)
     try:
         found = kept_checkpoints(args.run_dir, args.from_step)
     except ConfigError as e:
@@ -69,9 +62,7 @@ def main():
         by_ep = " / ".join(f"{x:.3f}" for x in s["success_by_episode"])
         modes = ", ".join(f"{k} {v:.3f}" for k, v in s["error_modes"].items())
         print(f"{step:>11,d}  {by_ep}  ({modes})", flush=True)
-    print(json.dumps(result))
-    if args.out is not None:
-        args.out.write_text(json.dumps(result, indent=1) + "\n")
+    emit(result, args.out, indent=1)
 
 
 if __name__ == "__main__":

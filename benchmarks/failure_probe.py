@@ -15,12 +15,9 @@ does not turn the greedy walk away from it.
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import numpy as np
 import torch
+from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent, make_banks
 from failmem.errors import ConfigError
@@ -29,13 +26,7 @@ from failmem.eval.trained import trainer_from_run
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--tasks", type=int, default=500)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse(run_parser(__doc__, tasks=500))
     trainer = trainer_from_run(args.run_dir)
     cfg = trainer.cfg
     if cfg.env != "gridworld":
@@ -50,10 +41,7 @@ def main():
         np.asarray(trainer.env.test_tasks[: args.tasks]),
         steps,
     )
-    text = json.dumps({"run": str(args.run_dir), "agent": cfg.agent, "env_steps": trainer.env_steps, **result})
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text + "\n")
+    emit({"run": str(args.run_dir), "agent": cfg.agent, "env_steps": trainer.env_steps, **result}, args.out)
 
 
 if __name__ == "__main__":

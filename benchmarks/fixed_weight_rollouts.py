@@ -10,11 +10,7 @@ returned more than 5 (more than one goal hit).
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
-import torch
+from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent
 from failmem.eval.trained import trainer_from_run
@@ -22,12 +18,9 @@ from failmem.trials import run_trials
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
+    p = run_parser(__doc__)
     p.add_argument("--rollouts", type=int, default=6)
-    p.add_argument("--threads", type=int, default=1)
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse(p)
     trainer = trainer_from_run(args.run_dir)
     cfg = trainer.cfg
     b, t = cfg.ppo.num_trials, cfg.ppo.trial_steps
@@ -44,7 +37,7 @@ def main():
     tasks = trainer.sampler.choice(trainer.env.train_tasks, b)
     for _ in range(args.rollouts):
         out["same_tasks"].append(rollout(tasks))
-    print(json.dumps(out))
+    emit(out, args.out)
 
 
 if __name__ == "__main__":
