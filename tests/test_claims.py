@@ -75,6 +75,7 @@ def test_seed_numbers_stop_at_the_horizon_and_count_the_final_evaluation_once():
     assert n["train_success_mean"] == pytest.approx(0.3)  # the 300-step row is past the horizon
     assert n["test_success_later"] == pytest.approx(0.6)  # episodes 2 and 3
     assert n["EndDiff_during"] == pytest.approx(0.3) and n["EndSame_during"] == pytest.approx(0.1)
+    assert n["final_env_steps"] == 200
 
 
 def _finished_run(run_dir, success_later, end_same):

@@ -115,6 +115,7 @@ def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon:
         evals = evals + [dict(final["error_modes"], env_steps=final["env_steps"])]
     later = final["success_by_episode"][1:]
     return {
+        "final_env_steps": int(final["env_steps"]),  # C3's numbers are from this final evaluation
         "train_success_mean": float(np.mean(train)) if train else float("nan"),
         "test_success_later": float(np.mean(later)) if later else float("nan"),
         "Success": float(final["error_modes"]["Success"]),
@@ -154,12 +155,21 @@ def _fmt(values) -> str:
     return ", ".join(f"{v:.3f}" for v in values)
 
 
-def claims_markdown(ours_name: str, by_baseline: dict[str, list[Part]], horizon: int) -> str:
-    """The claims table: one row per part and baseline, with the per-seed numbers behind each mark."""
+def claims_markdown(
+    ours_name: str, by_baseline: dict[str, list[Part]], horizon: int, final_steps: list[int] | None = None
+) -> str:
+    """The claims table: one row per part and baseline, with the per-seed numbers behind each mark;
+    ``final_steps``: the env steps of the compared final evaluations (named when they differ)."""
     lines = [
         f"Claims of `{ours_name}` against each baseline over the first {horizon:,} env steps "
         "(`failmem.eval.claims`: 95% Welch interval of the difference of means over seeds; a variance part: "
         "the variance ratio and its 95% F interval).",
+    ]
+    if final_steps and len(set(final_steps)) > 1:
+        lines.append(
+            f"The final evaluations (C3) are at {', '.join(f'{s:,}' for s in sorted(set(final_steps)))} env steps."
+        )
+    lines += [
         "",
         "| claim | vs | part | better | ours (per seed) | baseline (per seed) | difference [95%] | mark |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",

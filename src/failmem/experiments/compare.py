@@ -556,7 +556,8 @@ def write_claims(spec: CompareSpec, finished: dict[str, list[tuple[list[dict], l
     horizon = min(ev["env_steps"] for name in compared for _, _, ev in finished[name])
     numbers = {name: [seed_numbers(*run, horizon) for run in finished[name]] for name in compared}
     by_baseline = {name: judge(numbers[spec.claims_of], numbers[name]) for name in against}
-    (out / "claims.md").write_text(claims_markdown(spec.claims_of, by_baseline, horizon))
+    final_steps = [n["final_env_steps"] for name in compared for n in numbers[name]]
+    (out / "claims.md").write_text(claims_markdown(spec.claims_of, by_baseline, horizon, final_steps))
     (out / "claims.json").write_text(
         json.dumps(
             {
