@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from failmem.eval.metrics import T975
+from failmem.eval.metrics import t975
 
 HELD, NOT_HELD, NOT_DECIDED = "held", "not held", "not decided"
 
@@ -48,12 +48,7 @@ class Part:
     lo: float
     hi: float
     mark: str
-
-
-def t975(df: float) -> float:
-    """Student's t 97.5% quantile at ``floor(df)`` degrees of freedom (rounding down: a wider interval)."""
-    d = max(1, int(math.floor(df + 1e-9)))
-    return T975[d - 1] if d <= len(T975) else 1.96
+    kind: str = "difference"  # or "ratio": a variance part
 
 
 def welch_interval(a, b) -> tuple[float, float, float]:
@@ -91,14 +86,14 @@ def variance_part(claim: str, part: str, ours, base) -> Part:
     ours, base = tuple(float(x) for x in ours), tuple(float(x) for x in base)
     n = len(ours)
     if n < 2 or len(base) != n or n - 1 > len(F975_EQUAL):
-        return Part(claim, part, "lower", ours, base, float("nan"), float("nan"), float("nan"), NOT_DECIDED)
+        return Part(claim, part, "lower", ours, base, float("nan"), float("nan"), float("nan"), NOT_DECIDED, "ratio")
     vo, vb = np.var(ours, ddof=1), np.var(base, ddof=1)
     f = F975_EQUAL[n - 2]
     ratio = float(vo / vb) if vb > 0 else (float("inf") if vo > 0 else float("nan"))
     # The ratio's 95% interval: ratio / f .. ratio * f; below 1 throughout: held, above 1: not held.
     lo, hi = ratio / f, ratio * f
     mark = NOT_DECIDED if ratio != ratio else HELD if hi < 1 else NOT_HELD if lo > 1 else NOT_DECIDED
-    return Part(claim, part, "lower", ours, base, ratio, lo, hi, mark)
+    return Part(claim, part, "lower", ours, base, ratio, lo, hi, mark, kind="ratio")
 
 
 def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon: int) -> dict[str, float]:
@@ -177,7 +172,7 @@ def claims_markdown(
     for name, parts in by_baseline.items():
         for p in parts:
             interval = "" if p.lo != p.lo else f" [{p.lo:.3f}, {p.hi:.3f}]"
-            value = "" if p.diff != p.diff else f"ratio {p.diff:.3f}" if "variance" in p.part else f"{p.diff:+.3f}"
+            value = "" if p.diff != p.diff else f"ratio {p.diff:.3f}" if p.kind == "ratio" else f"{p.diff:+.3f}"
             lines.append(
                 f"| {p.claim} | {name} | {p.part} | {p.better} | {_fmt(p.ours)} | {_fmt(p.base)} | "
                 f"{value}{interval} | {p.mark} |"

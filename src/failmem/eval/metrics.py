@@ -92,6 +92,12 @@ def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit
 T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
 
 
+def t975(df: float) -> float:
+    """Student's t 97.5% quantile at ``floor(df)`` degrees of freedom (rounding down: a wider interval)."""
+    d = max(1, int(math.floor(df + 1e-9)))
+    return T975[d - 1] if d <= len(T975) else 1.96
+
+
 def mean_ci(values) -> tuple[float, float, float]:
     """Mean and 95% t-interval across seeds; the interval is the mean itself for one seed."""
     v = np.asarray([x for x in values if x == x], float)
@@ -100,6 +106,5 @@ def mean_ci(values) -> tuple[float, float, float]:
     m = float(v.mean())
     if len(v) == 1:
         return m, m, m
-    t = T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96
-    half = t * float(v.std(ddof=1)) / math.sqrt(len(v))
+    half = t975(len(v) - 1) * float(v.std(ddof=1)) / math.sqrt(len(v))
     return m, m - half, m + half
