@@ -18,6 +18,7 @@ from failmem.eval.claims import (
     variance_part,
     welch_interval,
 )
+from failmem.eval.metrics import evaluations
 from failmem.experiments.compare import SPECS, Variant, aggregate
 
 
@@ -76,6 +77,16 @@ def test_seed_numbers_stop_at_the_horizon_and_count_the_final_evaluation_once():
     assert n["test_success_later"] == pytest.approx(0.6)  # episodes 2 and 3
     assert n["EndDiff_during"] == pytest.approx(0.3) and n["EndSame_during"] == pytest.approx(0.1)
     assert n["final_env_steps"] == 200
+
+
+def test_evaluations_add_the_final_one_only_past_the_last_during_training_one():
+    final = {"env_steps": 200, "error_modes": {"Success": 0.7, "EndDiff": 0.2, "EndSame": 0.0, "NoHit": 0.1}}
+    during = [{"env_steps": 100, "EndSame": 0.2}]
+    rows = evaluations(during, final)
+    assert [int(r["env_steps"]) for r in rows] == [100, 200] and rows[-1]["Success"] == 0.7
+    at_the_end = during + [{"env_steps": 200, "EndSame": 0.5}]  # evaluated at the last step during training too
+    assert evaluations(at_the_end, final) == at_the_end
+    assert evaluations([], final) == [dict(final["error_modes"], env_steps=200)]
 
 
 def _finished_run(run_dir, success_later, end_same):

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from failmem.eval.metrics import t975
+from failmem.eval.metrics import evaluations, t975
 
 HELD, NOT_HELD, NOT_DECIDED = "held", "not held", "not decided"
 
@@ -105,9 +105,7 @@ def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon:
         final: ``eval.json`` (``env_steps``, ``success_by_episode``, ``error_modes``).
     """
     train = [float(r["train_success"]) for r in progress if int(r["env_steps"]) <= horizon]
-    evals = [r for r in during if int(r["env_steps"]) <= horizon]
-    if final["env_steps"] <= horizon and all(int(r["env_steps"]) < final["env_steps"] for r in evals):
-        evals = evals + [dict(final["error_modes"], env_steps=final["env_steps"])]
+    evals = [r for r in evaluations(during, final) if int(r["env_steps"]) <= horizon]
     later = final["success_by_episode"][1:]
     return {
         "final_env_steps": int(final["env_steps"]),  # C3's numbers are from this final evaluation

@@ -65,6 +65,17 @@ def error_modes(success: np.ndarray, hit: np.ndarray) -> np.ndarray:
     return modes
 
 
+def evaluations(during: list[dict], final: dict) -> list[dict]:
+    """A run's held-out evaluations in env-step order: the rows of ``eval_during.csv``, then its final
+    ``eval.json`` (as a row of its error modes and ``env_steps``) where it lies past them, so that a step
+    evaluated both during training and at the end counts once."""
+    last = max((int(r["env_steps"]) for r in during), default=-1)
+    rows = list(during)
+    if final["env_steps"] > last:
+        rows.append(dict(final["error_modes"], env_steps=final["env_steps"]))
+    return rows
+
+
 def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit: np.ndarray) -> dict:
     """The evaluation report: every figure with its 95% interval.
 

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from failmem.errors import ConfigError, RunsFailed, check_choice
-from failmem.eval.metrics import ERROR_MODES, flat_scores, mean_ci, summary_columns
+from failmem.eval.metrics import ERROR_MODES, evaluations, flat_scores, mean_ci, summary_columns
 from failmem.eval.report import runs_markdown, summary_markdown, training_end
 
 
@@ -457,13 +457,12 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             curves.setdefault(run.variant.name, []).append((steps, succ))
         evals = _read_csv(run.run_dir / "eval_during.csv")
         for r in evals:
-            during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
             held_out.setdefault((run.variant.name, run.seed), {})[int(r["env_steps"])] = float(r["Success"])
-        if run.done(spec):
-            ev = json.loads((run.run_dir / "eval.json").read_text())
+        ev = json.loads((run.run_dir / "eval.json").read_text()) if run.done(spec) else None
+        for r in evaluations(evals, ev) if ev else evals:  # the final evaluation is the curve's last point
+            during.setdefault(run.variant.name, {}).setdefault(int(r["env_steps"]), []).append(r)
+        if ev:
             finished.setdefault(run.variant.name, []).append((progress, evals, ev))
-            if ev["env_steps"] > max((int(r["env_steps"]) for r in evals), default=0):  # the curve's last point
-                during.setdefault(run.variant.name, {}).setdefault(ev["env_steps"], []).append(ev["error_modes"])
             k = len(ev["success_by_episode"])
             values, ci = flat_scores(ev)
             row = {
