@@ -18,7 +18,7 @@ from failmem.eval.claims import (
     variance_part,
     welch_interval,
 )
-from failmem.eval.metrics import evaluations
+from failmem.eval.metrics import evaluations, f_quantile, t975
 from failmem.experiments.compare import SPECS, Variant, aggregate
 
 
@@ -29,7 +29,7 @@ def test_welch_interval_is_the_hand_computed_one():
     assert 4 < df < 5
     d, lo, hi = welch_interval(a, b)
     assert d == pytest.approx(np.mean(a) - np.mean(b))
-    assert (hi - lo) / 2 == pytest.approx(2.776 * math.sqrt(va + vb))
+    assert (hi - lo) / 2 == pytest.approx(2.7764 * math.sqrt(va + vb), rel=1e-4)
 
 
 @pytest.mark.parametrize(
@@ -51,7 +51,27 @@ def test_a_variance_part_needs_the_ratio_beyond_the_f_quantile():
     assert variance_part("C3", "v", steady, noisy).mark == HELD
     assert variance_part("C3", "v", noisy, steady).mark == NOT_HELD
     assert variance_part("C3", "v", [0.5, 0.6, 0.7], [0.3, 0.5, 0.6]).mark == NOT_DECIDED  # ratio near 1
-    assert variance_part("C3", "v", steady, noisy[:2]).mark == NOT_DECIDED  # unequal seed counts
+    unequal = variance_part("C3", "v", steady, noisy[:2])  # 3 seeds against 2: F(2, 1) and F(1, 2)
+    assert unequal.diff == pytest.approx(1e-4 / 0.02)
+    assert unequal.lo == pytest.approx(unequal.diff / 799.50, rel=1e-4)
+    assert unequal.hi == pytest.approx(unequal.diff * 38.506, rel=1e-4) and unequal.mark == HELD
+    assert variance_part("C3", "v", steady, noisy[:1]).mark == NOT_DECIDED  # one seed has no spread
+
+
+# Published 97.5% points of F(d1, d2) (e.g. the NIST/SEMATECH e-Handbook's F table) and 97.5% points of t.
+@pytest.mark.parametrize(
+    "d1, d2, q",
+    [(1, 1, 647.79), (2, 1, 799.50), (1, 2, 38.506), (2, 2, 39.000), (3, 2, 39.165), (2, 3, 16.044),
+     (3, 3, 15.439), (4, 4, 9.6045), (9, 9, 4.0260), (5, 10, 4.2361), (10, 5, 6.6192)],
+)  # fmt: skip
+def test_f_quantile_is_the_published_one(d1, d2, q):
+    assert f_quantile(0.975, d1, d2) == pytest.approx(q, rel=2e-4)
+
+
+@pytest.mark.parametrize("df, q", [(1, 12.706), (2, 4.303), (4, 2.776), (10, 2.228), (11, 2.201), (30, 2.042)])
+def test_t975_is_the_published_one_beyond_the_old_table_too(df, q):
+    assert t975(df) == pytest.approx(q, abs=1e-3)
+    assert t975(df + 0.7) == t975(df)  # rounded down
 
 
 def test_a_claim_is_held_only_when_every_part_is():

@@ -12,8 +12,8 @@ The claims (the paper's section 5.1, gridworld):
   learning curve divided by its length), higher.
 - **C3**, better test success by episode, with lower variance (Figure 3b): the mean success over test
   episodes 2..K on the held-out tasks (those after the first, the episodes a bank can help), higher;
-  and the spread over seeds of the held-out Success, lower (the variance ratio against the two-sided 95%
-  F quantile, for equal seed counts).
+  and the spread over seeds of the held-out Success, lower (the variance ratio and its 95% interval from
+  the F distribution of the two seed counts).
 - **C4**, fewer EndDiff and EndSame during training (Figures 3c, 3d): each mode's share of the held-out
   tasks averaged over the evaluations during training and the final one, lower.
 
@@ -27,12 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from failmem.eval.metrics import evaluations, t975
+from failmem.eval.metrics import evaluations, f_quantile, t975
 
 HELD, NOT_HELD, NOT_DECIDED = "held", "not held", "not decided"
-
-#: Two-sided 95% quantiles of F(d, d) (the 97.5% point) for d = 1..9 degrees of freedom on each side.
-F975_EQUAL = (647.79, 39.0, 15.439, 9.6045, 7.1464, 5.8198, 4.9949, 4.4333, 4.0260)
 
 
 @dataclass(frozen=True)
@@ -82,16 +79,16 @@ def mean_part(claim: str, part: str, better: str, ours, base) -> Part:
 
 
 def variance_part(claim: str, part: str, ours, base) -> Part:
-    """A part that asks for a lower spread over seeds: var(ours) / var(base) against the F quantiles."""
+    """A part that asks for a lower spread over seeds: var(ours) / var(base) and its 95% F interval."""
     ours, base = tuple(float(x) for x in ours), tuple(float(x) for x in base)
-    n = len(ours)
-    if n < 2 or len(base) != n or n - 1 > len(F975_EQUAL):
+    if len(ours) < 2 or len(base) < 2:
         return Part(claim, part, "lower", ours, base, float("nan"), float("nan"), float("nan"), NOT_DECIDED, "ratio")
+    d_ours, d_base = len(ours) - 1, len(base) - 1
     vo, vb = np.var(ours, ddof=1), np.var(base, ddof=1)
-    f = F975_EQUAL[n - 2]
     ratio = float(vo / vb) if vb > 0 else (float("inf") if vo > 0 else float("nan"))
-    # The ratio's 95% interval: ratio / f .. ratio * f; below 1 throughout: held, above 1: not held.
-    lo, hi = ratio / f, ratio * f
+    # (vo / vb) / (s_o^2 / s_b^2) has the F(d_ours, d_base) distribution: the ratio of the true variances lies in
+    # ratio / F_975(d_ours, d_base) .. ratio * F_975(d_base, d_ours). Below 1 throughout: held; above 1: not held.
+    lo, hi = ratio / f_quantile(0.975, d_ours, d_base), ratio * f_quantile(0.975, d_base, d_ours)
     mark = NOT_DECIDED if ratio != ratio else HELD if hi < 1 else NOT_HELD if lo > 1 else NOT_DECIDED
     return Part(claim, part, "lower", ours, base, ratio, lo, hi, mark, kind="ratio")
 

@@ -99,14 +99,53 @@ def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit
     }
 
 
-# Two-sided 97.5% quantiles of Student's t for 1..10 degrees of freedom (beyond: 1.96 is close enough).
-T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
+def beta_inc(a: float, b: float, x: float) -> float:
+    """The regularized incomplete beta function I_x(a, b), by its continued fraction (modified Lentz)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    if x > (a + 1.0) / (a + b + 2.0):  # the fraction converges fast below the mean; use the symmetry above it
+        return 1.0 - beta_inc(b, a, 1.0 - x)
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    frac = d
+    for m in range(1, 500):
+        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):  # fmt: skip
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            frac *= c * d
+        if abs(c * d - 1.0) < 1e-15:
+            break
+    return math.exp(log_front) * frac / a
+
+
+def f_quantile(p: float, d1: float, d2: float) -> float:
+    """The ``p`` quantile of the F distribution with ``d1`` and ``d2`` degrees of freedom (bisection on its
+    CDF, I_{d1 f / (d1 f + d2)}(d1 / 2, d2 / 2), to a relative 1e-10)."""
+
+    def cdf(f: float) -> float:
+        return beta_inc(d1 / 2.0, d2 / 2.0, d1 * f / (d1 * f + d2))
+
+    lo, hi = 0.0, 1.0
+    while cdf(hi) < p:
+        lo, hi = hi, hi * 2.0
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 def t975(df: float) -> float:
-    """Student's t 97.5% quantile at ``floor(df)`` degrees of freedom (rounding down: a wider interval)."""
+    """Student's t 97.5% quantile at ``floor(df)`` degrees of freedom (rounding down: a wider interval);
+    t^2 has the F(1, df) distribution, so this is the square root of F's 95% point."""
     d = max(1, int(math.floor(df + 1e-9)))
-    return T975[d - 1] if d <= len(T975) else 1.96
+    return math.sqrt(f_quantile(0.95, 1, d))
 
 
 def mean_ci(values) -> tuple[float, float, float]:
