@@ -11,7 +11,7 @@ import pytest
 
 from failmem.errors import ConfigError
 from failmem.eval.metrics import mean_ci
-from failmem.experiments.compare import SPECS, aggregate, select
+from failmem.experiments.compare import SPECS, aggregate, oversubscription, select
 
 
 def cli(*args, check=True):
@@ -71,6 +71,14 @@ def test_compare_bad_input_is_one_line():
         select(SPECS["smoke"], "memory,dqn", None, None)
     with pytest.raises(ConfigError, match="--seeds must be comma-separated integers"):
         select(SPECS["smoke"], None, "a,b", None)
+
+
+def test_more_torch_threads_than_cores_is_warned_about():
+    assert oversubscription("local", 2, 1, 1.0, None, cpus=2) is None
+    warning = oversubscription("local", 2, 2, 1.0, None, cpus=2)
+    assert "--parallel 2 x --threads 2 = 4 torch threads on 2 cores" in warning
+    assert oversubscription("ray", 8, 2, 2.0, None) is None  # Ray places the tasks on the CPUs they hold
+    assert "set --cpus-per-run 4" in oversubscription("ray", 1, 4, 1.0, "auto")
 
 
 def test_mean_ci_is_the_t_interval():

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -543,6 +544,27 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
 
 
+def oversubscription(backend: str, parallel: int, threads: int, cpus_per_run: float, address: str | None,
+                     cpus: int | None = None) -> str | None:  # fmt: skip
+    """Why the runs would ask for more cores than they hold, or None. Torch threads beyond the cores slow
+    every run by far more than their share (on 2 cores, a 2-thread run beside one busy process kept 29% of
+    its speed, a 1-thread run all of it: docs/performance.md, "A run that shares the machine")."""
+    if backend == "ray":
+        if threads > cpus_per_run:
+            return (
+                f"--threads {threads} torch threads per run on --cpus-per-run {cpus_per_run:g} CPUs per Ray task: "
+                f"each run would use more cores than it holds (set --cpus-per-run {threads})"
+            )
+        return None
+    cpus = cpus or os.cpu_count() or 1
+    if address is None and parallel * threads > cpus:
+        return (
+            f"--parallel {parallel} x --threads {threads} = {parallel * threads} torch threads on {cpus} cores: "
+            f"the runs would slow each other far more than in proportion (use --parallel x --threads <= {cpus})"
+        )
+    return None
+
+
 def write_claims(spec: CompareSpec, finished: dict[str, list[tuple[list[dict], list[dict], dict]]], out: Path) -> None:
     """claims.md and claims.json: ``spec.claims_of`` against each of ``spec.claims_against`` with finished runs,
     over the env steps every one of those runs reached."""
@@ -627,6 +649,9 @@ def compare_command(
         )
     if backend == "local" and (address is not None or gpus_per_run > 0):
         raise ConfigError("--address and --gpus-per-run are options of --backend ray")
+    warning = oversubscription(backend, parallel, threads, cpus_per_run, address)
+    if warning and not aggregate_only:
+        print(f"warning: {warning}", file=sys.stderr)
     chosen = select(SPECS[spec], variants, seeds, total_steps)
     if env is not None:
         from failmem.envs.registry import check_env_name
