@@ -83,7 +83,7 @@ def test_more_torch_threads_than_cores_is_warned_about():
 
 def test_mean_ci_is_the_t_interval():
     m, lo, hi = mean_ci([0.2, 0.4, 0.6])
-    assert m == pytest.approx(0.4) and hi - m == pytest.approx(4.303 * 0.2 / 3**0.5, rel=1e-6)
+    assert m == pytest.approx(0.4) and hi - m == pytest.approx(4.302653 * 0.2 / 3**0.5, rel=1e-6)
     assert mean_ci([0.5]) == (0.5, 0.5, 0.5)
 
 
