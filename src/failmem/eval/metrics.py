@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -125,9 +126,11 @@ def beta_inc(a: float, b: float, x: float) -> float:
     return math.exp(log_front) * frac / a
 
 
+@functools.cache
 def f_quantile(p: float, d1: float, d2: float) -> float:
     """The ``p`` quantile of the F distribution with ``d1`` and ``d2`` degrees of freedom (bisection on its
-    CDF, I_{d1 f / (d1 f + d2)}(d1 / 2, d2 / 2), to a relative 1e-10)."""
+    CDF, I_{d1 f / (d1 f + d2)}(d1 / 2, d2 / 2), to a relative 1e-10). Cached: ``aggregate`` asks for the
+    same few seed counts thousands of times (through ``t975`` in ``mean_ci``), about 0.7 ms each."""
 
     def cdf(f: float) -> float:
         return beta_inc(d1 / 2.0, d2 / 2.0, d1 * f / (d1 * f + d2))
