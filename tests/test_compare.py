@@ -74,11 +74,11 @@ def test_compare_bad_input_is_one_line():
 
 
 def test_more_torch_threads_than_cores_is_warned_about():
-    assert oversubscription("local", 2, 1, 1.0, None, cpus=2) is None
-    warning = oversubscription("local", 2, 2, 1.0, None, cpus=2)
+    assert oversubscription("local", 2, 1, 1.0, cpus=2) is None
+    warning = oversubscription("local", 2, 2, 1.0, cpus=2)
     assert "--parallel 2 x --threads 2 = 4 torch threads on 2 cores" in warning
-    assert oversubscription("ray", 8, 2, 2.0, None) is None  # Ray places the tasks on the CPUs they hold
-    assert "set --cpus-per-run 4" in oversubscription("ray", 1, 4, 1.0, "auto")
+    assert oversubscription("ray", 8, 2, 2.0) is None  # Ray places the tasks on the CPUs they hold
+    assert "set --cpus-per-run 4" in oversubscription("ray", 1, 4, 1.0)
 
 
 def test_mean_ci_is_the_t_interval():

@@ -544,8 +544,9 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
 
 
-def oversubscription(backend: str, parallel: int, threads: int, cpus_per_run: float, address: str | None,
-                     cpus: int | None = None) -> str | None:  # fmt: skip
+def oversubscription(
+    backend: str, parallel: int, threads: int, cpus_per_run: float, cpus: int | None = None
+) -> str | None:
     """Why the runs would ask for more cores than they hold, or None. Torch threads beyond the cores slow
     every run by far more than their share (on 2 cores, a 2-thread run beside one busy process kept 29% of
     its speed, a 1-thread run all of it: docs/performance.md, "A run that shares the machine")."""
@@ -557,7 +558,7 @@ def oversubscription(backend: str, parallel: int, threads: int, cpus_per_run: fl
             )
         return None
     cpus = cpus or os.cpu_count() or 1
-    if address is None and parallel * threads > cpus:
+    if parallel * threads > cpus:
         return (
             f"--parallel {parallel} x --threads {threads} = {parallel * threads} torch threads on {cpus} cores: "
             f"the runs would slow each other far more than in proportion (use --parallel x --threads <= {cpus})"
@@ -649,7 +650,7 @@ def compare_command(
         )
     if backend == "local" and (address is not None or gpus_per_run > 0):
         raise ConfigError("--address and --gpus-per-run are options of --backend ray")
-    warning = oversubscription(backend, parallel, threads, cpus_per_run, address)
+    warning = oversubscription(backend, parallel, threads, cpus_per_run)
     if warning and not aggregate_only:
         print(f"warning: {warning}", file=sys.stderr)
     chosen = select(SPECS[spec], variants, seeds, total_steps)
