@@ -249,6 +249,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.path-coef", "1.0"),
             ),
+            Variant(  # the CPU preset with the learning rate 5e-4 (8x8's) instead of 2.5e-4
+                "memory-tested-aux-path-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.lr", "5e-4"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
