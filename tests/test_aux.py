@@ -266,6 +266,8 @@ def test_bad_aux_options_are_one_line_errors():
         Trainer(bad, quiet=True)
     with pytest.raises(ConfigError, match="--ppo.path-coef"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=-0.5)}))
+    with pytest.raises(ConfigError, match="--ppo.path-target.*goal.*untried"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_target="oracle")}))
     from failmem.algos.train import policy_for
 
     class NoWalks:  # an env that names its objects but cannot tell the way to the goal
@@ -353,7 +355,8 @@ def test_a_restart_embeds_only_the_episodes_new_to_a_bank():
     assert len(embedded) == before
 
 
-def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path):
+@pytest.mark.parametrize("target", ["goal", "untried"])
+def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path, target):
     """--ppo.path-coef end to end: the trainer asks the env for each rollout's labels and logs the head."""
     import csv
     from dataclasses import replace
@@ -362,8 +365,89 @@ def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path):
     from failmem.config import preset
 
     cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1)
-    cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5))
+    cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5, path_target=target))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert len(rows) == 2 and all(float(r["path_loss"]) > 0 and 0 <= float(r["path_acc"]) <= 1 for r in rows)
     assert rows[0]["goal_loss"] == ""  # the other heads stay off
+
+
+def test_untried_moves_walk_to_the_nearest_block_not_shown_to_be_a_trap():
+    """The untried label against breadth-first searches, on every free cell of 30 tasks, for each thing the
+    agent may have been shown: nothing, the nearest block a trap, both traps, the goal."""
+    size = 6
+    env = GridworldBatch(GridworldConfig(size=size, cell_px=1, num_train_tasks=30, num_test_tasks=5), 30)
+    lay, tasks = env.tasks.layouts, np.arange(30)
+    cells = np.stack(np.meshgrid(np.arange(size), np.arange(size), indexing="ij"), -1).reshape(-1, 1, 2)
+    cells = np.broadcast_to(cells, (size * size, 30, 2))
+    walks = [[_walk_lengths(lay.blocks[b], x, size) for x in range(3)] for b in tasks]  # [B][X] [W, W]
+    start = lay.agent
+    for case in ("nothing", "nearest", "traps", "goal"):
+        shown = np.zeros((30, 3), np.int8)
+        for b in tasks:
+            goal = int(lay.goal[b])
+            if case == "nearest":
+                nearest = min(range(3), key=lambda x: walks[b][x][tuple(start[b])] % 1000)
+                shown[b, nearest] = 2 if nearest == goal else 1
+            elif case == "traps":
+                shown[b] = 1
+                shown[b, goal] = 0
+            elif case == "goal":
+                shown[b, goal] = 2
+        moves = env.untried_moves(tasks, cells, np.broadcast_to(shown, (size * size, 30, 3)))
+        for b in tasks:
+            goal_shown = (shown[b] == 2).any()
+            candidates = [x for x in range(3) if (shown[b, x] == 2 if goal_shown else shown[b, x] != 1)]
+            for i, (r, c) in enumerate(cells[:, 0]):
+                d = {x: walks[b][x][r, c] for x in candidates if walks[b][x][r, c] > 0}
+                want = np.zeros(len(MOVES), bool)
+                for x in (x for x in d if d[x] == min(d.values())):
+                    for a, (dr, dc) in enumerate(MOVES):
+                        n = (min(max(r + dr, 0), size - 1), min(max(c + dc, 0), size - 1))
+                        want[a] |= walks[b][x][n] == d[x] - 1
+                assert moves[i, b].tolist() == want.tolist(), (case, b, r, c)
+        if case in ("traps", "goal"):  # one candidate, the goal: the goal's walks
+            np.testing.assert_array_equal(moves, env.goal_moves(tasks, cells))
+
+
+def test_shown_outcomes_follow_the_banks_and_the_trials_own_record():
+    """What the untried label counts as shown: the stored failures of the snapshot each episode read, the
+    trial's own earlier episodes only where the context spans the trial, and never the step of the hit."""
+    for write in ("trial", "episode"):
+        env, net, batch = _rollout(write)
+        shown = batch.shown_outcomes(3, own_record=False)
+        snaps = batch.memory_by_episode or [batch.memory]
+        for t in range(batch.num_steps):
+            for b in range(batch.num_trials):
+                read = snaps[int(batch.episode_index[t, b]) if batch.memory_by_episode else 0][0]
+                stored = set(read.hits[b, read.slot_mask[b]].tolist()) - {-1}
+                want = [(2 if x == batch.goal[b] else 1) if x in stored else 0 for x in range(3)]
+                assert shown[t, b].tolist() == want
+        own = batch.shown_outcomes(3, own_record=True)
+        assert (own >= shown).all()
+        for b, _first, last, outcome in batch.episodes():
+            if outcome in (Outcome.TRAP, Outcome.SUCCESS) and last + 1 < batch.num_steps:
+                x = int(batch.hit[last, b])
+                assert own[last + 1 :, b, x].min() == (2 if x == batch.goal[b] else 1)
+    assert (own > shown).any()  # the trials' own hits added something
+
+
+def test_the_oracles_moves_are_untried_moves():
+    """The scripted oracle, rolled out over trials with its banks, moves along the untried label at every
+    step from which a candidate can be reached (the label is the oracle's rule, from the same facts)."""
+    from failmem.eval.scripted import GridworldOracle
+
+    cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=64, num_test_tasks=8, max_episode_steps=40)
+    env = GridworldBatch(cfg, 16)
+    banks = make_banks(agent_spec("memory"), env, 8, 6)
+    tasks = np.arange(16)
+    for trial in range(2):  # the first trial fails on traps in its own record, the second reads them stored
+        memory = [bank.read(tasks, env.render_states) for bank in banks]
+        batch = run_trials(env, GridworldOracle(16, 8, 3), tasks, 60, memory)
+        for bank in banks:
+            write_trials(bank, batch)
+        labels = env.untried_moves(tasks, batch.states, batch.shown_outcomes(3, own_record=True))
+        valid = labels.any(-1)
+        assert valid.mean() > 0.9
+        assert labels[valid, batch.actions[valid]].all()
+        assert (batch.outcome == Outcome.TRAP).any() if trial == 0 else batch.memory[0].hits.max() >= 0

@@ -93,6 +93,32 @@ class TrialBatch:
             yield int(b), int(first[b]), int(t), Outcome(int(self.outcome[t, b]))
             first[b] = t + 1
 
+    def shown_outcomes(self, num_objects: int, own_record: bool) -> np.ndarray:
+        """What the agent had been shown about each object at each step: int8 [T, B, X], 1 where a stored or
+        earlier episode ended on the object as a trap, 2 where one ended on it as the goal, 0 elsewhere.
+
+        The stored episodes are those of the bank snapshots the step's episode read (``memory_by_episode``,
+        else ``memory``) and their ``hits``; with ``own_record`` (a context that spans the trial), also the
+        trial's earlier episodes that ended on an object. Telling the goal from a trap reads ``goal``: a
+        privileged label for training only (``--ppo.path-target untried``)."""
+        if self.goal is None:
+            raise ValueError("shown_outcomes needs each trial's goal (the env reports no goal)")
+        objects = np.arange(num_objects)
+        shown = np.zeros((self.num_steps, self.num_trials, num_objects), bool)
+        for k, reads in enumerate(self.memory_by_episode or [self.memory]):
+            at = self.episode_index == k if self.memory_by_episode else np.ones(shown.shape[:2], bool)
+            for read in reads:
+                if read.hits is None:
+                    continue
+                stored = (np.where(read.slot_mask, read.hits, -1)[..., None] == objects).any(1)  # [B, X]
+                shown |= at[..., None] & stored
+        if own_record:
+            ended = (self.outcome == Outcome.TRAP) | (self.outcome == Outcome.SUCCESS)
+            hits = (self.hit[..., None] == objects) & ended[..., None]  # [T, B, X]
+            shown |= np.cumsum(hits, 0) - hits > 0  # known from the step after the hit
+        is_goal = objects == self.goal[:, None]  # [B, X]
+        return np.where(shown, np.where(is_goal, 2, 1), 0).astype(np.int8)
+
     def success_rate(self) -> float:
         """Fraction of ended (not cut) episodes that succeeded."""
         ended = (self.outcome != Outcome.NONE) & (self.outcome != Outcome.CUT)

@@ -17,10 +17,13 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from failmem.errors import ConfigError, check_non_negative, check_positive
+from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
 from failmem.trials import TrialBatch
+
+PATH_TARGETS = ("goal", "untried")
+"""The labels of the path head (``--ppo.path-target``)."""
 
 
 @dataclass
@@ -71,6 +74,11 @@ class PPOConfig:
     to the task's goal (around its traps) from the policy's trunk: the log of the probability the head puts
     on the set of such moves (privileged: the env's ``goal_moves``, the gridworld's; training only; 0: off,
     the paper). It teaches the trunk "which way" to the block it believes is the goal."""
+    path_target: str = "goal"
+    """The path head's label: ``goal``, the shortest walks to the task's goal; ``untried``, the shortest
+    walks to the nearest block that may still be the goal given what the agent was shown (the blocks its
+    bank, or in a trial context its trial, shows it failed on are out; a shown success names the goal): the
+    scripted oracle's move, a label that the agent's inputs determine (the env's ``untried_moves``)."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
@@ -86,6 +94,7 @@ class PPOConfig:
         check_non_negative(
             {"--ppo.goal-coef": self.goal_coef, "--ppo.hit-coef": self.hit_coef, "--ppo.path-coef": self.path_coef}
         )
+        check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
                 f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"

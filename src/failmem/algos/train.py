@@ -50,9 +50,10 @@ def policy_for(cfg: TrainConfig, spec, env):
             f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {cfg.agent} has none "
             "(use memory, memory-sf or memory-sf-mix)"
         )
-    if cfg.ppo.path_coef > 0 and not callable(getattr(env, "goal_moves", None)):
+    walks = "goal_moves" if cfg.ppo.path_target == "goal" else "untried_moves"
+    if cfg.ppo.path_coef > 0 and not callable(getattr(env, walks, None)):
         raise ConfigError(
-            f"--ppo.path-coef needs an env that reports shortest walks to the goal (goal_moves: the gridworld); "
+            f"--ppo.path-coef needs an env that reports shortest walks to the goal ({walks}: the gridworld); "
             f"{cfg.env} does not"
         )
     return make_policy(
@@ -164,11 +165,18 @@ class Trainer:
             return self.cfg.ppo.lr
         return self.cfg.ppo.lr * max(0.0, 1.0 - self.env_steps / self.cfg.total_steps)
 
+    def path_labels(self, batch) -> np.ndarray:
+        """The path head's label of a rollout, bool [T, B, A] (``--ppo.path-target``)."""
+        if self.cfg.ppo.path_target == "goal":
+            return self.env.goal_moves(batch.task_ids, batch.states)
+        shown = batch.shown_outcomes(self.env.num_objects, own_record=train_context(self.cfg) == "trial")
+        return self.env.untried_moves(batch.task_ids, batch.states, shown)
+
     def iterate(self) -> dict:
         t0 = time.perf_counter()
         batch = self.collect()
         t1 = time.perf_counter()
-        moves = self.env.goal_moves(batch.task_ids, batch.states) if self.cfg.ppo.path_coef > 0 else None
+        moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
         data = RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, goal_moves=moves)
         lr = self.lr_now()
         self.ppo.set_lr(lr)

@@ -361,6 +361,38 @@ class GridworldBatch:
         there = dist[col[..., None], nxt[..., 0], nxt[..., 1]]
         return (here[..., None] < UNREACHABLE) & (there == here[..., None] - 1)
 
+    def untried_moves(self, task_ids: np.ndarray, cells: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """Privileged training label (``--ppo.path-target untried``): which moves start a shortest walk to
+        the nearest block that may still be the goal, given what the agent was shown (the scripted oracle's
+        rule, :class:`failmem.eval.scripted.GridworldOracle`).
+
+        Args:
+            task_ids: int [B].
+            cells: int [..., B, 2], the agent's cells.
+            known: int8 [..., B, X] per step and object: 0 unknown, 1 shown to be a trap, 2 shown to be the
+                goal (``TrialBatch.shown_outcomes``).
+
+        Returns:
+            bool [..., B, A]: move a brings the agent one step closer to one of the nearest candidate
+            blocks (the goal where it was shown, else the blocks not shown to be traps; every nearest one
+            where several tie); all False on a block and where no candidate can be reached.
+        """
+        task_ids = self.tasks.check_task_ids(task_ids)
+        lay, w, b = self.tasks.layouts, self.cfg.size, len(task_ids)
+        dist = distance_fields(lay.blocks[task_ids].astype(np.int64), w)  # [B, X, W, W]
+        cells = np.asarray(cells, np.int64)
+        known = np.asarray(known)
+        col = np.broadcast_to(np.arange(b), cells.shape[:-1])[..., None]  # [..., B, 1]
+        obj = np.arange(self.num_objects)
+        here = dist[col, obj, cells[..., None, 0], cells[..., None, 1]]  # [..., B, X]
+        goal_shown = (known == 2).any(-1, keepdims=True)
+        candidate = np.where(goal_shown, known == 2, known != 1) & (here < UNREACHABLE)
+        near = np.where(candidate, here, UNREACHABLE)
+        target = candidate & (near == near.min(-1, keepdims=True)) & (here > 0)  # [..., B, X]
+        nxt = np.clip(cells[..., None, :] + MOVES, 0, w - 1)  # [..., B, A, 2]
+        there = dist[col[..., None], obj[:, None], nxt[..., None, :, 0], nxt[..., None, :, 1]]  # [..., B, X, A]
+        return (target[..., None] & (there == here[..., None] - 1)).any(-2)
+
     # -- TaskEnv --------------------------------------------------------------------------------------
     def _info(self, is_success: np.ndarray, hit: np.ndarray) -> dict:
         return {

@@ -254,6 +254,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.lr", "5e-4"),
             ),
+            Variant(  # the CPU preset with the path head's label the oracle's move (the nearest untried block)
+                "memory-tested-aux-untried",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
