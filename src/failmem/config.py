@@ -160,13 +160,15 @@ def cpu_paper_rule_preset() -> TrainConfig:
 #: the paper"; measured in docs/results/gridworld-cpu-tested.md): the history core sees what the test shows
 #: it (the current episode for the memory agents), failures enter the bank when their episode ends, and
 #: three auxiliary heads (privileged labels, training only) predict the task's goal, each stored
-#: episode's end (agents with a memory reader only) and a shortest move to the goal.
+#: episode's end (agents with a memory reader only) and a shortest move to the goal, and Adam's rate is
+#: twice the paper's.
 RECOVERY_TRAINING = {
     "train_context": "test",
     "memory.write": "episode",
     "ppo.goal_coef": 0.5,
     "ppo.hit_coef": 0.5,
     "ppo.path_coef": 0.5,
+    "ppo.lr": 5e-4,
 }
 
 
@@ -197,6 +199,7 @@ def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConf
             goal_coef=r["ppo.goal_coef"],
             hit_coef=r["ppo.hit_coef"] if reader else 0.0,
             path_coef=r["ppo.path_coef"],
+            lr=r["ppo.lr"],
         ),
     )
 
