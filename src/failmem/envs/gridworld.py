@@ -348,18 +348,12 @@ class GridworldBatch:
 
         Returns:
             bool [..., B, A]: move a (:data:`MOVES`) from the cell brings the agent one step closer to the
-            goal; all False on a block and where the goal cannot be reached. (About 10 ms for B = 64 on the
-            8x8 grid: the B goals' path lengths are computed at each call.)
+            goal; all False on a block and where the goal cannot be reached: :meth:`untried_moves` with the
+            goal shown. (About 10 ms for B = 64 on the 16x16 grid: the path lengths are computed at each call.)
         """
         task_ids = self.tasks.check_task_ids(task_ids)
-        lay, w, b = self.tasks.layouts, self.cfg.size, len(task_ids)
-        dist = distance_fields(lay.blocks[task_ids].astype(np.int64), w)[np.arange(b), lay.goal[task_ids]]
-        cells = np.asarray(cells, np.int64)
-        col = np.broadcast_to(np.arange(b), cells.shape[:-1])
-        here = dist[col, cells[..., 0], cells[..., 1]]  # [..., B]
-        nxt = np.clip(cells[..., None, :] + MOVES, 0, w - 1)  # [..., B, A, 2]
-        there = dist[col[..., None], nxt[..., 0], nxt[..., 1]]
-        return (here[..., None] < UNREACHABLE) & (there == here[..., None] - 1)
+        goal = np.arange(self.num_objects) == self.tasks.layouts.goal[task_ids][:, None]  # [B, X]
+        return self.untried_moves(task_ids, cells, np.where(goal, 2, 0))  # [B, X] broadcasts over steps
 
     def untried_moves(self, task_ids: np.ndarray, cells: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Privileged training label (``--ppo.path-target untried``): which moves start a shortest walk to
