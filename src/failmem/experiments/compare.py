@@ -259,6 +259,11 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried"),
             ),
+            Variant(  # the default (lr 5e-4) with the path head's label the oracle's move
+                "memory-tested-aux-untried-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4"),
+            ),
         ),
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
