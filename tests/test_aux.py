@@ -372,6 +372,29 @@ def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path, target):
     assert rows[0]["goal_loss"] == ""  # the other heads stay off
 
 
+@pytest.mark.parametrize("train_context, own", [("agent", True), ("trial", True), ("episode", False)])
+def test_the_untried_label_counts_the_trial_only_where_the_agent_sees_it(tmp_path, train_context, own):
+    """With a trial context (the paper's rule, ``agent`` resolved to the memory agent's ``trial``) the label
+    counts the blocks the trial itself showed; with an episode context only the bank's."""
+    from dataclasses import replace
+
+    from failmem.algos.train import Trainer
+    from failmem.config import preset
+
+    cfg = preset("smoke")  # a 6x6 grid and 40 steps a trial: the random policy fails and goes on
+    cfg = replace(
+        cfg, run_dir=tmp_path / "run", threads=1, train_context=train_context, gridworld=replace(cfg.gridworld, size=6)
+    )
+    ppo = replace(cfg.ppo, path_coef=0.5, path_target="untried", trial_steps=40)
+    trainer = Trainer(replace(cfg, ppo=ppo), quiet=True)
+    batch = trainer.collect()
+    env = trainer.env
+    want = env.untried_moves(batch.task_ids, batch.states, batch.shown_outcomes(env.num_objects, own_record=own))
+    other = env.untried_moves(batch.task_ids, batch.states, batch.shown_outcomes(env.num_objects, not own))
+    np.testing.assert_array_equal(trainer.path_labels(batch), want)
+    assert (want != other).any()  # the rollout has episodes after a failure: the choice shows
+
+
 def test_untried_moves_walk_to_the_nearest_block_not_shown_to_be_a_trap():
     """The untried label against breadth-first searches, on every free cell of 30 tasks, for each thing the
     agent may have been shown: nothing, the nearest block a trap, both traps, the goal."""

@@ -169,7 +169,7 @@ class Trainer:
         """The path head's label of a rollout, bool [T, B, A] (``--ppo.path-target``)."""
         if self.cfg.ppo.path_target == "goal":
             return self.env.goal_moves(batch.task_ids, batch.states)
-        shown = batch.shown_outcomes(self.env.num_objects, own_record=train_context(self.cfg) == "trial")
+        shown = batch.shown_outcomes(self.env.num_objects, own_record=self.net.context == "trial")  # "agent" resolved
         return self.env.untried_moves(batch.task_ids, batch.states, shown)
 
     def iterate(self) -> dict:
