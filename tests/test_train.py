@@ -225,11 +225,11 @@ def test_presets_parse_and_override():
 
 def test_the_cpu_preset_is_the_measured_recovery_training():
     """The default is exactly what docs/results/gridworld-cpu-tested.md measured: the old CPU preset
-    (cpu-paper-rule) with the spec's variant memory-tested-aux-path-lr5e-4's flags, the context resolved."""
+    (cpu-paper-rule) with the spec's variant memory-tested-aux-untried-lr5e-4's flags, the context resolved."""
     from failmem.config import to_dict, train_context
     from failmem.experiments.compare import SPECS
 
-    (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == "memory-tested-aux-path-lr5e-4"]
+    (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == "memory-tested-aux-untried-lr5e-4"]
     measured = parse_train_config(["--preset", "cpu-paper-rule", *variant.args])
     default = parse_train_config([])
     assert train_context(default) == train_context(measured) == "episode"
@@ -274,7 +274,8 @@ def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, conte
         validate(cfg)  # every agent's default is a valid config
     assert (train_context(cfg), cfg.memory.write) == (context, write)
     assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
-    assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate comes with the heads
+    assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate and the path label come with the heads
+    assert cfg.ppo.path_target == ("untried" if any(heads) else "goal")
 
 
 def test_a_run_directory_in_use_is_refused(tmp_path):

@@ -168,6 +168,7 @@ RECOVERY_TRAINING = {
     "ppo.goal_coef": 0.5,
     "ppo.hit_coef": 0.5,
     "ppo.path_coef": 0.5,
+    "ppo.path_target": "untried",
     "ppo.lr": 5e-4,
 }
 
@@ -199,6 +200,7 @@ def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConf
             goal_coef=r["ppo.goal_coef"],
             hit_coef=r["ppo.hit_coef"] if reader else 0.0,
             path_coef=r["ppo.path_coef"],
+            path_target=r["ppo.path_target"],
             lr=r["ppo.lr"],
         ),
     )
