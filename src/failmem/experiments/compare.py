@@ -269,7 +269,8 @@ SPECS: dict[str, CompareSpec] = {
         eval_every_steps=1_000_000,
         description="issue 15 on the 16x16 grid at the CPU preset's budget (6M steps): the memory agent trained "
         "by the paper's rule against trained as it is tested with the auxiliary heads (goal, hit and, in the "
-        "-path variants, the way to the goal: memory-tested-aux-untried-lr5e-4 is the default `failmem train`)",
+        "-path and -untried variants, a path head: the way to the goal, or in -untried the oracle's move to the "
+        "nearest block not shown to be a trap; memory-tested-aux-untried-lr5e-4 is the default `failmem train`)",
     ),
     "smoke": CompareSpec(
         (
