@@ -160,8 +160,8 @@ def cpu_paper_rule_preset() -> TrainConfig:
 #: the paper"; measured in docs/results/gridworld-cpu-tested.md): the history core sees what the test shows
 #: it (the current episode for the memory agents), failures enter the bank when their episode ends, and
 #: three auxiliary heads (privileged labels, training only) predict the task's goal, each stored
-#: episode's end (agents with a memory reader only) and a shortest move to the goal, and Adam's rate is
-#: twice the paper's.
+#: episode's end (agents with a memory reader only) and the scripted oracle's move (a shortest move to the
+#: nearest block not shown to be a trap: ``--ppo.path-target untried``), and Adam's rate is twice the paper's.
 RECOVERY_TRAINING = {
     "train_context": "test",
     "memory.write": "episode",
