@@ -9,7 +9,7 @@ import torch
 from torch.nn import functional as F
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
-from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, aux_losses
+from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, aux_losses, distil_loss
 from failmem.config import TrainConfig, smoke_preset, validate
 from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
@@ -183,6 +183,48 @@ def test_the_path_loss_is_minus_the_log_probability_of_the_set_of_shortest_moves
     torch.testing.assert_close(out["path_acc"], torch.tensor(right / 3))
 
 
+def test_the_distillation_is_the_kl_from_the_path_head_to_the_policy_on_the_labelled_steps():
+    gen = torch.Generator().manual_seed(1)
+    policy = torch.randn(2, 3, 4, generator=gen, requires_grad=True)
+    head = torch.randn(2, 3, 4, generator=gen, requires_grad=True)
+    valid = torch.tensor([[True, False, True], [False, True, True]])
+    loss = distil_loss(policy, head, valid)
+    p, q = torch.softmax(head, -1), torch.softmax(policy, -1)
+    kl = (p * (p.log() - q.log())).sum(-1)  # KL(head || policy) at each step
+    torch.testing.assert_close(loss, kl[valid].mean())
+    loss.backward()
+    assert head.grad is None  # the head is the teacher: no gradient reaches it
+    assert policy.grad[~valid].abs().max() == 0 and policy.grad[valid].abs().max() > 0
+    same = distil_loss(head.detach(), head.detach(), valid)  # a policy that is the head: nothing to learn
+    torch.testing.assert_close(same, torch.tensor(0.0), atol=1e-6, rtol=0)
+    assert distil_loss(policy, head, torch.zeros_like(valid)) == 0  # no labelled step: no loss
+
+
+def test_the_ppo_loss_adds_the_weighted_distillation_and_a_run_logs_it(tmp_path):
+    """--ppo.distil-coef end to end: the trainer logs the KL, and on one rollout the loss with the weight c is
+    the loss without it plus c times the KL (the head is the same teacher either way)."""
+    import csv
+    from dataclasses import replace
+
+    from failmem.algos.train import Trainer
+    from failmem.config import preset
+
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5, path_target="untried", distil_coef=2.0))
+    trainer = Trainer(cfg, quiet=True)
+    trainer.run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert len(rows) == 2 and all(float(r["distil_loss"]) > 0 for r in rows)
+    batch = trainer.collect()
+    data = RolloutTensors.from_batch(batch, cfg.ppo, trainer.device, goal_moves=trainer.path_labels(batch))
+    idx = torch.arange(batch.num_trials)
+    with_it, stats = trainer.ppo.loss(data, idx)
+    trainer.ppo.cfg = replace(cfg.ppo, distil_coef=0.0)
+    without, plain = trainer.ppo.loss(data, idx)
+    assert "distil_loss" not in plain
+    torch.testing.assert_close(with_it, without + 2.0 * stats["distil_loss"])
+
+
 def test_act_by_head_makes_the_net_act_by_the_path_head_or_both():
     """benchmarks/act_by_head.py swaps the logits the net acts by, and nothing else."""
     import sys
@@ -266,6 +308,10 @@ def test_bad_aux_options_are_one_line_errors():
         Trainer(bad, quiet=True)
     with pytest.raises(ConfigError, match="--ppo.path-coef"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=-0.5)}))
+    with pytest.raises(ConfigError, match="--ppo.distil-coef"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(distil_coef=-0.1)}))
+    with pytest.raises(ConfigError, match="--ppo.distil-coef 0.5 .*needs the path head.*--ppo.path-coef"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(distil_coef=0.5)}))
     with pytest.raises(ConfigError, match="--ppo.path-target.*goal.*untried"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_target="oracle")}))
     from failmem.algos.train import policy_for

@@ -49,6 +49,7 @@ PROGRESS_FIELDS = [
     "hit_acc",
     "path_loss",
     "path_acc",
+    "distil_loss",
     "lr",
     "rollout_s",
     "update_s",

@@ -80,6 +80,13 @@ class PPOConfig:
     bank, or in a trial context its trial, shows it failed on are out; a shown success names the goal): the
     scripted oracle's move, a label that the agent's inputs determine (the env's ``untried_moves``)."""
 
+    distil_coef: float = 0.0
+    """Weight of a distillation of the path head into the policy: KL(path head || policy) at every step
+    that has a path label, the path head's distribution held fixed (no gradient into the head), so that the
+    policy's greedy move follows the walk the trunk already knows. It needs the path head
+    (``--ppo.path-coef`` above 0); the head, not the label, is the target, so the policy learns only what
+    the agent's own inputs determine. 0: off, the paper."""
+
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
         check_positive(
@@ -92,8 +99,18 @@ class PPOConfig:
             }
         )
         check_non_negative(
-            {"--ppo.goal-coef": self.goal_coef, "--ppo.hit-coef": self.hit_coef, "--ppo.path-coef": self.path_coef}
+            {
+                "--ppo.goal-coef": self.goal_coef,
+                "--ppo.hit-coef": self.hit_coef,
+                "--ppo.path-coef": self.path_coef,
+                "--ppo.distil-coef": self.distil_coef,
+            }
         )
+        if self.distil_coef > 0 and self.path_coef <= 0:
+            raise ConfigError(
+                f"--ppo.distil-coef {self.distil_coef} distils the path head into the policy and needs the path "
+                "head: set --ppo.path-coef above 0 (or --ppo.distil-coef 0)"
+            )
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
@@ -318,6 +335,19 @@ def aux_losses(
     return out
 
 
+def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """KL(path head || policy), mean over the valid steps, with the path head held fixed.
+
+    Args:
+        logits: the policy's logits [T, B, A].
+        path_logits: the path head's logits [T, B, A] (detached here: the head is the teacher).
+        valid: bool [T, B], the steps that have a path label (0 where none has one)."""
+    teacher = torch.log_softmax(path_logits.detach().float(), -1)
+    student = torch.log_softmax(logits.float(), -1)
+    kl = (teacher.exp() * (teacher - student)).sum(-1)
+    return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
+
+
 def make_adam(params, lr: float, eps: float) -> torch.optim.Adam:
     """Adam with its fused kernel (one pass over all parameters: 1.2 ms a step here against 4.3 ms for the
     per-tensor loop on the CPU preset's network); the per-tensor loop where this torch has no fused Adam."""
@@ -371,7 +401,14 @@ class PPO:
             goal = None if data.goal is None else data.goal[idx]
             moves = None if data.goal_moves is None else data.goal_moves[:, idx]
             extra = aux_losses(out[2], goal, memory, moves)
-            for name, coef in (("goal", cfg.goal_coef), ("hit", cfg.hit_coef), ("path", cfg.path_coef)):
+            if cfg.distil_coef > 0:
+                extra["distil_loss"] = distil_loss(logits, out[2]["path"], moves.any(-1))
+            for name, coef in (
+                ("goal", cfg.goal_coef),
+                ("hit", cfg.hit_coef),
+                ("path", cfg.path_coef),
+                ("distil", cfg.distil_coef),
+            ):
                 loss = loss + coef * extra.get(f"{name}_loss", 0.0)
             stats.update({k: v.detach() for k, v in extra.items()})
         return loss, stats

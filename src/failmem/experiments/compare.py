@@ -98,6 +98,8 @@ PAPER_GRIDWORLD = (
 AUX = ("--ppo.goal-coef", "0.5", "--ppo.hit-coef", "0.5")
 #: Training as it is tested (docs/presets.md, "Training beyond the paper").
 TESTED = ("--memory.write", "episode", "--train-context", "episode")
+#: The default `failmem train` on the 16x16 grid (the CPU preset since 2026-12-18), as flags over the paper's rule.
+UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4")
 
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
@@ -262,7 +264,12 @@ SPECS: dict[str, CompareSpec] = {
             Variant(  # the default (lr 5e-4) with the path head's label the oracle's move
                 "memory-tested-aux-untried-lr5e-4",
                 "memory",
-                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4"),
+                UNTRIED_LR5E4,
+            ),
+            Variant(  # the default with the path head distilled into the policy (KL weight 0.5)
+                "memory-tested-aux-untried-lr5e-4-distil0.5",
+                "memory",
+                (*UNTRIED_LR5E4, "--ppo.distil-coef", "0.5"),
             ),
         ),
         total_steps=6_000_000,
