@@ -225,11 +225,13 @@ def test_presets_parse_and_override():
 
 def test_the_cpu_preset_is_the_measured_recovery_training():
     """The default is exactly what docs/results/gridworld-cpu-tested.md measured: the old CPU preset
-    (cpu-paper-rule) with the spec's variant memory-tested-aux-untried-lr5e-4's flags, the context resolved."""
+    (cpu-paper-rule) with the spec's variant memory-tested-aux-untried-lr5e-4-distil0.5's flags, the context
+    resolved."""
     from failmem.config import to_dict, train_context
     from failmem.experiments.compare import SPECS
 
-    (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == "memory-tested-aux-untried-lr5e-4"]
+    name = "memory-tested-aux-untried-lr5e-4-distil0.5"
+    (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == name]
     measured = parse_train_config(["--preset", "cpu-paper-rule", *variant.args])
     default = parse_train_config([])
     assert train_context(default) == train_context(measured) == "episode"
@@ -247,7 +249,7 @@ def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
     summary = Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert len(rows) == 2 and summary["n_tasks"] == 16
-    for name in ("goal", "hit", "path"):  # the hit head has labels once the banks hold episodes
+    for name in ("goal", "hit", "path", "distil"):  # the hit head has labels once the banks hold episodes
         assert all(np.isfinite(float(r[f"{name}_loss"])) for r in rows) and float(rows[-1][f"{name}_loss"]) > 0
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
 
@@ -263,7 +265,7 @@ def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
         (["--preset", "paper"], "agent", "trial", (0.0, 0.0, 0.0)),
         (["--env", "miniworld"], "agent", "trial", (0.0, 0.0, 0.0)),  # measured on the gridworld only
         (["--env", "my_pkg.envs:make"], "agent", "trial", (0.0, 0.0, 0.0)),
-        (["--ppo.path-coef", "0"], "episode", "episode", (0.5, 0.5, 0.0)),  # a flag still overrides
+        (["--ppo.path-coef", "0", "--ppo.distil-coef", "0"], "episode", "episode", (0.5, 0.5, 0.0)),  # flags override
     ],
 )
 def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, context, write, heads):
@@ -276,6 +278,16 @@ def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, conte
     assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
     assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate and the path label come with the heads
     assert cfg.ppo.path_target == ("untried" if any(heads) else "goal")
+    assert cfg.ppo.distil_coef == (0.5 if heads[2] else 0.0)  # the distillation comes with the path head
+
+
+def test_turning_the_default_path_head_off_alone_names_the_distillation():
+    """The default distils the path head into the policy, so --ppo.path-coef 0 alone is a one-line error that
+    names the other flag to set."""
+    from failmem.config import validate
+
+    with pytest.raises(ConfigError, match="--ppo.distil-coef 0.5 .*--ppo.path-coef above 0 .*or --ppo.distil-coef 0"):
+        validate(parse_train_config(["--ppo.path-coef", "0"]))
 
 
 def test_a_run_directory_in_use_is_refused(tmp_path):

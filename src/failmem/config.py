@@ -161,7 +161,8 @@ def cpu_paper_rule_preset() -> TrainConfig:
 #: it (the current episode for the memory agents), failures enter the bank when their episode ends, and
 #: three auxiliary heads (privileged labels, training only) predict the task's goal, each stored
 #: episode's end (agents with a memory reader only) and the scripted oracle's move (a shortest move to the
-#: nearest block not shown to be a trap: ``--ppo.path-target untried``), and Adam's rate is twice the paper's.
+#: nearest block not shown to be a trap: ``--ppo.path-target untried``), the path head is distilled into the
+#: policy (``--ppo.distil-coef``), and Adam's rate is twice the paper's.
 RECOVERY_TRAINING = {
     "train_context": "test",
     "memory.write": "episode",
@@ -169,6 +170,7 @@ RECOVERY_TRAINING = {
     "ppo.hit_coef": 0.5,
     "ppo.path_coef": 0.5,
     "ppo.path_target": "untried",
+    "ppo.distil_coef": 0.5,
     "ppo.lr": 5e-4,
 }
 
@@ -201,6 +203,7 @@ def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConf
             hit_coef=r["ppo.hit_coef"] if reader else 0.0,
             path_coef=r["ppo.path_coef"],
             path_target=r["ppo.path_target"],
+            distil_coef=r["ppo.distil_coef"],
             lr=r["ppo.lr"],
         ),
     )
