@@ -98,7 +98,7 @@ PAPER_GRIDWORLD = (
 AUX = ("--ppo.goal-coef", "0.5", "--ppo.hit-coef", "0.5")
 #: Training as it is tested (docs/presets.md, "Training beyond the paper").
 TESTED = ("--memory.write", "episode", "--train-context", "episode")
-#: The default `failmem train` on the 16x16 grid (the CPU preset since 2026-12-18), as flags over the paper's rule.
+#: The CPU preset of the evening of 2026-12-18 (before the distillation), as flags over the paper's rule.
 UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4")
 
 SPECS: dict[str, CompareSpec] = {
@@ -261,12 +261,12 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried"),
             ),
-            Variant(  # the default (lr 5e-4) with the path head's label the oracle's move
+            Variant(  # lr 5e-4 with the path head's label the oracle's move (the default until the distillation)
                 "memory-tested-aux-untried-lr5e-4",
                 "memory",
                 UNTRIED_LR5E4,
             ),
-            Variant(  # the default with the path head distilled into the policy (KL weight 0.5)
+            Variant(  # the default since 2026-12-18 (night): the path head distilled into the policy (KL weight 0.5)
                 "memory-tested-aux-untried-lr5e-4-distil0.5",
                 "memory",
                 (*UNTRIED_LR5E4, "--ppo.distil-coef", "0.5"),
@@ -277,7 +277,8 @@ SPECS: dict[str, CompareSpec] = {
         description="issue 15 on the 16x16 grid at the CPU preset's budget (6M steps): the memory agent trained "
         "by the paper's rule against trained as it is tested with the auxiliary heads (goal, hit and, in the "
         "-path and -untried variants, a path head: the way to the goal, or in -untried the oracle's move to the "
-        "nearest block not shown to be a trap; memory-tested-aux-untried-lr5e-4 is the default `failmem train`)",
+        "nearest block not shown to be a trap; memory-tested-aux-untried-lr5e-4-distil0.5, which also distils the path "
+        "head into the policy, is the default `failmem train`)",
     ),
     "smoke": CompareSpec(
         (
