@@ -280,6 +280,28 @@ SPECS: dict[str, CompareSpec] = {
         "nearest block not shown to be a trap; memory-tested-aux-untried-lr5e-4-distil0.5, which also distils the path "
         "head into the policy, is the default `failmem train`)",
     ),
+    "gridworld-recovery": CompareSpec(
+        (
+            Variant("memory", "memory"),  # the default `failmem train`
+            Variant("snail", "snail"),
+            Variant("rl2", "rl2"),
+            Variant("snail-cat", "snail-cat"),
+            Variant("memory-nogoal", "memory", ("--ppo.goal-coef", "0")),
+        ),
+        preset="cpu",
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        description="issue 37: who recovers on the 16x16 grid at the default's sizes and 6M steps when every "
+        "agent gets the recovery training (the cpu preset, config.RECOVERY_TRAINING) as far as it applies: "
+        "memory (the default) gets all of it; snail and rl2 get the goal head, the path head (the oracle's move "
+        "given the trial's own failures, which their context holds), its distillation into the policy, lr 5e-4 and "
+        "their test context (the whole trial: the same as the paper's), but no hit head and no bank writes (no "
+        "memory reader, no bank); snail-cat gets the goal and path heads, the distillation and lr 5e-4, but keeps "
+        "the paper's context and bank rule (its bank is the start of its context, which a per-episode context or "
+        "per-episode bank writes would cut) and has no hit head (no reader); memory-nogoal is the default without "
+        "the goal head, the only label computed from hidden state",
+        claims_against=("snail", "rl2"),
+    ),
     "smoke": CompareSpec(
         (
             Variant("memory", "memory"),
