@@ -36,9 +36,9 @@ def act_by(net, mode: str) -> None:
     def _heads(self, feats, v_o, trajs, masks, trace=None):
         logits, values, h = heads(self, feats, v_o, trajs, masks, trace)
         if mode == "path":
-            logits = self.path_head(h)
+            logits = self.recovery.path(h)
         elif mode == "both":
-            logits = torch.log_softmax(logits.float(), -1) + torch.log_softmax(self.path_head(h).float(), -1)
+            logits = torch.log_softmax(logits.float(), -1) + torch.log_softmax(self.recovery.path(h).float(), -1)
         return logits, values, h
 
     net._heads = types.MethodType(_heads, net)
@@ -47,7 +47,7 @@ def act_by(net, mode: str) -> None:
 def main():
     args = parse(run_parser(__doc__, tasks=500))
     cfg, net, env, state, _ = load_run(args.run_dir, "cpu")
-    if net.path_head is None:
+    if net.recovery.path is None:
         raise SystemExit(f"{args.run_dir} was trained without the path head (--ppo.path-coef 0): nothing to act by")
     if args.tasks < 1 or args.tasks > len(env.test_tasks):
         raise SystemExit(f"--tasks must be between 1 and {len(env.test_tasks)} (got {args.tasks})")

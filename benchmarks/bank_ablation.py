@@ -21,7 +21,7 @@ import torch
 from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent
-from failmem.eval.trained import trainer_from_run
+from failmem.algos.train import trainer_from_run
 from failmem.memory.bank import MemoryRead
 from failmem.trials import Outcome, run_trials
 

@@ -29,7 +29,7 @@ def correctness(device: str, preset: str) -> dict:
     from failmem.algos.ppo import RolloutTensors
     from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
-    from failmem.cli import parse_train_config
+    from failmem.config import parse_train_config
 
     cfg = parse_train_config(["--preset", preset, "--device", device, "--threads", "1"])
     trainer = Trainer(replace(cfg, run_dir=Path(tempfile.mkdtemp()) / "run"), quiet=True)
@@ -64,7 +64,7 @@ def main():
     if args.device == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: torch sees no CUDA device here")
     from failmem.bench import bench_train
-    from failmem.cli import parse_train_config
+    from failmem.config import parse_train_config
 
     check = correctness(args.device, args.check_preset)
     speed = []

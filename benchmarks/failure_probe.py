@@ -20,9 +20,9 @@ import torch
 from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent, make_banks
+from failmem.algos.train import trainer_from_run
 from failmem.errors import ConfigError
 from failmem.eval.probe import failure_probe
-from failmem.eval.trained import trainer_from_run
 
 
 def main():

@@ -23,7 +23,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from failmem.algos.ppo import RolloutTensors
 from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
-from failmem.cli import parse_train_config
+from failmem.config import parse_train_config
 
 
 def matmul_peak(dtype, n=2048, reps=10) -> float:

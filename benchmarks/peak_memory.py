@@ -37,7 +37,7 @@ from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
 
 try:
-    from failmem.cli import parse_train_config
+    from failmem.config import parse_train_config
 except ImportError:  # an older tree (see above)
     from failmem.algos.train import parse_train_config
 

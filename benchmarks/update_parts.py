@@ -47,7 +47,7 @@ def main():
     from failmem.algos.ppo import RolloutTensors
     from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
-    from failmem.cli import parse_train_config
+    from failmem.config import parse_train_config
 
     cfg = parse_train_config(argv)
     trainer = Trainer(replace(cfg, run_dir=Path(tempfile.mkdtemp()) / "run"), quiet=True)

@@ -9,12 +9,13 @@ import torch
 from torch.nn import functional as F
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
-from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, aux_losses, distil_loss
+from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
 from failmem.config import TrainConfig, smoke_preset, validate
 from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, pool_by_episode
 from failmem.models.policy import MemoryTensors, ModelConfig
+from failmem.recovery import aux_losses, distil_loss
 from failmem.trials import Outcome, run_trials, write_trials
 
 TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
@@ -287,7 +288,7 @@ def test_the_hit_head_learns_to_read_which_block_failed():
     first = None
     for _ in range(150):
         trajs, _ = net.embed_memory([mem])
-        out = aux_losses({"hit": [net.hit_head(trajs[0])]}, None, [mem])
+        out = aux_losses({"hit": [net.recovery.hit(trajs[0])]}, None, [mem])
         first = out["hit_acc"].item() if first is None else first
         opt.zero_grad()
         out["hit_loss"].backward()
@@ -314,13 +315,14 @@ def test_bad_aux_options_are_one_line_errors():
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(distil_coef=0.5)}))
     with pytest.raises(ConfigError, match="--ppo.path-target.*goal.*untried"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_target="oracle")}))
-    from failmem.algos.train import policy_for
+    from failmem.algos.agents import policy_for
 
     class NoWalks:  # an env that names its objects but cannot tell the way to the goal
         num_objects = 3
 
     with pytest.raises(ConfigError, match="--ppo.path-coef needs an env that reports shortest walks"):
-        policy_for(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=0.5)}), agent_spec("memory"), NoWalks())
+        bad = TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=0.5)})
+        policy_for(bad, agent_spec("memory"), NoWalks(), "episode")
 
 
 def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
@@ -410,7 +412,7 @@ def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path, target):
     from failmem.algos.train import Trainer
     from failmem.config import preset
 
-    cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1)
+    cfg = replace(preset("smoke", recipe="paper"), run_dir=tmp_path / "run", threads=1)
     cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5, path_target=target))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))

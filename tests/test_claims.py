@@ -19,7 +19,8 @@ from failmem.eval.claims import (
     welch_interval,
 )
 from failmem.eval.metrics import evaluations, f_quantile, t975
-from failmem.experiments.compare import SPECS, Variant, aggregate
+from failmem.experiments.compare import aggregate
+from failmem.experiments.specs import SPECS, Variant
 
 
 def test_welch_interval_is_the_hand_computed_one():

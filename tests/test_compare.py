@@ -11,7 +11,8 @@ import pytest
 
 from failmem.errors import ConfigError
 from failmem.eval.metrics import mean_ci
-from failmem.experiments.compare import SPECS, aggregate, oversubscription, select
+from failmem.experiments.compare import aggregate, oversubscription, select
+from failmem.experiments.specs import SPECS
 
 
 def cli(*args, check=True):
@@ -174,15 +175,18 @@ def test_a_subset_aggregates_the_whole_folder_and_finished_only_leaves_training_
 
 def _smoke_with(monkeypatch, *variants):
     """Register a smoke-size spec named ``test-spec`` with these variants (in this process)."""
-    from failmem.experiments import compare
+    from dataclasses import replace
 
-    monkeypatch.setitem(compare.SPECS, "test-spec", compare.replace(SPECS["smoke"], variants=variants, seeds=(0,)))
+    from failmem.experiments import specs
+
+    monkeypatch.setitem(specs.SPECS, "test-spec", replace(SPECS["smoke"], variants=variants, seeds=(0,)))
 
 
 def test_every_run_is_checked_before_any_starts(tmp_path, monkeypatch):
     """A bad flag, or a value out of range, in any variant of a spec is a one-line error naming the run,
     and no run has started."""
-    from failmem.experiments.compare import Variant, compare_command
+    from failmem.cli import compare_command
+    from failmem.experiments.specs import Variant
 
     for bad, why in (
         (("--ppo.bogus", "3"), "run late-s0 of the spec: Unrecognized options: --ppo.bogus, 3"),
@@ -199,8 +203,9 @@ def test_every_run_is_checked_before_any_starts(tmp_path, monkeypatch):
 def test_a_failed_run_is_reported_with_its_log_and_the_others_go_on(tmp_path, monkeypatch, capsys):
     """A run that fails only once it runs (no layout fits a 2x2 grid) is named with the end of its log; the
     other run of the spec finishes, and the command ends with RunsFailed."""
+    from failmem.cli import compare_command
     from failmem.errors import RunsFailed
-    from failmem.experiments.compare import Variant, compare_command
+    from failmem.experiments.specs import Variant
 
     _smoke_with(monkeypatch, Variant("tiny", "memory", ("--gridworld.size", "2")), Variant("memory", "memory"))
     with pytest.raises(RunsFailed, match="1 runs failed: tiny-s0"):
@@ -357,7 +362,8 @@ def test_every_named_spec_passes_the_checks(tmp_path):
 def test_a_variant_with_its_own_budget_trains_to_it_and_finishes_there(tmp_path):
     """A variant's total_steps is the --total-steps of its runs and the budget that counts them finished;
     --total-steps on the command line sets every variant's."""
-    from failmem.experiments.compare import Run, Variant, select
+    from failmem.experiments.compare import Run, select
+    from failmem.experiments.specs import Variant
 
     spec = replace(SPECS["smoke"], variants=(Variant("memory", "memory"), Variant("long", "memory", (), 400)))
     short, long = (Run(v, 0, tmp_path / v.name) for v in spec.variants)

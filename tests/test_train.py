@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +14,7 @@ import torch
 
 from failmem.algos.agents import NetAgent
 from failmem.algos.train import Trainer
-from failmem.cli import parse_train_config
-from failmem.config import preset
+from failmem.config import TrainConfig, parse_train_config, preset
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.runs import load_checkpoint
 
@@ -191,7 +191,7 @@ def test_nan_loss_stops_with_a_checkpoint_and_the_step(tmp_path):
     [
         (["--env", "atari"], "--env must be one of gridworld"),
         (["--agent", "dqn"], "--agent must be one of memory, snail"),
-        (["--preset", "huge"], "--preset must be one of cpu, cpu-paper-rule, paper, smoke"),
+        (["--preset", "huge"], "--preset must be one of cpu, paper, smoke"),
         (["--total-steps", "0"], "--total-steps must be positive"),
         (["--ppo.num-trials", "-1"], "--ppo.num-trials must be positive"),
         (["--memory.length", "0"], "--memory.length must be positive"),
@@ -228,24 +228,23 @@ def test_the_cpu_preset_is_the_measured_recovery_training():
     (cpu-paper-rule) with the spec's variant memory-tested-aux-untried-lr5e-4-distil0.5's flags, the context
     resolved."""
     from failmem.config import to_dict, train_context
-    from failmem.experiments.compare import SPECS
+    from failmem.experiments.specs import SPECS
 
     name = "memory-tested-aux-untried-lr5e-4-distil0.5"
     (variant,) = [v for v in SPECS["gridworld-cpu-tested"].variants if v.name == name]
-    measured = parse_train_config(["--preset", "cpu-paper-rule", *variant.args])
+    measured = parse_train_config(["--preset", "cpu", "--recipe", "paper", *variant.args])
     default = parse_train_config([])
     assert train_context(default) == train_context(measured) == "episode"
-    same = {"preset": "cpu", "train_context": default.train_context}
+    same = {"recipe": "recovery", "train_context": default.train_context}
     assert to_dict(replace(measured, **same)) == to_dict(default)
-    assert SPECS["gridworld-cpu-tested"].preset == "cpu-paper-rule"
+    assert (SPECS["gridworld-cpu-tested"].preset, SPECS["gridworld-cpu-tested"].recipe) == ("cpu", "paper")
 
 
 def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
     """The default's options together, at the smoke preset's size: every head trains and logs, and the
     first epoch's ratio is still 1 (the first rollout's banks are empty: no hit labels yet)."""
-    from failmem.config import with_recovery_training
-
-    cfg = replace(with_recovery_training(preset("smoke")), run_dir=tmp_path / "run", threads=1, total_steps=160)
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1, total_steps=160)
+    assert cfg.recipe == "recovery"
     summary = Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert len(rows) == 2 and summary["n_tasks"] == 16
@@ -368,3 +367,84 @@ def test_snail_cat_rejects_an_episode_context_in_training(tmp_path, context):
     with pytest.raises(ConfigError, match="not supported by --agent snail-cat"):
         Trainer(smoke(tmp_path, agent="snail-cat", train_context=context), quiet=True)
     Trainer(smoke(tmp_path, "ok", agent="snail-cat", train_context="trial"), quiet=True)
+
+
+def test_the_defaults_first_rollouts_are_those_before_the_recipe_became_one_option(tmp_path):
+    """Behaviour kept through the refactor that made the recipe one option (issue 39): the default's first two
+    rollouts (failmem train, one thread) log the same progress.csv as the code of 1490bef did
+    (tests/data/default_first_rollouts.csv, written by that code on this machine kind), timings aside."""
+    from failmem.models.encoders import native_bf16
+
+    if not native_bf16(torch.device("cpu")):
+        pytest.skip("the recorded rollouts ran the CNN in bf16, which this CPU does not compute natively")
+    cfg = replace(TrainConfig(), run_dir=tmp_path / "run", threads=1, total_steps=10_240, eval_every_steps=0)
+    cfg = replace(cfg, eval=replace(cfg.eval, tasks=16))
+    Trainer(cfg, quiet=True).run()
+    recorded = list(csv.DictReader(open(Path(__file__).parent / "data" / "default_first_rollouts.csv")))
+    now = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert len(now) == len(recorded) == 2
+    for old, new in zip(recorded, now):
+        for key, value in old.items():
+            assert float(new[key]) == pytest.approx(float(value), rel=1e-4, abs=1e-6), key
+
+
+def test_trainconfig_and_failmem_train_agree_on_the_default():
+    from failmem.config import to_dict
+
+    assert to_dict(TrainConfig()) == to_dict(parse_train_config([])) == to_dict(preset("cpu"))
+    assert TrainConfig().recipe == "recovery" and TrainConfig().ppo.distil_coef == 0.5
+
+
+@pytest.mark.parametrize(
+    "argv, recipe",
+    [
+        ([], "recovery"),
+        (["--preset", "smoke"], "recovery"),
+        (["--preset", "paper"], "paper"),  # the paper's setting, its rule included
+        (["--preset", "paper", "--recipe", "recovery"], "recovery"),
+        (["--recipe", "paper"], "paper"),
+        (["--preset", "cpu-paper-rule"], "paper"),  # the earlier name
+        (["--env", "miniworld"], "paper"),  # no teacher
+    ],
+)
+def test_the_recipe_is_one_option(argv, recipe):
+    from failmem.config import validate
+    from failmem.recovery import RULES
+
+    cfg = parse_train_config(argv)
+    validate(cfg)
+    assert cfg.recipe == recipe and cfg.preset in ("cpu", "smoke", "paper")
+    assert (cfg.ppo.path_coef, cfg.ppo.lr) == (RULES[recipe]["ppo.path_coef"], RULES[recipe]["ppo.lr"])
+
+
+def test_a_bad_recipe_is_one_line():
+    assert "--recipe must be one of paper, recovery (got 'imitation')" in cli_fails("--recipe", "imitation")
+    assert "--recipe recovery needs an env that offers a teacher" in cli_fails(
+        "--env", "miniworld", "--recipe", "recovery"
+    )
+
+
+def cli_fails(*args) -> str:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "failmem.cli", "train", *args], capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    return proc.stderr
+
+
+def test_an_old_config_json_maps_onto_the_recipe(tmp_path):
+    """A config.json of before the recipe was an option (preset cpu-paper-rule, no recipe field, no heads'
+    fields) reads back as the cpu preset by the paper's rule; one of the default of 2026-12-18 as recovery."""
+    from failmem.config import from_dict, to_dict
+
+    old = to_dict(preset("cpu", recipe="paper"))
+    del old["recipe"]
+    for name in ("goal_coef", "hit_coef", "path_coef", "path_target", "distil_coef"):
+        del old["ppo"][name]
+    old["preset"] = "cpu-paper-rule"
+    cfg = from_dict(old)
+    assert (cfg.preset, cfg.recipe, cfg.ppo.path_coef, cfg.ppo.distil_coef) == ("cpu", "paper", 0.0, 0.0)
+    default = to_dict(TrainConfig())
+    del default["recipe"]
+    assert from_dict(default).recipe == "recovery"

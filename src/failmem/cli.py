@@ -7,15 +7,17 @@ ends with one line on stderr that names the option and the allowed values, and e
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 from collections.abc import Callable
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
 from failmem.console import emit_json, json_stdout
-from failmem.errors import ConfigError, RunsFailed, TrainingDiverged
+from failmem.errors import ConfigError, RunsFailed, TrainingDiverged, check_choice
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
 
@@ -44,30 +46,9 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], option: str) -> Pat
 
 
 # -- train -------------------------------------------------------------------------------------------
-def _flag_from_argv(argv: list[str], flag: str, default: str) -> str:
-    for i, arg in enumerate(argv):
-        if arg == flag and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith(flag + "="):
-            return arg.split("=", 1)[1]
-    return default
-
-
-def parse_train_config(argv: list[str], prog: str = "failmem train"):
-    """``--preset NAME`` (for ``--env ENV`` and ``--agent AGENT``) picks the defaults; every other flag
-    overrides a field."""
-    from failmem.config import TrainConfig, preset
-
-    base = preset(
-        _flag_from_argv(argv, "--preset", "cpu"),
-        _flag_from_argv(argv, "--env", "gridworld"),
-        _flag_from_argv(argv, "--agent", "memory"),
-    )
-    return tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
-
-
 def train_command(argv: list[str], prog: str = "failmem train") -> dict:
     from failmem.algos.train import Trainer
+    from failmem.config import parse_train_config
     from failmem.eval.report import print_table
 
     cfg = parse_train_config(argv, prog)
@@ -97,6 +78,8 @@ def bench_train_command(argv: list[str], prog: str = "failmem bench train") -> d
         argv = argv[:i] + argv[i + 2 :]
         if rollouts < 1:
             raise ConfigError(f"--rollouts must be positive (got {rollouts})")
+    from failmem.config import parse_train_config
+
     cfg = parse_train_config(argv, prog)
     result = bench_train(cfg, rollouts)
     if json_out:
@@ -284,6 +267,98 @@ def video_command(
     return summary | {"videos": written}
 
 
+# -- compare -----------------------------------------------------------------------------------------
+def compare_command(
+    spec: str = "gridworld-cpu",
+    out: Path | None = None,
+    variants: str | None = None,
+    seeds: str | None = None,
+    total_steps: int | None = None,
+    env: str | None = None,
+    parallel: int = 2,
+    threads: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float = 0.0,
+    aggregate_only: bool = False,
+    finished_only: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """Train agents x seeds side by side and aggregate their results into one folder (resumable).
+
+    Args:
+        spec: a named comparison (``failmem.experiments.specs.SPECS``; docs/results/README.md names what
+            each measured).
+        out: the results folder (default: runs/compare-SPEC).
+        variants: comma-separated subset of the spec's variants (default: all).
+        seeds: comma-separated seeds (default: the spec's).
+        total_steps: env steps per run (default: the spec's); raising it later extends finished runs.
+        env: the environment of every run instead of the spec's: a built-in name, ``package.module:factory``
+            or an entry point of the ``failmem.envs`` group (docs/tasks.md).
+        parallel: runs trained at once (with ``--backend ray`` and no address: the local Ray instance gets
+            parallel * cpus_per_run CPUs).
+        threads: torch threads per run.
+        backend: ``local`` (subprocesses on this machine) or ``ray`` (a Ray task per run; ``pip install -e
+            '.[ray]'``; docs/scaling.md). Either trains the same runs into the same folder.
+        address: the Ray cluster to join (``ray://HOST:10001`` or ``auto``); default: a local instance.
+            The run directories must be on storage every node can read (``--out`` on a shared file system).
+        cpus_per_run: CPUs each Ray task holds.
+        gpus_per_run: GPUs each Ray task holds (with ``--device cuda`` among the spec's flags, or ``auto``).
+        aggregate_only: only rebuild the tables and plots from what the runs have written.
+        finished_only: leave the runs still training out of the curves too, so that the folder can be rebuilt
+            from its finished runs alone (what to commit while some runs are still training).
+        quiet: no progress lines.
+
+    The tables and plots cover every run of the spec in the folder (its variants, and its seeds with
+    ``seeds``), not only the ones trained by this call.
+    """
+    from failmem.experiments.compare import aggregate, oversubscription, run_all, select
+    from failmem.experiments.specs import SPECS
+
+    if spec not in SPECS:
+        raise ConfigError(f"--spec must be one of {', '.join(SPECS)} (got {spec!r})")
+    if parallel < 1 or threads < 1:
+        raise ConfigError(f"--parallel and --threads must be positive (got {parallel}, {threads})")
+    from failmem.experiments.backends import BACKENDS
+
+    check_choice("--backend", backend, BACKENDS)
+    if cpus_per_run <= 0 or gpus_per_run < 0:
+        raise ConfigError(
+            f"--cpus-per-run must be positive and --gpus-per-run not negative (got {cpus_per_run}, {gpus_per_run})"
+        )
+    if backend == "local" and (address is not None or gpus_per_run > 0):
+        raise ConfigError("--address and --gpus-per-run are options of --backend ray")
+    warning = oversubscription(backend, parallel, threads, cpus_per_run)
+    if warning and not aggregate_only:
+        print(f"warning: {warning}", file=sys.stderr)
+    chosen = select(SPECS[spec], variants, seeds, total_steps)
+    if env is not None:
+        from failmem.envs.registry import check_env_name
+
+        check_env_name(env)  # before any run starts: a bad name is one line now, not one per run later
+        chosen = replace(chosen, env=env)
+    whole = replace(chosen, variants=SPECS[spec].variants, seeds=tuple(sorted({*SPECS[spec].seeds, *chosen.seeds})))
+    out = Path(out) if out is not None else Path("runs") / f"compare-{spec}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps({"spec": spec, **asdict(whole)}, indent=2, default=str))
+    failed = (
+        []
+        if aggregate_only
+        else run_all(chosen, out, parallel, threads, quiet, backend, address, cpus_per_run, gpus_per_run)
+    )
+    result = aggregate(whole, out, finished_only=finished_only)
+    result["failed"] = [r.name for r in failed]
+    if not quiet:
+        from failmem.eval.report import print_comparison
+
+        print_comparison(result["summary"], result["k"])
+        print(f"results: {out} ({result['runs']} of {result['planned']} runs finished)")
+    if failed:
+        raise RunsFailed(f"{len(failed)} runs failed: {', '.join(r.name for r in failed)} (their train.log says why)")
+    return result
+
+
 # -- bench -------------------------------------------------------------------------------------------
 def bench_env_command(
     env: str = "gridworld",
@@ -319,7 +394,6 @@ def bench_env_command(
 
 def _commands() -> dict[str, Callable[[list[str], str], object]]:
     """Command name -> runner(argv, prog). train and bench train parse their own presets first."""
-    from failmem.experiments.compare import compare_command
 
     def parsed(fn):
         return lambda argv, prog: tyro.cli(fn, args=argv, prog=prog)

@@ -1,17 +1,19 @@
-"""The training configuration and its named presets.
+"""The training configuration, its named presets and its training rules.
 
-``failmem train --preset NAME`` starts from a preset and every field can be overridden on the command line
-(``failmem train --help`` lists them). Presets:
+``failmem train --preset NAME --recipe RULE`` starts from a preset's sizes and budget and a training rule, and
+every field can be overridden on the command line (``failmem train --help`` lists them). Presets:
 
 - ``cpu`` (the default): the gridworld at 16x16x3 pixels with a keypoint encoder, 10,000 training tasks,
-  6M env steps, sized for an hour on a 2-core CPU, and on the gridworld trained beyond the paper's rule
-  (trained as it is tested, with the goal, hit and path heads: RECOVERY_TRAINING); ``docs/presets.md``
-  says what differs from the paper and why.
-- ``cpu-paper-rule``: the same sizes with the paper's training rule (the ``cpu`` preset before
-  2026-12-17, which every comparison spec measured before then uses).
+  6M env steps, sized for an hour on a 2-core CPU (the 3D room and the arm get their own sizes).
 - ``paper``: the paper's settings (64x64x3 pixels, IMPALA-CNN, 48 parallel trials, minibatches of 12
-  trials, Adam 2.5e-4, gamma 0.999, entropy 0.004, N = 8, L = 6).
+  trials, Adam 2.5e-4, gamma 0.999, entropy 0.004, N = 8, L = 6), its training rule included.
 - ``smoke``: a tiny run that checks the whole pipeline in seconds.
+
+Recipes (:mod:`failmem.recovery`, where the recovery recipe is defined): ``recovery`` (the default where the
+env offers a teacher: trained as tested, the goal, hit and path heads, the path head distilled into the
+policy) or ``paper`` (the paper's rule; the default of the ``paper`` preset and of envs without a teacher).
+``--preset cpu-paper-rule``, the name runs before 2026-12-21 used, is ``--preset cpu --recipe paper``.
+``docs/presets.md`` says what each differs from the paper and why.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from failmem.envs.ur5_reacher import ReacherConfig
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
+from failmem.recovery import RECIPES, RULES, apply_recipe, default_recipe, has_teacher, recipe_of, rule_fields
 
 
 @dataclass
@@ -66,9 +69,10 @@ MEMORY_WRITE_RULES = ("trial", "episode")
 class TrainConfig:
     """One training run: an agent trained with PPO over trials on one environment.
 
-    Its field defaults are the ``cpu-paper-rule`` preset (every option beyond the paper off, so that a
-    config.json written before an option existed reads back without it); the other presets override
-    fields (see PRESETS and :func:`preset`)."""
+    Its field defaults are ``failmem train``'s: the ``cpu`` preset, the memory agent on the gridworld,
+    trained by the recovery recipe. :func:`preset` gives every other preset, env, agent and recipe (the
+    recipe's fields depend on the agent); a config.json written before a field existed reads back with the
+    paper's rule for it (:func:`from_dict`)."""
 
     env: str = "gridworld"
     """Environment: gridworld, miniworld, reacher, a factory as ``package.module:function``, or the name
@@ -85,12 +89,17 @@ class TrainConfig:
     agent: str = "memory"
     """Agent: memory (the paper's method), snail, snail-cat, ppo-finetune, ppo-finetune-attn, memory-sf,
     memory-sf-mix or rl2 (``failmem.algos.agents.AGENTS`` describes each)."""
-    train_context: str = "agent"
+    recipe: str = "recovery"
+    """The training rule the rule's fields came from (:mod:`failmem.recovery`): ``recovery`` (trained as
+    tested, the goal, hit and path heads, the path head distilled into the policy, Adam 5e-4; the default
+    where the env offers a teacher) or ``paper`` (the paper's rule; the default of ``--preset paper`` and of
+    envs without a teacher). The fields it sets can still be overridden one by one."""
+    train_context: str = RULES["recovery"]["train_context"]
     """What the history core sees in training: ``agent`` (the agent's training rule: the whole trial for
     memory, snail, rl2), ``test`` (the agent's test-time rule: the current episode for the memory agents,
     the trial for snail and rl2), ``trial`` or ``episode``."""
-    preset: str = "cpu-paper-rule"
-    """The preset these defaults came from (cpu, cpu-paper-rule, paper or smoke)."""
+    preset: str = "cpu"
+    """The preset these defaults came from (cpu, paper or smoke)."""
     total_steps: int = 6_000_000
     """Env steps to train for (rounded up to whole rollouts)."""
     seed: int = 0
@@ -107,15 +116,16 @@ class TrainConfig:
     (:mod:`failmem.algos.threads`; a fixed count also fixes the arithmetic's rounding)."""
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
-            num_trials=64, minibatch_trials=16, epochs=3, lr=2.5e-4, ent_coef=0.004, reward_scale=0.2, clip_vloss=False
+            num_trials=64, minibatch_trials=16, epochs=3, ent_coef=0.004, reward_scale=0.2, clip_vloss=False,
+            **rule_fields("recovery", "ppo"),
         )
-    )
+    )  # fmt: skip
     """PPO over trials."""
     model: ModelConfig = field(
         default_factory=lambda: ModelConfig(encoder="keypoints", cnn_dim=128, hidden=128, invert=True)
     )
     """Network sizes."""
-    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    memory: MemoryConfig = field(default_factory=lambda: MemoryConfig(**rule_fields("recovery", "memory")))
     """Memory banks."""
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     """Test-time fine-tuning of the ppo-finetune agents (the others ignore it)."""
@@ -151,62 +161,9 @@ class TrainConfig:
         )
 
 
-def cpu_paper_rule_preset() -> TrainConfig:
-    """The field defaults of TrainConfig: the CPU preset's sizes, trained by the paper's rule."""
-    return TrainConfig(preset="cpu-paper-rule")
-
-
-#: What the ``cpu`` preset adds to ``cpu-paper-rule`` on the gridworld (docs/presets.md, "Training beyond
-#: the paper"; measured in docs/results/gridworld-cpu-tested.md): the history core sees what the test shows
-#: it (the current episode for the memory agents), failures enter the bank when their episode ends, and
-#: three auxiliary heads (privileged labels, training only) predict the task's goal, each stored
-#: episode's end (agents with a memory reader only) and the scripted oracle's move (a shortest move to the
-#: nearest block not shown to be a trap: ``--ppo.path-target untried``), the path head is distilled into the
-#: policy (``--ppo.distil-coef``), and Adam's rate is twice the paper's.
-RECOVERY_TRAINING = {
-    "train_context": "test",
-    "memory.write": "episode",
-    "ppo.goal_coef": 0.5,
-    "ppo.hit_coef": 0.5,
-    "ppo.path_coef": 0.5,
-    "ppo.path_target": "untried",
-    "ppo.distil_coef": 0.5,
-    "ppo.lr": 5e-4,
-}
-
-
-def cpu_preset(env: str = "gridworld", agent: str = "memory") -> TrainConfig:
-    """``cpu-paper-rule`` with RECOVERY_TRAINING for ``agent`` on the gridworld; the paper's rule on other envs
-    (:func:`preset` then adapts the sizes to the 3D room and the arm)."""
-    plain = dataclasses.replace(cpu_paper_rule_preset(), preset="cpu")
-    return with_recovery_training(plain, agent) if env == "gridworld" else plain
-
-
-def with_recovery_training(cfg: TrainConfig, agent: str = "memory") -> TrainConfig:
-    """``cfg`` with RECOVERY_TRAINING's options, as far as ``agent`` takes them: the hit head needs a memory
-    reader (stored episodes to label) and writing the bank each episode only matters with one; an agent
-    whose bank is the start of its context (snail-cat) keeps the paper's context and bank rule, which it
-    requires (:func:`validate`). Unknown agent names get everything (validate names them)."""
-    from failmem.algos.agents import AGENTS
-
-    spec = AGENTS.get(agent)
-    reader = spec is None or spec.has_reader
-    prefix = spec is not None and spec.memory_input == "concat"
-    r = RECOVERY_TRAINING
-    return dataclasses.replace(
-        cfg,
-        train_context=cfg.train_context if prefix else r["train_context"],
-        memory=dataclasses.replace(cfg.memory, write=r["memory.write"]) if reader else cfg.memory,
-        ppo=dataclasses.replace(
-            cfg.ppo,
-            goal_coef=r["ppo.goal_coef"],
-            hit_coef=r["ppo.hit_coef"] if reader else 0.0,
-            path_coef=r["ppo.path_coef"],
-            path_target=r["ppo.path_target"],
-            distil_coef=r["ppo.distil_coef"],
-            lr=r["ppo.lr"],
-        ),
-    )
+def cpu_preset() -> TrainConfig:
+    """The field defaults of TrainConfig."""
+    return TrainConfig()
 
 
 def paper_preset() -> TrainConfig:
@@ -246,7 +203,9 @@ def smoke_preset() -> TrainConfig:
     )
 
 
-PRESETS = {"cpu": cpu_preset, "cpu-paper-rule": cpu_paper_rule_preset, "paper": paper_preset, "smoke": smoke_preset}
+PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
+#: Earlier preset names: name -> (preset, recipe).
+PRESET_ALIASES = {"cpu-paper-rule": ("cpu", "paper")}
 
 TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
 #: The evaluation's context rules at training time (``agent``: the agent's own).
@@ -291,16 +250,18 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     )
 
 
-def preset(name: str, env: str = "gridworld", agent: str = "memory") -> TrainConfig:
-    """The preset ``name`` for ``env`` and ``agent`` (the gridworld's, adapted for the 3D room and the arm).
+def preset(name: str, env: str = "gridworld", agent: str = "memory", recipe: str | None = None) -> TrainConfig:
+    """The preset ``name``'s sizes for ``env`` (the gridworld's, adapted for the 3D room and the arm), trained
+    by ``recipe`` as far as ``agent`` takes it (:func:`failmem.recovery.apply_recipe`; None: the default,
+    ``recovery`` where the env offers a teacher and the preset is not ``paper``)."""
+    from failmem.algos.agents import AGENTS
 
-    The ``cpu`` preset's training beyond the paper (RECOVERY_TRAINING) was measured on the gridworld with
-    the memory agent: other envs get the paper's rule (the path head needs the gridworld's shortest walks),
-    other agents what they can take (:func:`with_recovery_training`)."""
+    name, alias_recipe = PRESET_ALIASES.get(name, (name, None))
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
-    cfg = cpu_preset(env, agent) if name == "cpu" else PRESETS[name]()
-    return _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else cfg
+    cfg = PRESETS[name]()
+    cfg = _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else dataclasses.replace(cfg, env=env)
+    return apply_recipe(cfg, recipe or alias_recipe or default_recipe(name, env), AGENTS.get(agent))
 
 
 def eval_context(cfg: TrainConfig) -> str:
@@ -327,6 +288,12 @@ def validate(cfg: TrainConfig) -> None:
     if env_cfg is not None:
         env_cfg.validate()
     check_choice("--preset", cfg.preset, tuple(PRESETS))
+    check_choice("--recipe", cfg.recipe, RECIPES)
+    if cfg.recipe == "recovery" and not has_teacher(cfg.env):
+        raise ConfigError(
+            f"--recipe recovery needs an env that offers a teacher (the oracle's move); --env {cfg.env} does not "
+            "(use --recipe paper; docs/tasks.md says how to offer one)"
+        )
     cfg.ppo.validate()
     cfg.model.validate()
     cfg.memory.validate()
@@ -367,6 +334,33 @@ def validate(cfg: TrainConfig) -> None:
             )
 
 
+def _flag_from_argv(argv: list[str], flag: str, default: str | None) -> str | None:
+    """The value of ``flag`` in ``argv`` (the last one given, as for every other flag), else ``default``."""
+    found = default
+    for i, arg in enumerate(argv):
+        if arg == flag and i + 1 < len(argv):
+            found = argv[i + 1]
+        elif arg.startswith(flag + "="):
+            found = arg.split("=", 1)[1]
+    return found
+
+
+def parse_train_config(argv: list[str], prog: str = "failmem train") -> TrainConfig:
+    """``failmem train``'s flags: ``--preset NAME`` and ``--recipe RULE`` (for ``--env ENV`` and ``--agent
+    AGENT``) pick the defaults (:func:`preset`); every other flag overrides a field."""
+    import tyro
+
+    name = _flag_from_argv(argv, "--preset", "cpu")
+    base = preset(
+        name,
+        _flag_from_argv(argv, "--env", "gridworld"),
+        _flag_from_argv(argv, "--agent", "memory"),
+        _flag_from_argv(argv, "--recipe", None),
+    )
+    cfg = tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
+    return dataclasses.replace(cfg, preset=base.preset)  # an earlier preset's name (PRESET_ALIASES) is its preset
+
+
 def to_dict(cfg) -> dict:
     """A JSON-ready dict of a config (paths as strings)."""
     out = dataclasses.asdict(cfg)
@@ -383,23 +377,30 @@ def to_dict(cfg) -> dict:
 
 
 def from_dict(data: dict) -> TrainConfig:
-    """Rebuild a TrainConfig from :func:`to_dict`'s output."""
+    """Rebuild a TrainConfig from :func:`to_dict`'s output. A field that a config.json written before it
+    existed lacks takes the paper's rule's value (every option beyond the paper was added off); an earlier
+    preset name maps onto the preset and recipe (PRESET_ALIASES), and a config without ``recipe`` gets the
+    one its fields amount to (:func:`failmem.recovery.recipe_of`)."""
 
-    def build(cls, d):
+    def build(cls, d, base):
         hints = typing.get_type_hints(cls)
         kwargs = {}
         for f in dataclasses.fields(cls):
             if f.name not in d:
+                kwargs[f.name] = getattr(base, f.name)
                 continue
             value, kind = d[f.name], hints[f.name]
             if dataclasses.is_dataclass(kind) and isinstance(value, dict):
-                value = build(kind, value)
+                value = build(kind, value, getattr(base, f.name))
             elif f.name == "run_dir" and value is not None:
                 value = Path(value)
             kwargs[f.name] = value
         return cls(**kwargs)
 
-    return build(TrainConfig, data)
+    cfg = build(TrainConfig, data, apply_recipe(TrainConfig(), "paper"))
+    name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))
+    recipe = data.get("recipe") or recipe or recipe_of(cfg.ppo)
+    return dataclasses.replace(cfg, preset=name, recipe=recipe)
 
 
 __all__ = ["MemoryConfig", "PRESETS", "TrainConfig", "from_dict", "preset", "to_dict", "validate"]

@@ -86,7 +86,8 @@ def find_checkpoint(target: Path) -> Path:
 
 #: Fields that may differ between a run and its resumption.
 RESUMABLE_CHANGES = {
-    "preset",  # a label: the fields decide (the cpu preset of before 2026-12-17 is now cpu-paper-rule)
+    "preset",  # labels: the fields decide (the cpu preset of before 2026-12-17 is now cpu with recipe paper)
+    "recipe",
     "total_steps",
     "resume",
     "device",

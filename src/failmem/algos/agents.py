@@ -10,6 +10,7 @@ import torch
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
+from failmem.recovery import check_heads
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,30 @@ def agent_spec(name: str) -> AgentSpec:
 
 def make_banks(spec: AgentSpec, env, capacity: int, length: int) -> list[MemoryBank]:
     return [MemoryBank.for_env(env, capacity, length, admit, when_full) for admit, when_full in spec.banks]
+
+
+def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
+    """The network of a run (``cfg`` a :class:`failmem.config.TrainConfig`; ``context`` its history core's
+    training context, :func:`failmem.config.train_context`), with the recovery recipe's auxiliary heads that
+    --ppo.goal-coef / --ppo.hit-coef / --ppo.path-coef train (ConfigError where the env or the agent cannot
+    label one)."""
+    check_heads(cfg.ppo, spec, env, cfg.agent, cfg.env)
+    x = env.num_objects
+    return make_policy(
+        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, context,
+        goal_classes=x if cfg.ppo.goal_coef > 0 else 0,
+        hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
+        path_head=cfg.ppo.path_coef > 0,
+    )  # fmt: skip
+
+
+def resolve_device(name: str) -> torch.device:
+    """``--device``: auto (cuda where torch sees one), cpu or cuda (ConfigError where there is none)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for, but torch sees no CUDA device (use --device cpu or auto)")
+    return torch.device(name)
 
 
 def make_policy(

@@ -20,10 +20,8 @@ from torch.nn import functional as F
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
+from failmem.recovery import PATH_TARGETS, add_recovery_losses, uses_heads
 from failmem.trials import TrialBatch
-
-PATH_TARGETS = ("goal", "untried")
-"""The labels of the path head (``--ppo.path-target``)."""
 
 
 @dataclass
@@ -285,69 +283,6 @@ def ppo_loss(
     return loss, stats
 
 
-def aux_losses(
-    heads: dict, goal: torch.Tensor | None, memory: list[MemoryTensors], goal_moves: torch.Tensor | None = None
-) -> dict:
-    """The auxiliary cross-entropies and accuracies of :meth:`TrialPolicy.forward` (``aux=True``).
-
-    Args:
-        heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
-        goal: int64 [B], each trial's goal object.
-        memory: the snapshots the heads read; ``hits`` [B, N] labels each slot (-1: none, class X).
-        goal_moves: bool [T, B, A], the moves that start a shortest walk to the goal.
-
-    Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
-    the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
-    probability of the set of shortest-walk moves, and how often its top move is one of them, mean over the
-    steps from which the goal can be reached), for the heads that exist."""
-    out = {}
-    if "goal" in heads:
-        if goal is None:
-            raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
-        logits = heads["goal"].float()
-        target = goal.expand(logits.shape[0], -1)
-        out["goal_loss"] = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1))
-        out["goal_acc"] = (logits.argmax(-1) == target).float().mean()
-    if "hit" in heads:
-        losses, right, count = [], [], []
-        for logits, mem in zip(heads["hit"], memory):
-            logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
-            none = logits.shape[-1] - 1
-            target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
-            mask = mem.slot_mask.float()
-            ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
-            losses.append((ce * mask.reshape(-1)).sum())
-            right.append(((logits.argmax(-1) == target).float() * mask).sum())
-            count.append(mask.sum())
-        n = torch.stack(count).sum().clamp(min=1.0)
-        out["hit_loss"] = torch.stack(losses).sum() / n
-        out["hit_acc"] = torch.stack(right).sum() / n
-    if "path" in heads:
-        if goal_moves is None:
-            raise ValueError("the path head needs each step's shortest-walk moves (the env reports none)")
-        logits = heads["path"].float()
-        valid = goal_moves.any(-1)  # [T, B]
-        on_path = torch.logsumexp(logits.masked_fill(~goal_moves, float("-inf")), -1)
-        nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
-        n = valid.sum().clamp(min=1)
-        out["path_loss"] = nll.sum() / n
-        out["path_acc"] = goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
-    return out
-
-
-def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """KL(path head || policy), mean over the valid steps, with the path head held fixed.
-
-    Args:
-        logits: the policy's logits [T, B, A].
-        path_logits: the path head's logits [T, B, A] (detached here: the head is the teacher).
-        valid: bool [T, B], the steps that have a path label (0 where none has one)."""
-    teacher = torch.log_softmax(path_logits.detach().float(), -1)
-    student = torch.log_softmax(logits.float(), -1)
-    kl = (teacher.exp() * (teacher - student)).sum(-1)
-    return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
-
-
 def make_adam(params, lr: float, eps: float) -> torch.optim.Adam:
     """Adam with its fused kernel (one pass over all parameters: 1.2 ms a step here against 4.3 ms for the
     per-tensor loop on the CPU preset's network); the per-tensor loop where this torch has no fused Adam."""
@@ -373,7 +308,7 @@ class PPO:
         """PPO loss on the trials idx (columns of the [T, B] arrays)."""
         cfg = self.cfg
         memory = [m.index(idx) for m in data.memory]
-        aux = cfg.goal_coef > 0 or cfg.hit_coef > 0 or cfg.path_coef > 0
+        aux = uses_heads(cfg)
         out = self.net(
             data.obs[:, idx],
             data.prev_actions[:, idx],
@@ -400,17 +335,8 @@ class PPO:
         if aux:
             goal = None if data.goal is None else data.goal[idx]
             moves = None if data.goal_moves is None else data.goal_moves[:, idx]
-            extra = aux_losses(out[2], goal, memory, moves)
-            if cfg.distil_coef > 0:
-                extra["distil_loss"] = distil_loss(logits, out[2]["path"], moves.any(-1))
-            for name, coef in (
-                ("goal", cfg.goal_coef),
-                ("hit", cfg.hit_coef),
-                ("path", cfg.path_coef),
-                ("distil", cfg.distil_coef),
-            ):
-                loss = loss + coef * extra.get(f"{name}_loss", 0.0)
-            stats.update({k: v.detach() for k, v in extra.items()})
+            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves)
+            stats.update(extra)
         return loss, stats
 
     def update(self, data: RolloutTensors, gen: torch.Generator) -> dict:

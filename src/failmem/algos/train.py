@@ -17,13 +17,14 @@ import numpy as np
 import torch
 
 import failmem
-from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, policy_for, resolve_device
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.eval.trained import evaluate_policy
+from failmem.recovery import path_labels
 from failmem.runs import (
     PROGRESS_FIELDS,
     RunLog,
@@ -34,42 +35,6 @@ from failmem.runs import (
     lock_run_dir,
 )
 from failmem.trials import run_trials, write_trials
-
-
-def policy_for(cfg: TrainConfig, spec, env):
-    """The run's network, with the auxiliary heads that --ppo.goal-coef / --ppo.hit-coef / --ppo.path-coef
-    train."""
-    x = env.num_objects
-    if (cfg.ppo.goal_coef > 0 or cfg.ppo.hit_coef > 0) and not x:
-        raise ConfigError(
-            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
-            f"(num_objects); {cfg.env} does not"
-        )
-    if cfg.ppo.hit_coef > 0 and not spec.has_reader:
-        raise ConfigError(
-            f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {cfg.agent} has none "
-            "(use memory, memory-sf or memory-sf-mix)"
-        )
-    walks = "goal_moves" if cfg.ppo.path_target == "goal" else "untried_moves"
-    if cfg.ppo.path_coef > 0 and not callable(getattr(env, walks, None)):
-        raise ConfigError(
-            f"--ppo.path-coef needs an env that reports shortest walks to the goal ({walks}: the gridworld); "
-            f"{cfg.env} does not"
-        )
-    return make_policy(
-        spec, env, cfg.model, cfg.ppo.trial_steps, cfg.memory.length, cfg.memory.capacity, train_context(cfg),
-        goal_classes=x if cfg.ppo.goal_coef > 0 else 0,
-        hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
-        path_head=cfg.ppo.path_coef > 0,
-    )  # fmt: skip
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for, but torch sees no CUDA device (use --device cpu or auto)")
-    return torch.device(name)
 
 
 class Trainer:
@@ -87,7 +52,7 @@ class Trainer:
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
         self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
-        self.net = policy_for(cfg, self.spec, self.env).to(self.device)
+        self.net = policy_for(cfg, self.spec, self.env, train_context(cfg)).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and minibatch order
@@ -166,11 +131,9 @@ class Trainer:
         return self.cfg.ppo.lr * max(0.0, 1.0 - self.env_steps / self.cfg.total_steps)
 
     def path_labels(self, batch) -> np.ndarray:
-        """The path head's label of a rollout, bool [T, B, A] (``--ppo.path-target``)."""
-        if self.cfg.ppo.path_target == "goal":
-            return self.env.goal_moves(batch.task_ids, batch.states)
-        shown = batch.shown_outcomes(self.env.num_objects, own_record=self.net.context == "trial")  # "agent" resolved
-        return self.env.untried_moves(batch.task_ids, batch.states, shown)
+        """The path head's label of a rollout, bool [T, B, A] (``--ppo.path-target``; what the agent was shown
+        includes its trial's own episodes where its history spans the trial)."""
+        return path_labels(self.env, batch, self.cfg.ppo.path_target, own_record=self.net.context == "trial")
 
     def iterate(self) -> dict:
         t0 = time.perf_counter()
@@ -294,3 +257,16 @@ class Trainer:
         )
         plot_run(self.run_dir, self.run_dir / "learning_curve.png")
         return summary
+
+
+def trainer_from_run(run_dir: Path) -> Trainer:
+    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
+    that roll out a trained agent as training would: ``failmem probe``, benchmarks/)."""
+    import tempfile
+    from dataclasses import replace
+
+    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+    scratch = Path(tempfile.mkdtemp()) / "run"
+    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
+    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
+    return trainer

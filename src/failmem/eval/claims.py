@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -177,3 +178,32 @@ def claims_markdown(
     for claim in dict.fromkeys(p.claim for parts in by_baseline.values() for p in parts):
         lines.append(f"| {claim} | " + " | ".join(marks[name].get(claim, "") for name in by_baseline) + " |")
     return "\n".join(lines) + "\n"
+
+
+def write_claims(ours: str | None, against, finished: dict, out: Path) -> None:
+    """claims.md and claims.json of a comparison's results folder ``out``: ``ours`` against each of ``against``
+    with finished runs, over the env steps every one of those runs reached. ``finished`` maps a variant to
+    its finished runs, each (progress rows, evaluations during training, final evaluation)."""
+    import json
+    from dataclasses import asdict
+
+    against = [name for name in against if finished.get(name)]
+    if ours is None or not finished.get(ours) or not against:
+        return
+    compared = [ours, *against]
+    horizon = min(ev["env_steps"] for name in compared for _, _, ev in finished[name])
+    numbers = {name: [seed_numbers(*run, horizon) for run in finished[name]] for name in compared}
+    by_baseline = {name: judge(numbers[ours], numbers[name]) for name in against}
+    final_steps = [n["final_env_steps"] for name in compared for n in numbers[name]]
+    (out / "claims.md").write_text(claims_markdown(ours, by_baseline, horizon, final_steps))
+    (out / "claims.json").write_text(
+        json.dumps(
+            {
+                "ours": ours,
+                "horizon_env_steps": horizon,
+                "per_seed": numbers,
+                "parts": {name: [asdict(p) for p in parts] for name, parts in by_baseline.items()},
+            },
+            indent=2,
+        )
+    )

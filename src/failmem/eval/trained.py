@@ -1,23 +1,21 @@
 """Evaluating trained runs: the protocol on a policy or on a run's latest checkpoint.
 
 ``failmem eval RUN_DIR`` and ``failmem video`` call :func:`evaluate_checkpoint`; the training loop calls
-:func:`evaluate_policy` during and after training; the diagnostics in ``benchmarks/`` start from
-:func:`trainer_from_run`.
+:func:`evaluate_policy` during and after training; the diagnostics start from
+:func:`failmem.algos.train.trainer_from_run`.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from failmem.algos.agents import NetAgent, agent_spec, make_banks
+from failmem.algos.agents import NetAgent, agent_spec, make_banks, policy_for, resolve_device
 from failmem.algos.finetune import FinetuneAgent
-from failmem.config import TrainConfig, eval_context, from_dict
+from failmem.config import TrainConfig, eval_context, from_dict, train_context
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
@@ -75,31 +73,15 @@ def evaluate_policy(
     return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
 
 
-def trainer_from_run(run_dir: Path):
-    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
-    that roll out a trained agent as training would)."""
-    import tempfile
-
-    from failmem.algos.train import Trainer
-
-    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
-    scratch = Path(tempfile.mkdtemp()) / "run"
-    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
-    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
-    return trainer
-
-
 def load_run(run_dir: Path, device: str = "auto"):
     """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
     checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
-    from failmem.algos.train import policy_for, resolve_device
-
     path = find_checkpoint(run_dir)
     state = load_checkpoint(path)
     cfg = from_dict(state["config"])
     dev = resolve_device(device)
     env = make_env(cfg.env_config, 1)
-    net = policy_for(cfg, agent_spec(cfg.agent), env).to(dev)
+    net = policy_for(cfg, agent_spec(cfg.agent), env, train_context(cfg)).to(dev)
     net.load_state_dict(state["model"])
     return cfg, net, env, state, path
 

@@ -28,6 +28,7 @@ from failmem.models.encoders import StepFeatures, make_encoder
 from failmem.models.memory_input import memory_input_class
 from failmem.models.memory_reader import READ_POOLS
 from failmem.models.snail import DenseBlock
+from failmem.recovery import RENAMED_HEADS, RecoveryHeads
 
 
 @dataclass
@@ -190,6 +191,7 @@ _RENAMED = {
     "obs_embed.": "memory.obs_embed.",
     "memory_phi.": "memory.phi.",
     "readers.": "memory.readers.",
+    **RENAMED_HEADS,
 }
 
 
@@ -217,12 +219,9 @@ class TrialPolicy(nn.Module):
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
             (:func:`failmem.models.memory_input.memory_input_class`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
-        goal_classes: X > 0 adds the auxiliary goal head: logits [T, B, X] of which object is the task's
-            goal, from the trunk (training only; ``forward(..., aux=True)``).
-        hit_classes: X + 1 > 0 adds the auxiliary hit head: logits of which object each stored episode
-            ended on (class X: none), from its trajectory vector v_tau (training only).
-        path_head: adds the auxiliary path head: logits [T, B, A] of a move that starts a shortest walk
-            to the task's goal, from the trunk (training only).
+        goal_classes, hit_classes, path_head: the recovery recipe's auxiliary heads
+            (:class:`failmem.recovery.RecoveryHeads`; training only, ``forward(..., aux=True)``; the hit head
+            only where the net reads a bank through memory readers).
     """
 
     def __init__(
@@ -265,10 +264,9 @@ class TrialPolicy(nn.Module):
             if not self.memory.read_dim:
                 raise ConfigError("--model.read-film needs a memory reader (this net reads no bank)")
             self.film = nn.Linear(self.memory.read_dim, 2 * cfg.hidden)
-        # Auxiliary heads (training only; the policy and value never read them).
-        self.goal_head = nn.Linear(cfg.hidden, goal_classes) if goal_classes else None
-        self.hit_head = nn.Linear(e, hit_classes) if hit_classes and self.memory.read_dim else None
-        self.path_head = nn.Linear(cfg.hidden, num_actions) if path_head else None
+        # The recovery recipe's auxiliary heads (training only; the policy and value never read them).
+        hit_classes = hit_classes if self.memory.read_dim else 0
+        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, goal_classes, hit_classes, path_head)
         if cfg.init == "orthogonal":
             self._orthogonal_init()
         nn.init.orthogonal_(self.pi.weight, 0.01)
@@ -409,17 +407,7 @@ class TrialPolicy(nn.Module):
             v_o = self.core(torch.cat([prefix[0], x]), prefix_valid=prefix[1])[prefix[0].shape[0] :]
         trajs, masks = self.memory.embed(mem_feats, memory)
         logits, values, h = self._heads(feats, v_o, trajs, self._visible_per_step(memory, masks, episode_number))
-        return (logits, values, self._aux(h, trajs)) if aux else (logits, values)
-
-    def _aux(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
-        out = {}
-        if self.goal_head is not None:
-            out["goal"] = self.goal_head(h)
-        if self.hit_head is not None:
-            out["hit"] = [self.hit_head(v) for v in trajs]
-        if self.path_head is not None:
-            out["path"] = self.path_head(h)
-        return out
+        return (logits, values, self.recovery(h, trajs)) if aux else (logits, values)
 
     # -- one step -------------------------------------------------------------------------------------
     def _from_banks(self, memory: list[MemoryTensors]):
@@ -459,6 +447,6 @@ class TrialPolicy(nn.Module):
         feats = self.encoder(obs)
         v_o = self.core.step(self._step_inputs(feats, prev_action, prev_reward, episode_start), state.cache)
         logits, values, h = self._heads(feats, v_o, state.traj, state.slot_mask, trace)
-        if trace is not None and self.goal_head is not None:
-            trace["goal"] = torch.softmax(self.goal_head(h).float(), -1)
+        if trace is not None and self.recovery.goal is not None:
+            trace["goal"] = torch.softmax(self.recovery.goal(h).float(), -1)
         return logits, values

@@ -1,0 +1,287 @@
+"""The catalogue of comparisons: the paper's figures and this project's studies as named specs.
+
+Each :class:`CompareSpec` is a set of variants (an agent and its ``failmem train`` flags) x seeds on one env,
+preset and recipe; ``failmem compare --spec NAME`` trains and aggregates it (:mod:`failmem.experiments.compare`,
+the engine). Add a comparison by adding an entry to :data:`SPECS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One compared agent: a name, the ``--agent`` and any further ``failmem train`` flags."""
+
+    name: str
+    agent: str
+    args: tuple[str, ...] = ()
+    total_steps: int | None = None
+    """This variant's env-step budget; None: the spec's (``--total-steps`` on the command line sets every
+    variant's)."""
+
+
+@dataclass(frozen=True)
+class CompareSpec:
+    """A comparison: variants x seeds, the same env, preset and env-step budget for all."""
+
+    variants: tuple[Variant, ...]
+    seeds: tuple[int, ...] = (0, 1, 2)
+    env: str = "gridworld"
+    preset: str = "cpu"
+    recipe: str = "paper"
+    """The training rule of every run (``--recipe``). Every spec measured before 2026-12-21 but
+    gridworld-recovery ran on the paper's rule (``--preset cpu-paper-rule`` then): its variants name the
+    options beyond the paper they add."""
+    total_steps: int = 1_000_000
+    eval_every_steps: int = 250_000
+    """Held-out evaluations during training (the error modes over training)."""
+    eval_during_tasks: int = 200
+    eval_tasks: int = 500
+    """Held-out tasks of the final evaluation."""
+    extra_args: tuple[str, ...] = ()
+    """Flags given to every run."""
+    description: str = ""
+    claims_of: str | None = "memory"
+    """The variant whose claims against the baselines (``failmem.eval.claims``: C1, C3, C4) go to claims.md;
+    None: no claims."""
+    claims_against: tuple[str, ...] = ("snail", "rl2")
+    """The baselines of those claims, each trained the paper's way like ``claims_of``."""
+
+
+PAPER_GRIDWORLD = (
+    Variant("memory", "memory"),
+    Variant("snail", "snail"),
+    Variant("snail-cat", "snail-cat"),
+    Variant("ppo-finetune", "ppo-finetune"),
+    Variant("ppo-finetune-attn", "ppo-finetune-attn"),
+    Variant("memory-sf", "memory-sf"),
+    Variant("memory-sf-mix", "memory-sf-mix"),
+    Variant("rl2", "rl2"),
+    Variant("memory-L80", "memory", ("--memory.length", "80")),
+)
+
+#: The auxiliary heads of issue 15: the goal's colour from the trunk and the failed block from v_tau.
+AUX = ("--ppo.goal-coef", "0.5", "--ppo.hit-coef", "0.5")
+#: Training as it is tested (docs/presets.md, "Training beyond the paper").
+TESTED = ("--memory.write", "episode", "--train-context", "episode")
+#: The CPU preset of the evening of 2026-12-18 (before the distillation), as flags over the paper's rule.
+UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4")
+
+SPECS: dict[str, CompareSpec] = {
+    "gridworld-cpu": CompareSpec(
+        PAPER_GRIDWORLD,
+        total_steps=3_000_000,
+        eval_every_steps=1_000_000,
+        description="the paper's Figures 3, 4a, 4b and 6 on the gridworld at the CPU preset "
+        "(27 runs of 3M steps, held-out error modes at 1M, 2M and 3M: about 12 hours of this 2-core "
+        "machine, two at a time; resumable)",
+    ),
+    "gridworld-paper": CompareSpec(
+        PAPER_GRIDWORLD,
+        preset="paper",
+        total_steps=100_000_000,
+        eval_every_steps=10_000_000,
+        description="the paper's gridworld comparison at its own scale: the paper preset (64x64 pixels, "
+        "IMPALA-CNN, 40,000 training tasks), 9 agents x 3 seeds, 100M steps each, for a cluster "
+        "(--backend ray, docs/scaling.md)",
+    ),
+    "gridworld-cpu-speed": CompareSpec(
+        (Variant("memory", "memory"), Variant("snail", "snail")),
+        total_steps=3_000_000,
+        eval_every_steps=1_000_000,
+        description="the learning check of the faster training loop (docs/performance.md): the memory agent "
+        "with 3 seeds and SNAIL with seed 0 at the CPU preset, 3M steps, against gridworld-cpu's runs "
+        "(run with --variants memory --seeds 0,1,2 and --variants snail --seeds 0)",
+    ),
+    "gridworld-8x8": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant("memory-tested", "memory", TESTED),
+            Variant("snail", "snail"),
+            Variant("rl2", "rl2"),  # issue 15, part 2: memory against SNAIL and RL^2, each the paper's way
+            Variant(
+                "memory-tested-aux",
+                "memory",
+                (*TESTED, *AUX),
+            ),
+            Variant("memory-aux", "memory", AUX),
+            Variant(
+                "memory-tested-hit",
+                "memory",
+                (*TESTED, "--ppo.hit-coef", "0.5"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-path",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.path-coef", "0.5"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-anneal",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.anneal-lr"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-10M",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4"),
+                total_steps=10_000_000,
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-trunk2",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.trunk-layers", "2"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-trunk2-anneal-10M",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.trunk-layers", "2", "--ppo.anneal-lr"),
+                total_steps=10_000_000,
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-film",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--model.read-film"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-forget0.25",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--memory.forget", "0.25"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-forget0.1",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--memory.forget", "0.1"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4-gamma0.99",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4", "--ppo.gamma", "0.99"),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "1e-3"),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3-pool",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "1e-3", "--model.read-pool", "max"),
+            ),
+        ),
+        total_steps=5_000_000,
+        eval_every_steps=1_000_000,
+        extra_args=("--gridworld.size", "8"),
+        description="the ladder's first rung of the paper's central result (issue 15): the 8x8 grid with 3 "
+        "blocks, the memory agent trained by the paper's rule and as it is tested, against SNAIL, 5M steps",
+    ),
+    "gridworld-cpu-tested": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant(
+                "memory-tested-aux",
+                "memory",
+                (*TESTED, *AUX),
+            ),
+            Variant(
+                "memory-tested-aux-lr1e-3",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "1e-3"),
+            ),
+            Variant(
+                "memory-tested-aux-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.lr", "5e-4"),
+            ),
+            Variant(
+                "memory-tested-aux-gamma0.99",
+                "memory",
+                (*TESTED, *AUX, "--ppo.gamma", "0.99"),
+            ),
+            Variant(
+                "memory-tested-aux-path",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5"),
+            ),
+            Variant(  # the CPU preset with 2 optimiser epochs instead of 3: a faster loop, is it as good?
+                "memory-tested-aux-path-epochs2",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.epochs", "2"),
+            ),
+            Variant(  # the CPU preset with the path head weighted 1.0 instead of 0.5
+                "memory-tested-aux-path1",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "1.0"),
+            ),
+            Variant(  # the CPU preset with the learning rate 5e-4 (8x8's) instead of 2.5e-4
+                "memory-tested-aux-path-lr5e-4",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.lr", "5e-4"),
+            ),
+            Variant(  # the CPU preset with the path head's label the oracle's move (the nearest untried block)
+                "memory-tested-aux-untried",
+                "memory",
+                (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried"),
+            ),
+            Variant(  # lr 5e-4 with the path head's label the oracle's move (the default until the distillation)
+                "memory-tested-aux-untried-lr5e-4",
+                "memory",
+                UNTRIED_LR5E4,
+            ),
+            Variant(  # the default since 2026-12-18 (night): the path head distilled into the policy (KL weight 0.5)
+                "memory-tested-aux-untried-lr5e-4-distil0.5",
+                "memory",
+                (*UNTRIED_LR5E4, "--ppo.distil-coef", "0.5"),
+            ),
+        ),
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        description="issue 15 on the 16x16 grid at the CPU preset's budget (6M steps): the memory agent trained "
+        "by the paper's rule against trained as it is tested with the auxiliary heads (goal, hit and, in the "
+        "-path and -untried variants, a path head: the way to the goal, or in -untried the oracle's move to the "
+        "nearest block not shown to be a trap; memory-tested-aux-untried-lr5e-4-distil0.5, which also distils the path "
+        "head into the policy, is the default `failmem train`)",
+    ),
+    "gridworld-recovery": CompareSpec(
+        (
+            Variant("memory", "memory"),  # the default `failmem train`
+            Variant("snail", "snail"),
+            Variant("rl2", "rl2"),
+            Variant("snail-cat", "snail-cat"),
+            Variant("memory-nogoal", "memory", ("--ppo.goal-coef", "0")),
+        ),
+        recipe="recovery",
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        description="issue 37: who recovers on the 16x16 grid at the default's sizes and 6M steps when every "
+        "agent gets the recovery recipe (failmem.recovery) as far as it applies: "
+        "memory (the default) gets all of it; snail and rl2 get the goal head, the path head (the oracle's move "
+        "given the trial's own failures, which their context holds), its distillation into the policy, lr 5e-4 and "
+        "their test context (the whole trial: the same as the paper's), but no hit head and no bank writes (no "
+        "memory reader, no bank); snail-cat gets the goal and path heads, the distillation and lr 5e-4, but keeps "
+        "the paper's context and bank rule (its bank is the start of its context, which a per-episode context or "
+        "per-episode bank writes would cut) and has no hit head (no reader); memory-nogoal is the default without "
+        "the goal head, the only label computed from hidden state",
+        claims_against=("snail", "rl2"),
+    ),
+    "smoke": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant("snail", "snail"),
+            Variant("memory-L20", "memory", ("--memory.length", "20")),
+        ),
+        seeds=(0, 1),
+        preset="smoke",
+        total_steps=160,
+        eval_every_steps=80,
+        eval_during_tasks=8,
+        eval_tasks=16,
+        description="a tiny comparison that checks the pipeline in seconds",
+    ),
+}

@@ -1,0 +1,285 @@
+"""The recovery training: what failmem adds to the paper's rule so that an agent learns to recover, in one place.
+
+The paper trains the memory agent by PPO alone, on trials whose history core sees the whole trial and whose
+bank is written at the trial's end (``--recipe paper``). On the 16x16 grid at CPU budgets that agent does
+not learn to avoid a failure it has stored (docs/results/). The **recovery recipe** (``--recipe recovery``,
+the default where the env offers a teacher) adds, each part measured against the paper's rule at the same
+budget in docs/presets.md:
+
+- *trained as tested*: the history core sees what the evaluation shows it (``--train-context test``: the
+  current episode for the memory agents) and a failure enters the bank as its episode ends
+  (``--memory.write episode``);
+- three auxiliary heads on the policy's trunk (training only; the policy and value never read them):
+  the **goal head** predicts which object is the task's goal (the only label computed from hidden state),
+  the **hit head** predicts from each stored episode's trajectory vector which object it ended on, and the
+  **path head** predicts the scripted oracle's move: a shortest move to the nearest object that what the
+  agent was shown does not rule out (the env's teacher, ``untried_moves``);
+- the path head **distilled into the policy** (KL from the head, held fixed): imitation of the oracle on
+  the agent's own states, through a teacher that sees only what the agent's inputs determine;
+- Adam's rate twice the paper's (5e-4).
+
+This module holds the recipe (:data:`RECOVERY`, :func:`apply_recipe`), the teacher's labels
+(:func:`path_labels`), the heads (:class:`RecoveryHeads`) and their losses (:func:`add_recovery_losses`). The
+training loop (:mod:`failmem.algos.train`) and the PPO update (:mod:`failmem.algos.ppo`) call it; the policy
+(:mod:`failmem.models.policy`) holds the heads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from failmem.errors import ConfigError
+
+#: The training rules of ``--recipe``.
+RECIPES = ("paper", "recovery")
+
+#: Each training rule as the config fields it sets (dotted: sub-config.field). ``paper`` is the paper's rule
+#: (every option beyond it off); ``recovery`` is the recovery recipe.
+RULES = {
+    "paper": {
+        "train_context": "agent",
+        "memory.write": "trial",
+        "ppo.goal_coef": 0.0,
+        "ppo.hit_coef": 0.0,
+        "ppo.path_coef": 0.0,
+        "ppo.path_target": "goal",
+        "ppo.distil_coef": 0.0,
+        "ppo.lr": 2.5e-4,
+    },
+    "recovery": {
+        "train_context": "test",
+        "memory.write": "episode",
+        "ppo.goal_coef": 0.5,
+        "ppo.hit_coef": 0.5,
+        "ppo.path_coef": 0.5,
+        "ppo.path_target": "untried",
+        "ppo.distil_coef": 0.5,
+        "ppo.lr": 5e-4,
+    },
+}
+RECOVERY = RULES["recovery"]
+
+
+def rule_fields(recipe: str, section: str) -> dict:
+    """The fields of one sub-config (``ppo``, ``memory``) that ``recipe`` sets, by field name."""
+    head = section + "."
+    return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
+
+
+#: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged), or the
+#: scripted oracle's move given what the agent was shown.
+PATH_TARGETS = ("goal", "untried")
+
+#: The env method that gives each path target's labels.
+TEACHER_METHODS = {"goal": "goal_moves", "untried": "untried_moves"}
+
+#: Built-in envs that offer a teacher (the others get the paper's rule by default).
+TEACHER_ENVS = ("gridworld",)
+
+
+def has_teacher(env_name: str) -> bool:
+    """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher)."""
+    return env_name in TEACHER_ENVS
+
+
+def default_recipe(preset: str, env_name: str) -> str:
+    """``recovery`` where the env offers a teacher, else ``paper``; the ``paper`` preset is the paper's
+    setting throughout, its training rule included."""
+    return "recovery" if preset != "paper" and has_teacher(env_name) else "paper"
+
+
+def apply_recipe(cfg, recipe: str, spec=None):
+    """``cfg`` (a TrainConfig) trained by ``recipe``: every field of :data:`RULES` set to the recipe's value
+    where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else to the paper's.
+    The hit head needs a memory reader (stored episodes to label) and writing the bank each episode only
+    matters with one; an agent whose bank is the start of its context (snail-cat) keeps the paper's context
+    and bank rule, which it requires (``config.validate``). ``spec`` None (an unknown agent name) takes
+    everything (validate names it)."""
+    if recipe not in RECIPES:
+        raise ConfigError(f"--recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
+    if recipe == "recovery" and not has_teacher(cfg.env):
+        raise ConfigError(
+            f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHODS['untried']}); "
+            f"--env {cfg.env} does not (use --recipe paper; docs/tasks.md says how to offer one)"
+        )
+    reader = spec is None or spec.has_reader
+    prefix = spec is not None and spec.memory_input == "concat"
+    untaken = set() if reader else {"ppo.hit_coef", "memory.write"}
+    if prefix:
+        untaken |= {"train_context", "memory.write"}
+    values = {k: RULES["paper" if k in untaken else recipe][k] for k in RULES[recipe]}
+    sub = {}
+    for key, value in values.items():
+        section, _, name = key.rpartition(".")
+        sub.setdefault(section, {})[name] = value
+    top = sub.pop("")
+    return dataclasses.replace(
+        cfg, recipe=recipe, **top, **{k: dataclasses.replace(getattr(cfg, k), **v) for k, v in sub.items()}
+    )
+
+
+def recipe_of(ppo) -> str:
+    """The recipe a config's fields amount to, for a config.json written before ``recipe`` existed: the
+    path head is the recovery recipe's mark (every earlier run with it trained as tested, with the heads)."""
+    return "recovery" if getattr(ppo, "path_coef", 0) > 0 else "paper"
+
+
+# -- the teacher's labels -------------------------------------------------------------------------------
+def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
+    """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""
+    if (ppo.goal_coef > 0 or ppo.hit_coef > 0) and not env.num_objects:
+        raise ConfigError(
+            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
+            f"(num_objects); {env_name} does not"
+        )
+    if ppo.hit_coef > 0 and not spec.has_reader:
+        raise ConfigError(
+            f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {agent} has none "
+            "(use memory, memory-sf or memory-sf-mix)"
+        )
+    walks = TEACHER_METHODS[ppo.path_target]
+    if ppo.path_coef > 0 and not callable(getattr(env, walks, None)):
+        raise ConfigError(
+            f"--ppo.path-coef needs an env that reports shortest walks to the goal ({walks}: the gridworld); "
+            f"{env_name} does not"
+        )
+
+
+def path_labels(env, batch, path_target: str, own_record: bool) -> np.ndarray:
+    """The path head's label of a rollout, bool [T, B, A]: the moves that start a shortest walk to the
+    task's goal (``goal``), or to the nearest object not shown to be a trap (``untried``: what the agent was
+    shown is its bank snapshots' stored episodes and, with ``own_record`` (a history that spans the trial),
+    the trial's own earlier episodes: :meth:`failmem.trials.TrialBatch.shown_outcomes`)."""
+    if path_target == "goal":
+        return env.goal_moves(batch.task_ids, batch.states)
+    shown = batch.shown_outcomes(env.num_objects, own_record=own_record)
+    return env.untried_moves(batch.task_ids, batch.states, shown)
+
+
+# -- the heads ------------------------------------------------------------------------------------------
+class RecoveryHeads(nn.Module):
+    """The auxiliary heads (training only; the policy and value never read them).
+
+    Args:
+        hidden: width of the trunk h the goal and path heads read.
+        embed: E, the width of the trajectory vectors v_tau the hit head reads.
+        num_actions: A.
+        goal_classes: X > 0 builds the goal head: logits [T, B, X] of which object is the task's goal.
+        hit_classes: X + 1 > 0 builds the hit head: logits of which object each stored episode ended on
+            (class X: none).
+        path_head: builds the path head: logits [T, B, A] of the teacher's move.
+    """
+
+    def __init__(self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False):
+        super().__init__()
+        self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
+        self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
+        self.path = nn.Linear(hidden, num_actions) if path_head else None
+
+    def forward(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
+        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read) and ``path`` [T, B, A], where built,
+        from the trunk h [T, B, hidden] and the banks' trajectory vectors, each [N, B, E]."""
+        out = {}
+        if self.goal is not None:
+            out["goal"] = self.goal(h)
+        if self.hit is not None:
+            out["hit"] = [self.hit(v) for v in trajs]
+        if self.path is not None:
+            out["path"] = self.path(h)
+        return out
+
+
+#: Parameter names of checkpoints written before the heads were one module.
+RENAMED_HEADS = {"goal_head.": "recovery.goal.", "hit_head.": "recovery.hit.", "path_head.": "recovery.path."}
+
+
+# -- the losses -----------------------------------------------------------------------------------------
+def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list, goal_moves: torch.Tensor | None = None) -> dict:
+    """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
+
+    Args:
+        heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
+        goal: int64 [B], each trial's goal object.
+        memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
+            labels each slot (-1: none, class X).
+        goal_moves: bool [T, B, A], the teacher's moves.
+
+    Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
+    the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
+    probability of the set of the teacher's moves, and how often its top move is one of them, mean over the
+    steps that have a label), for the heads that exist."""
+    out = {}
+    if "goal" in heads:
+        if goal is None:
+            raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
+        logits = heads["goal"].float()
+        target = goal.expand(logits.shape[0], -1)
+        out["goal_loss"] = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1))
+        out["goal_acc"] = (logits.argmax(-1) == target).float().mean()
+    if "hit" in heads:
+        losses, right, count = [], [], []
+        for logits, mem in zip(heads["hit"], memory):
+            logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
+            none = logits.shape[-1] - 1
+            target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
+            mask = mem.slot_mask.float()
+            ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
+            losses.append((ce * mask.reshape(-1)).sum())
+            right.append(((logits.argmax(-1) == target).float() * mask).sum())
+            count.append(mask.sum())
+        n = torch.stack(count).sum().clamp(min=1.0)
+        out["hit_loss"] = torch.stack(losses).sum() / n
+        out["hit_acc"] = torch.stack(right).sum() / n
+    if "path" in heads:
+        if goal_moves is None:
+            raise ValueError("the path head needs each step's teacher moves (the env reports none)")
+        logits = heads["path"].float()
+        valid = goal_moves.any(-1)  # [T, B]
+        on_path = torch.logsumexp(logits.masked_fill(~goal_moves, float("-inf")), -1)
+        nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
+        n = valid.sum().clamp(min=1)
+        out["path_loss"] = nll.sum() / n
+        out["path_acc"] = goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
+    return out
+
+
+def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """KL(path head || policy), mean over the valid steps, with the path head held fixed.
+
+    Args:
+        logits: the policy's logits [T, B, A].
+        path_logits: the path head's logits [T, B, A] (detached here: the head is the teacher).
+        valid: bool [T, B], the steps that have a path label (0 where none has one)."""
+    teacher = torch.log_softmax(path_logits.detach().float(), -1)
+    student = torch.log_softmax(logits.float(), -1)
+    kl = (teacher.exp() * (teacher - student)).sum(-1)
+    return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
+
+
+def uses_heads(ppo) -> bool:
+    """Whether a PPOConfig trains any auxiliary head (the forward pass then returns their logits)."""
+    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0
+
+
+def add_recovery_losses(
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, goal_moves
+) -> tuple[torch.Tensor, dict]:
+    """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
+    coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
+    each part's statistics, detached."""
+    extra = aux_losses(heads, goal, memory, goal_moves)
+    if ppo.distil_coef > 0:
+        extra["distil_loss"] = distil_loss(logits, heads["path"], goal_moves.any(-1))
+    for name, coef in (
+        ("goal", ppo.goal_coef),
+        ("hit", ppo.hit_coef),
+        ("path", ppo.path_coef),
+        ("distil", ppo.distil_coef),
+    ):
+        loss = loss + coef * extra.get(f"{name}_loss", 0.0)
+    return loss, {k: v.detach() for k, v in extra.items()}
