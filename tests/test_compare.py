@@ -375,3 +375,12 @@ def test_a_variant_with_its_own_budget_trains_to_it_and_finishes_there(tmp_path)
     assert short.done(spec) and not long.done(spec)
     overridden = select(spec, None, None, 160)
     assert Run(overridden.variants[1], 0, long.run_dir).done(overridden)
+
+
+@pytest.mark.parametrize("n", [3, 12, 17, 25])
+def test_every_variant_of_a_comparison_gets_its_own_colour(n):
+    """gridworld-cpu-tested has 12 variants and gridworld-8x8 17: tab10's colours came round again."""
+    from failmem.eval.plots import distinct_colours
+
+    colours = distinct_colours(n)
+    assert len(colours) == n and len({tuple(round(c, 3) for c in colour) for colour in colours}) == n

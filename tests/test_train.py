@@ -418,19 +418,12 @@ def test_the_recipe_is_one_option(argv, recipe):
 
 
 def test_a_bad_recipe_is_one_line():
-    assert "--recipe must be one of paper, recovery (got 'imitation')" in cli_fails("--recipe", "imitation")
-    assert "--recipe recovery needs an env that offers a teacher" in cli_fails(
-        "--env", "miniworld", "--recipe", "recovery"
-    )
-
-
-def cli_fails(*args) -> str:
-    import subprocess
-    import sys
-
-    proc = subprocess.run([sys.executable, "-m", "failmem.cli", "train", *args], capture_output=True, text=True)
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    return proc.stderr
+    for args, needle in (
+        (("--recipe", "imitation"), "--recipe must be one of paper, recovery (got 'imitation')"),
+        (("--env", "miniworld", "--recipe", "recovery"), "--recipe recovery needs an env that offers a teacher"),
+    ):
+        proc = cli("train", *args, check=False)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
 
 
 def test_an_old_config_json_maps_onto_the_recipe(tmp_path):
@@ -448,3 +441,53 @@ def test_an_old_config_json_maps_onto_the_recipe(tmp_path):
     default = to_dict(TrainConfig())
     del default["recipe"]
     assert from_dict(default).recipe == "recovery"
+
+
+def test_a_damaged_latest_checkpoint_is_one_line_and_resume_takes_the_newest_numbered_one(tmp_path):
+    """A truncated checkpoints/latest.pt (a disk that filled up, a copy cut short): failmem eval says so in one
+    line naming a numbered checkpoint to evaluate; --resume auto says so in one line and resumes from the
+    newest numbered checkpoint that loads, and the run ends as an uninterrupted one would."""
+    run = tmp_path / "run"
+    args = ("--preset", "smoke", "--run-dir", str(run), "--threads", "1", "--keep-every-steps", "80")
+    cli("train", *args)
+    latest = run / "checkpoints" / "latest.pt"
+    latest.write_bytes(latest.read_bytes()[:1000])
+    proc = cli("eval", str(run), check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "latest.pt is damaged" in proc.stderr
+    assert f"failmem eval {run}/checkpoints/step_0000000160.pt" in proc.stderr  # the newest numbered one
+    proc = cli("train", *args, "--total-steps", "240", check=False)
+    assert proc.returncode == 0, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"warning: {latest} is damaged and cannot be loaded (")
+    assert line.endswith("; resuming from step_0000000160.pt instead")
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    assert [int(r["env_steps"]) for r in rows] == [80, 160, 240]  # the log cut back to step 160, then on
+
+
+def test_a_run_dir_that_is_a_file_is_one_line(tmp_path):
+    target = tmp_path / "file.txt"
+    target.write_text("not a run")
+    proc = cli("train", "--preset", "smoke", "--run-dir", str(target), check=False)
+    assert proc.returncode == 2 and proc.stderr.strip() == (
+        f"failmem train: error: --run-dir {target} is a file, not a directory; pick another --run-dir"
+    )
+
+
+def test_eval_of_a_smoke_run_takes_its_own_split_by_default(tmp_path):
+    run = tmp_path / "run"
+    cli("train", "--preset", "smoke", "--run-dir", str(run), "--threads", "1")
+    out = json.loads(cli("eval", str(run), "--json").stdout)
+    assert out["n_tasks"] == 16  # the smoke preset's held-out split, not 500
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--gridworld.num-test-tasks", "10000000"], "must be at most 1,000,000 (got 10,000 + 10,000,000)"),
+        (["--ppo.num-trials", "4", "--ppo.minibatch-trials", "999"], "--ppo.minibatch-trials (999) must be at most"),
+    ],
+)
+def test_sizes_past_what_the_run_can_take_are_one_line(args, needle):
+    proc = cli("train", *args, check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr, proc.stderr

@@ -113,7 +113,7 @@ def eval_command(
     run_dir: tyro.conf.Positional[Path | None] = None,
     agent: str = "oracle",
     env: str = "gridworld",
-    tasks: int = 500,
+    tasks: int | None = None,
     episodes: int = 5,
     seed: int = 0,
     context: str | None = None,
@@ -133,7 +133,8 @@ def eval_command(
             (``RUN/checkpoints/step_*.pt``); when given, its agent is evaluated and --agent/--env are ignored.
         agent: scripted agent when no run_dir is given: oracle or random.
         env: environment of a scripted agent.
-        tasks: number of held-out tasks.
+        tasks: number of tasks (default: a run's whole split from --offset on, which is 500 held-out tasks at
+            the cpu preset and 16 at smoke; 500 for a scripted agent).
         episodes: test episodes per task (K).
         seed: seed of the agent's randomness.
         context: episode (context resets each test episode) or trial (spans them); default: the agent's rule.
@@ -182,7 +183,13 @@ def eval_command(
         if agent not in SCRIPTED_AGENTS:
             raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")
         summary = evaluate_scripted(
-            agent, env, tasks=tasks, episodes=episodes, seed=seed, context=context or "episode", workers=workers
+            agent,
+            env,
+            tasks=500 if tasks is None else tasks,
+            episodes=episodes,
+            seed=seed,
+            context=context or "episode",
+            workers=workers,
         )
     if json_out:
         emit_json(summary)

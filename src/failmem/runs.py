@@ -69,8 +69,22 @@ def atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+class DamagedCheckpoint(ConfigError):
+    """A checkpoint file that cannot be loaded (a truncated or otherwise damaged file)."""
+
+
 def load_checkpoint(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=False)
+    """The state a checkpoint file holds; DamagedCheckpoint, one line, where it cannot be read."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises RuntimeError, EOFError, UnpicklingError ... for a damaged file
+        why = (str(err).strip().splitlines() or [""])[0][:160]
+        raise DamagedCheckpoint(f"{path} is damaged and cannot be loaded ({type(err).__name__}: {why})") from None
+
+
+def numbered_checkpoints(run_dir: Path) -> list[Path]:
+    """The run's numbered checkpoints (``checkpoints/step_*.pt``), newest first."""
+    return sorted(Path(run_dir).glob("checkpoints/step_*.pt"), reverse=True)
 
 
 def find_checkpoint(target: Path) -> Path:

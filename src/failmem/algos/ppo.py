@@ -104,6 +104,11 @@ class PPOConfig:
                 "--ppo.distil-coef": self.distil_coef,
             }
         )
+        if self.minibatch_trials > self.num_trials:
+            raise ConfigError(
+                f"--ppo.minibatch-trials ({self.minibatch_trials}) must be at most --ppo.num-trials "
+                f"({self.num_trials}), the trials of one rollout"
+            )
         if self.distil_coef > 0 and self.path_coef <= 0:
             raise ConfigError(
                 f"--ppo.distil-coef {self.distil_coef} distils the path head into the policy and needs the path "

@@ -10,6 +10,7 @@ directory, its checkpoints and logs are :mod:`failmem.runs`; evaluating a traine
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -27,12 +28,14 @@ from failmem.eval.trained import evaluate_policy
 from failmem.recovery import path_labels
 from failmem.runs import (
     PROGRESS_FIELDS,
+    DamagedCheckpoint,
     RunLog,
     atomic_save,
     check_resumable,
     find_checkpoint,
     load_checkpoint,
     lock_run_dir,
+    numbered_checkpoints,
 )
 from failmem.trials import run_trials, write_trials
 
@@ -196,18 +199,39 @@ class Trainer:
             if cfg.resume == "never":
                 raise ConfigError(f"{self.run_dir} already holds a run; pick another --run-dir or use --resume auto")
             target = self.run_dir / "checkpoints" / "latest.pt"
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise ConfigError(f"--run-dir {self.run_dir} is a file, not a directory; pick another --run-dir") from None
         self._lock()
         for torn in (self.run_dir / "checkpoints").glob(".*.tmp*"):  # left by a run killed mid-write
             torn.unlink()
         if target is None:
             (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
             return False
-        state = load_checkpoint(target)
+        state, target = self._load_resumable(target, latest=cfg.resume == "auto")
         check_resumable(cfg, from_dict(state["config"]), target)
         self.load_state_dict(state)
         (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
         return True
+
+    def _load_resumable(self, target: Path, latest: bool) -> tuple[dict, Path]:
+        """The state of the checkpoint to resume from and its path. Where the run's own latest.pt is damaged
+        (``latest``: --resume auto), one line says so and the newest numbered checkpoint that loads takes its
+        place (the logs are cut back to it, so nothing but the steps since it is lost)."""
+        try:
+            return load_checkpoint(target), target
+        except DamagedCheckpoint as err:
+            if not latest:
+                raise
+            for older in numbered_checkpoints(self.run_dir):
+                try:
+                    state = load_checkpoint(older)
+                except DamagedCheckpoint:
+                    continue
+                print(f"warning: {err}; resuming from {older.name} instead", file=sys.stderr, flush=True)
+                return state, older
+            raise ConfigError(f"{err}, and the run has no numbered checkpoint that loads") from None
 
     def run(self) -> dict:
         """Train to ``total_steps``, then evaluate on the held-out tasks. Returns the evaluation summary."""

@@ -80,6 +80,17 @@ class GridworldConfig:
                 f"--gridworld.num-blocks {self.num_blocks} does not fit on a {self.size}x{self.size} grid"
             )
         check_positive_fields(self, "gridworld", ("cell_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"))
+        if self.num_train_tasks + self.num_test_tasks > MAX_TASKS:
+            raise ConfigError(
+                f"--gridworld.num-train-tasks + --gridworld.num-test-tasks must be at most {MAX_TASKS:,} (got "
+                f"{self.num_train_tasks:,} + {self.num_test_tasks:,}); the paper uses 40,000 + 500, and every task's "
+                "layout and walks are held in memory (200,000 tasks took 0.86 GB)"
+            )
+
+
+#: Most tasks (training and held-out together) a gridworld holds: the layouts and their precomputed walks live
+#: in memory (200,000 tasks took 0.86 GB of resident memory, 2026-12-21).
+MAX_TASKS = 1_000_000
 
 
 @dataclass

@@ -106,7 +106,9 @@ def _miniworld():
         from miniworld.entity import Box
         from miniworld.params import DEFAULT_PARAMS
     except ImportError as err:
-        raise ConfigError(f"--env miniworld needs the miniworld package (pip install -e '.[envs]'): {err}") from None
+        raise ConfigError(
+            f"--env miniworld needs the miniworld package, one of failmem's dependencies (pip install -e .): {err}"
+        ) from None
     except Exception as err:  # pyglet cannot open a GL context
         raise ConfigError(
             f"--env miniworld could not open an OpenGL context ({type(err).__name__}: {err}); "

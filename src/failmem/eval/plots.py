@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 def reference_curve(env_cfg, n_tasks: int, episodes: int) -> list[float] | None:
@@ -50,8 +51,6 @@ def plot_run(run_dir: Path, path: Path, smooth: int = 20) -> None:
     the error modes."""
     import csv
 
-    import numpy as np
-
     run_dir = Path(run_dir)
     rows = list(csv.DictReader(open(run_dir / "progress.csv")))
     steps = np.array([int(r["env_steps"]) for r in rows])
@@ -93,6 +92,15 @@ def plot_run(run_dir: Path, path: Path, smooth: int = 20) -> None:
     plt.close(fig)
 
 
+def distinct_colours(n: int) -> list:
+    """``n`` colours, no two the same: tab10 up to 10, tab20 up to 20, else evenly spaced on turbo."""
+    if n <= 10:
+        return [plt.cm.tab10(i) for i in range(n)]
+    if n <= 20:
+        return [plt.cm.tab20(i) for i in range(n)]
+    return [plt.cm.turbo(x) for x in np.linspace(0.05, 0.95, n)]
+
+
 def plot_comparison(
     names: list[str],
     env_config,
@@ -107,12 +115,10 @@ def plot_comparison(
     """A comparison's learning_curves.png (small multiples), success_by_episode.png (beside the oracle's
     curve on ``eval_tasks`` tasks of ``env_config``, where there is one) and error_modes.png, from the rows
     of learning_curves.csv, summary.csv and error_modes_during.csv (``failmem.experiments.compare``)."""
-    import numpy as np
-
     from failmem.eval.metrics import ERROR_MODES
     from failmem.eval.report import _seeds
 
-    colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
+    colours = dict(zip(names, distinct_colours(len(names))))
     shown = [n for n in names if any(r["variant"] == n for r in curve_rows)]
     if shown:
         # Small multiples: one panel per variant, the first variant (the memory agent in the paper's specs)

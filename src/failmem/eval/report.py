@@ -88,6 +88,24 @@ def summary_markdown(summary: list[dict], k: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_table(rows: list[dict], k: int) -> str:
+    """The opening table of a results page: per variant (``rows``: summary.csv's rows with ``env_steps``, the
+    mean final env steps, and ``minutes``, each run's training-loop minutes), success by test episode and
+    EndSame as mean [95% interval], seeds, env steps and minutes per run (the range over seeds)."""
+    head = ["agent", *(f"ep {e}" for e in range(1, k + 1)), "EndSame", "seeds", "env steps", "minutes / run"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in rows:
+        keys = [f"success_ep{e}" for e in range(1, k + 1)] + ["EndSame"]
+        cells = [row["variant"]]
+        cells += [f"{row[key]:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]" for key in keys]
+        minutes = [m for m in row["minutes"] if m == m]  # nan: a run without progress.csv
+        lo, hi = (min(minutes), max(minutes)) if minutes else (None, None)
+        span = "-" if lo is None else f"{lo:.0f}" if round(hi) == round(lo) else f"{lo:.0f}-{hi:.0f}"
+        cells += [str(row["seeds"]), f"{row['env_steps'] / 1e6:.1f}M", span]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def runs_markdown(
     run_rows: list[dict],
     held_out: dict[tuple[str, int], dict[int, float]],

@@ -19,7 +19,7 @@ from failmem.config import TrainConfig, eval_context, from_dict, train_context
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
-from failmem.runs import find_checkpoint, load_checkpoint
+from failmem.runs import DamagedCheckpoint, find_checkpoint, load_checkpoint, numbered_checkpoints
 
 
 def evaluate_policy(
@@ -77,7 +77,12 @@ def load_run(run_dir: Path, device: str = "auto"):
     """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
     checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
     path = find_checkpoint(run_dir)
-    state = load_checkpoint(path)
+    try:
+        state = load_checkpoint(path)
+    except DamagedCheckpoint as err:
+        older = numbered_checkpoints(path.parent.parent) if path.name == "latest.pt" else []
+        hint = f"; evaluate a numbered checkpoint instead, e.g. failmem eval {older[0]}" if older else ""
+        raise DamagedCheckpoint(f"{err}{hint}") from None
     cfg = from_dict(state["config"])
     dev = resolve_device(device)
     env = make_env(cfg.env_config, 1)
@@ -88,7 +93,7 @@ def load_run(run_dir: Path, device: str = "auto"):
 
 def evaluate_checkpoint(
     run_dir: Path,
-    tasks: int,
+    tasks: int | None,
     episodes: int,
     context: str | None,
     device: str,
@@ -99,7 +104,7 @@ def evaluate_checkpoint(
     tracer=None,
 ) -> dict:
     """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint, on ``tasks`` tasks of the
-    split from its ``offset``-th on (``tracer``: see :func:`evaluate_policy`)."""
+    split from its ``offset``-th on (None: all of them; ``tracer``: see :func:`evaluate_policy`)."""
     cfg, net, env, state, path = load_run(run_dir, device)
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):
@@ -110,6 +115,7 @@ def evaluate_checkpoint(
     if not 0 <= offset < len(pool):
         raise ConfigError(f"--offset must be between 0 and {len(pool) - 1}, within the {split} split (got {offset})")
     pool = pool[offset:]
+    tasks = len(pool) if tasks is None else tasks
     if not 1 <= tasks <= len(pool):
         raise ConfigError(
             f"--tasks must be between 1 and {len(pool)}, the {split} split's tasks from --offset {offset} on "

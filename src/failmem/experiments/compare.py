@@ -18,6 +18,9 @@ The results folder::
     OUT/summary.csv                  per variant: mean and 95% interval across seeds (with one seed: the
                                      Wilson interval over its held-out tasks; column ``interval`` says which)
     OUT/summary.md                   the same as a Markdown table
+    OUT/table.md                     the results page's opening table: per variant, success by test episode
+                                     and EndSame (mean [95% interval]), seeds, env steps, minutes of training
+                                     loop per run (rollouts and updates, progress.csv's last wall_s)
     OUT/runs.md                      per run: the final evaluation, the later success after a failed first
                                      test episode, held-out Success at every evaluation during training, and
                                      the training statistics of its last ``window`` rollouts (progress.csv)
@@ -44,7 +47,7 @@ import numpy as np
 from failmem.errors import ConfigError
 from failmem.eval.claims import write_claims
 from failmem.eval.metrics import ERROR_MODES, evaluations, flat_scores, mean_ci, summary_columns
-from failmem.eval.report import runs_markdown, summary_markdown, training_end
+from failmem.eval.report import results_table, runs_markdown, summary_markdown, training_end
 from failmem.experiments.specs import CompareSpec, Variant
 
 
@@ -223,7 +226,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     planned = plan(spec, out)
     runs = [run for run in planned if run.done(spec)] if finished_only else planned
     k = None
-    run_rows, curves, during, task_ci, held_out, training = [], {}, {}, {}, {}, {}
+    run_rows, curves, during, task_ci, held_out, training, loop_s = [], {}, {}, {}, {}, {}, {}
     finished: dict[str, list[tuple[list[dict], list[dict], dict]]] = {}  # variant: (progress, evals, eval.json)
     for run in runs:
         progress = _read_csv(run.run_dir / "progress.csv")
@@ -250,6 +253,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             }
             run_rows.append(row | values)
             task_ci[(run.variant.name, run.seed)] = ci
+            loop_s[(run.variant.name, run.seed)] = float(progress[-1]["wall_s"]) if progress else float("nan")
             held_out.setdefault((run.variant.name, run.seed), {})[ev["env_steps"]] = values["Success"]
     _write_csv(out / "runs.csv", run_rows)
     if run_rows:
@@ -272,6 +276,12 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
     _write_csv(out / "summary.csv", summary)
     if summary:
         (out / "summary.md").write_text(summary_markdown(summary, k))
+        table = []
+        for row in summary:
+            mine = [r for r in run_rows if r["variant"] == row["variant"]]
+            minutes = [loop_s[(row["variant"], r["seed"])] / 60 for r in mine]
+            table.append(row | {"env_steps": float(np.mean([r["env_steps"] for r in mine])), "minutes": minutes})
+        (out / "table.md").write_text(results_table(table, k))
 
     curve_rows = []
     for name, per_seed in curves.items():

@@ -184,7 +184,7 @@ class KeypointCNN(Encoder):
     learn that relation position by position through a fully connected layer, which the gridworld's
     sparse reward teaches slowly: on one-block gridworlds the memoryless agent's training success passes
     0.9 after 0.21M env steps with this encoder and is 0.23 after 0.4M with ``small``
-    (docs/results/gridworld-cpu-memory.md).
+    (docs/results/archive/gridworld-cpu-memory.md).
 
     Shapes: uint8 [M, H, W, C] -> float [M, out_dim].
     """
