@@ -1,6 +1,7 @@
 """Does a trained agent read which block its stored failure ended on? (issue 15's probe)
 
     python benchmarks/failure_probe.py RUN_DIR [--tasks 500] [--threads 1] [--out failure_probe.json]
+    failmem probe RUN_DIR [--tasks N] [--json]      # the same probe, as a failmem command
 
 With the run's latest weights, frozen, on the first ``--tasks`` held-out gridworld tasks: for each trap k of
 each task, one first episode (greedy, the test-time rule) whose bank holds a single failed walk onto k, and
@@ -15,33 +16,18 @@ does not turn the greedy walk away from it.
 
 from __future__ import annotations
 
-import numpy as np
-import torch
 from run_cli import emit, parse, run_parser
 
-from failmem.algos.agents import NetAgent, make_banks
-from failmem.algos.train import trainer_from_run
 from failmem.errors import ConfigError
-from failmem.eval.probe import failure_probe
+from failmem.eval.probe import probe_run
 
 
 def main():
     args = parse(run_parser(__doc__, tasks=500))
-    trainer = trainer_from_run(args.run_dir)
-    cfg = trainer.cfg
-    if cfg.env != "gridworld":
-        raise SystemExit(str(ConfigError(f"the failure probe walks gridworld layouts (the run is on {cfg.env})")))
-    trainer.net.eval()
-    gen = torch.Generator().manual_seed(0)
-    steps = cfg.gridworld.max_episode_steps
-    result = failure_probe(
-        trainer.env,
-        lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),
-        lambda: make_banks(trainer.spec, trainer.env, cfg.memory.capacity, cfg.memory.length),
-        np.asarray(trainer.env.test_tasks[: args.tasks]),
-        steps,
-    )
-    emit({"run": str(args.run_dir), "agent": cfg.agent, "env_steps": trainer.env_steps, **result}, args.out)
+    try:
+        emit(probe_run(args.run_dir, args.tasks), args.out)
+    except ConfigError as err:
+        raise SystemExit(str(err)) from None
 
 
 if __name__ == "__main__":

@@ -15,9 +15,9 @@ object on stdout.
 resident set (VmRSS) and its peak (VmHWM) after every fifth; ``--trim`` calls glibc's ``malloc_trim(0)``
 after each rollout (what the allocator keeps of freed memory).
 
-To measure an older tree with the same script: ``PYTHONPATH=OLD/src python benchmarks/peak_memory.py``
-(trees from 2026-12-12 on: before 2026-12-15 the train options were parsed in ``failmem.algos.train``
-and ``fill_banks`` filled every training task).
+To measure another tree of this project with the same script: ``PYTHONPATH=OTHER/src python
+benchmarks/peak_memory.py`` (trees from 2026-12-21 on, where the train options are parsed in
+``failmem.config``).
 """
 
 from __future__ import annotations
@@ -35,11 +35,7 @@ import torch
 from failmem.algos.ppo import RolloutTensors
 from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
-
-try:
-    from failmem.config import parse_train_config
-except ImportError:  # an older tree (see above)
-    from failmem.algos.train import parse_train_config
+from failmem.config import parse_train_config
 
 MB = 1 << 20
 

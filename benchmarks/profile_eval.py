@@ -43,7 +43,9 @@ def main() -> None:
         if "/failmem/" in path:
             key = f"{Path(path).stem}:{name}"
             ours[key] = max(ours.get(key, 0.0), cumulative)
-    total = ours.get("train:evaluate_policy", wall)
+    if "trained:evaluate_policy" not in ours:  # the profile must hold the evaluation, or the shares mean nothing
+        raise SystemExit("the profile has no failmem.eval.trained.evaluate_policy: was the evaluation renamed?")
+    total = ours["trained:evaluate_policy"]
     top = sorted(ours.items(), key=lambda item: -item[1])[: args.top]
     print(
         json.dumps(

@@ -1,14 +1,14 @@
 """The training loop of another commit and of this tree, timed side by side.
 
-    python benchmarks/speedup.py [--base REV] [--configs memory:cpu,snail:cpu,memory:paper] [--repeats 3]
+    python benchmarks/speedup.py --base REV [--configs memory:cpu,snail:cpu,memory:paper] [--repeats 3]
                                  [--rollouts 3] [--threads 2] [--out FILE.json]
 
 For every config (agent:preset) it runs ``failmem bench train --json`` (every bank full, one warm-up
 rollout, then ``--rollouts`` timed ones) alternately with the code of ``--base`` (extracted with
 ``git archive`` into a temporary folder and put first on PYTHONPATH) and with this tree, ``--repeats``
 times each, so that both see the same machine within the same minutes. It prints one JSON document: the
-median env-steps/s of each side, every single measurement, and the ratio of the medians. The default base
-is the last commit before the faster loop (``docs/performance.md``).
+median env-steps/s of each side, every single measurement, and the ratio of the medians. ``docs/performance.md``
+names the bases it was run against (the faster loop's was 91459fb).
 
 The preset ``cpu`` means the same work on both sides: this tree's ``cpu-paper-rule``, the CPU preset as
 it was before it gained the training beyond the paper on 2026-12-17 (today's ``cpu`` has no
@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BASE = "91459fb"  # main before the faster loop (2026-12-15)
 #: The name on this tree of a preset that a base of before 2026-12-17 knows under another name.
 NEW_TREE_PRESET = {"cpu": "cpu-paper-rule"}
 
@@ -57,7 +56,7 @@ def bench(src: Path, agent: str, preset: str, rollouts: int, threads: int, extra
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--base", default=BASE, help="the commit to compare with (default: %(default)s)")
+    parser.add_argument("--base", required=True, help="the commit to compare with")
     parser.add_argument("--configs", default="memory:cpu,snail:cpu,memory:paper", help="agent:preset,...")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rollouts", type=int, default=3, help="timed rollouts per measurement")

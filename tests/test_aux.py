@@ -302,9 +302,8 @@ def test_bad_aux_options_are_one_line_errors():
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(goal_coef=-1.0)}))
     from failmem.algos.train import Trainer
 
-    bad = TrainConfig(
-        **{**cfg.__dict__, "agent": "snail", "ppo": PPOConfig(num_trials=4, trial_steps=20, hit_coef=0.5)}
-    )
+    ppo = PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, hit_coef=0.5)
+    bad = TrainConfig(**{**cfg.__dict__, "agent": "snail", "ppo": ppo})
     with pytest.raises(ConfigError, match="--ppo.hit-coef.*--agent snail"):
         Trainer(bad, quiet=True)
     with pytest.raises(ConfigError, match="--ppo.path-coef"):

@@ -98,6 +98,10 @@ def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_p
     for cond in ("shown", "all", "empty"):
         shares = out[cond]
         assert abs(shares["on_shown"] + shares["on_goal"] + shares["on_other"] + shares["no_hit"] - 1) < 1e-3
+    # The same probe as a failmem command: the same figures, and a table without --json.
+    command = json.loads(run("-m", "failmem.cli", "probe", str(run_dir), "--tasks", "4", "--json").splitlines()[-1])
+    assert {k: command[k] for k in ("shown", "all", "empty")} == {k: out[k] for k in ("shown", "all", "empty")}
+    assert "one failure, on trap k" in run("-m", "failmem.cli", "probe", str(run_dir), "--tasks", "4")
     trace = tmp_path / "t.npz"
     run("-m", "failmem.cli", "eval", str(run_dir), "--tasks", "6", "--trace", str(trace), "--threads", "1")
     assert np.load(trace)["goal_probs"].shape[1:] == (6, 3)

@@ -491,3 +491,14 @@ def test_eval_of_a_smoke_run_takes_its_own_split_by_default(tmp_path):
 def test_sizes_past_what_the_run_can_take_are_one_line(args, needle):
     proc = cli("train", *args, check=False)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr, proc.stderr
+
+
+def test_a_config_json_with_a_removed_option_is_refused():
+    from failmem.config import from_dict, to_dict
+
+    old = to_dict(TrainConfig())
+    old["memory"]["cut_is_failure"] = False  # as every config.json of before 2026-12-21 holds it
+    assert from_dict(old).memory == TrainConfig().memory
+    old["memory"]["cut_is_failure"] = True
+    with pytest.raises(ConfigError, match="--memory.cut-is-failure True, an option failmem no longer has"):
+        from_dict(old)

@@ -28,6 +28,7 @@ commands:
   bench train   measure the whole training loop (env, rollout, update)
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
   video         videos of a trained agent's test episodes with its memory bank and attention
+  probe         the failure probe: does a trained agent avoid the block its stored failure ended on?
 
 failmem COMMAND --help lists the options of a command."""
 
@@ -274,6 +275,46 @@ def video_command(
     return summary | {"videos": written}
 
 
+# -- probe -------------------------------------------------------------------------------------------
+def probe_command(
+    run_dir: tyro.conf.Positional[Path],
+    tasks: int | None = None,
+    threads: int = 0,
+    json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+) -> dict:
+    """The failure probe (gridworld): does a trained agent avoid the block its stored failure ended on?
+
+    With the run's latest weights, frozen and greedy, for each trap k of each held-out task: one first
+    episode whose bank holds a single failed walk onto k (``shown``), the same with a failure on every trap
+    (``all``) and with an empty bank (``empty``) (:mod:`failmem.eval.probe`). An agent that reads its bank
+    ends ``shown`` episodes on k far less often than ``empty`` ones, and ``all`` ones on the goal.
+
+    Args:
+        run_dir: a gridworld training run directory.
+        tasks: held-out tasks to probe (default: all of the run's).
+        threads: torch CPU threads (0: all cores; 1 beside a training run).
+        json_out: print one JSON object instead of a table.
+    """
+    from failmem.eval.probe import probe_run
+
+    set_threads(threads)
+    result = probe_run(run_dir, tasks)
+    if json_out:
+        emit_json(result)
+    else:
+        print(f"{result['agent']} after {result['env_steps']:,} env steps: how its first episode ends")
+        print(f"{'bank holds':<28} {'episodes':>8} {'on k':>7} {'on goal':>8} {'other':>7} {'no hit':>7}")
+        names = {"shown": "one failure, on trap k", "all": "a failure on every trap", "empty": "nothing"}
+        for key, label in names.items():
+            r = result[key]
+            print(
+                f"{label:<28} {r['episodes']:>8} {r['on_shown']:>7.3f} {r['on_goal']:>8.3f} "
+                f"{r['on_other']:>7.3f} {r['no_hit']:>7.3f}"
+            )
+        print("(on k: the trap shown, or last shown; for an empty bank the same trap k)")
+    return result
+
+
 # -- compare -----------------------------------------------------------------------------------------
 def compare_command(
     spec: str = "gridworld-cpu",
@@ -412,6 +453,7 @@ def _commands() -> dict[str, Callable[[list[str], str], object]]:
         "bench train": bench_train_command,
         "compare": parsed(compare_command),
         "video": parsed(video_command),
+        "probe": parsed(probe_command),
     }
 
 
@@ -430,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     if name not in commands:
         print(
             f"failmem: error: unknown command {name!r}; "
-            "choose from train, eval, video, bench env, bench train, compare",
+            "choose from train, eval, video, probe, bench env, bench train, compare",
             file=sys.stderr,
         )
         return 2

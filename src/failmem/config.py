@@ -43,8 +43,6 @@ class MemoryConfig:
     """N: episodes kept per task."""
     length: int = 6
     """L: steps kept per episode (80 keeps whole gridworld episodes)."""
-    cut_is_failure: bool = False
-    """Offer the episode cut off by the end of a trial to the failure bank too."""
     write: str = "trial"
     """When training writes the banks: ``trial`` (the paper, section 2: a trial's failures enter at its end)
     or ``episode`` (each failure enters when its episode ends and the trial's next episode reads the
@@ -376,6 +374,11 @@ def to_dict(cfg) -> dict:
     return out
 
 
+#: Options removed on 2026-12-21 (issue 39: no preset, spec or committed result used them, and each measured
+#: neutral or worse): (sub-config, field) -> the only value a config.json may still hold.
+REMOVED_OPTIONS = {("memory", "cut_is_failure"): False, ("model", "init"): "orthogonal"}
+
+
 def from_dict(data: dict) -> TrainConfig:
     """Rebuild a TrainConfig from :func:`to_dict`'s output. A field that a config.json written before it
     existed lacks takes the paper's rule's value (every option beyond the paper was added off); an earlier
@@ -397,6 +400,13 @@ def from_dict(data: dict) -> TrainConfig:
             kwargs[f.name] = value
         return cls(**kwargs)
 
+    for (section, name), kept in REMOVED_OPTIONS.items():
+        value = data.get(section, {}).get(name, kept)
+        if value != kept:
+            raise ConfigError(
+                f"this run was trained with --{section}.{name.replace('_', '-')} {value}, an option failmem no longer "
+                "has (docs/presets.md, \"Options removed\"); train it with failmem 0.1 of before 2026-12-21"
+            )
     cfg = build(TrainConfig, data, apply_recipe(TrainConfig(), "paper"))
     name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))
     recipe = data.get("recipe") or recipe or recipe_of(cfg.ppo)

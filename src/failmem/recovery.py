@@ -82,6 +82,13 @@ TEACHER_METHODS = {"goal": "goal_moves", "untried": "untried_moves"}
 TEACHER_ENVS = ("gridworld",)
 
 
+#: The log line of a run on an env without a teacher (the paper's rule, not by choice).
+NO_TEACHER = (
+    "--env {env} offers no teacher (the scripted oracle's move, untried_moves), so it trains by the paper's rule; "
+    "docs/tasks.md says how an env offers one"
+)
+
+
 def has_teacher(env_name: str) -> bool:
     """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher)."""
     return env_name in TEACHER_ENVS

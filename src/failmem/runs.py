@@ -25,6 +25,7 @@ import torch
 from failmem.config import TrainConfig, to_dict
 from failmem.errors import ConfigError
 from failmem.eval.metrics import ERROR_MODES
+from failmem.recovery import NO_TEACHER, has_teacher
 
 PROGRESS_FIELDS = [
     "env_steps",
@@ -199,10 +200,12 @@ class RunLog:
             self.task = self.bar.add_task("train", total=cfg.total_steps, completed=start_steps, info="")
         elif not quiet:
             print(
-                f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env} ({cfg.preset} preset) "
-                f"in {run_dir} at env step {start_steps:,}",
+                f"{'resuming' if resumed else 'starting'} {cfg.agent} on {cfg.env} ({cfg.preset} preset, "
+                f"{cfg.recipe} recipe) in {run_dir} at env step {start_steps:,}",
                 flush=True,
             )
+        if not quiet and cfg.recipe == "paper" and not has_teacher(cfg.env):
+            print(NO_TEACHER.format(env=cfg.env), flush=True)
 
     def progress(self, row: dict) -> None:
         self.csv.writerow(row)

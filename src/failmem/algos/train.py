@@ -125,7 +125,7 @@ class Trainer:
                 f"{cfg.env} does not"
             )
         for bank in self.banks:
-            write_trials(bank, batch, cut_is_failure=cfg.memory.cut_is_failure, ended=not each_episode)
+            write_trials(bank, batch, ended=not each_episode)
         return batch
 
     def lr_now(self) -> float:

@@ -126,3 +126,33 @@ def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
         "on_other": round(float(np.mean(other)), 4),
         "no_hit": round(float(np.mean(end < 0)), 4),
     }
+
+
+def probe_run(run_dir, tasks: int | None = None) -> dict:
+    """``failmem probe RUN_DIR``: the probe with a gridworld run's latest weights, frozen, greedy, on its first
+    ``tasks`` held-out tasks (None: all of them). ConfigError for a run on another env."""
+    import torch
+
+    from failmem.algos.agents import NetAgent, make_banks
+    from failmem.algos.train import trainer_from_run
+    from failmem.errors import ConfigError
+
+    trainer = trainer_from_run(run_dir)
+    cfg = trainer.cfg
+    if cfg.env != "gridworld":
+        raise ConfigError(f"the failure probe walks gridworld layouts (the run is on {cfg.env})")
+    pool = np.asarray(trainer.env.test_tasks)
+    tasks = len(pool) if tasks is None else tasks
+    if not 1 <= tasks <= len(pool):
+        raise ConfigError(f"--tasks must be between 1 and {len(pool)}, the run's held-out tasks (got {tasks})")
+    trainer.net.eval()
+    gen = torch.Generator().manual_seed(0)
+    steps = cfg.gridworld.max_episode_steps
+    result = failure_probe(
+        trainer.env,
+        lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),
+        lambda: make_banks(trainer.spec, trainer.env, cfg.memory.capacity, cfg.memory.length),
+        pool[:tasks],
+        steps,
+    )
+    return {"run": str(run_dir), "agent": cfg.agent, "env_steps": trainer.env_steps, **result}

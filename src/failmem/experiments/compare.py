@@ -253,7 +253,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             }
             run_rows.append(row | values)
             task_ci[(run.variant.name, run.seed)] = ci
-            loop_s[(run.variant.name, run.seed)] = float(progress[-1]["wall_s"]) if progress else float("nan")
+            loop_s[(run.variant.name, run.seed)] = float(progress[-1].get("wall_s") or "nan") if progress else float("nan")
             held_out.setdefault((run.variant.name, run.seed), {})[ev["env_steps"]] = values["Success"]
     _write_csv(out / "runs.csv", run_rows)
     if run_rows:

@@ -44,9 +44,6 @@ class ModelConfig:
     """Append row/column coordinate channels to the image (CoordConv; small CNN only)."""
     invert: bool = False
     """Feed the CNN 1 - x/255, so a bright background is 0 (on for the gridworld presets)."""
-    init: str = "orthogonal"
-    """Weight init: ``orthogonal`` (gain sqrt 2 before ReLUs, 1 elsewhere; 0.01 for the policy logits, as in
-    CleanRL) or ``torch`` (PyTorch's defaults, which shrink the signal layer by layer)."""
     embed_dim: int = 64
     """E: step features, trajectory vectors and memory read-outs."""
     tc_filters: int = 16
@@ -102,7 +99,6 @@ class ModelConfig:
             + ("encoder_layers", "decoder_layers", "hidden", "trunk_layers"),
         )
         check_choice("--model.encoder", self.encoder, tuple(ENCODERS))
-        check_choice("--model.init", self.init, INIT_RULES)
         check_choice("--model.bf16", self.bf16, BF16_MODES)
         check_choice("--model.read-pool", self.read_pool, READ_POOLS)
         if self.embed_dim % self.heads:
@@ -111,8 +107,7 @@ class ModelConfig:
             )
 
 
-#: Allowed values of ModelConfig.init and ModelConfig.bf16.
-INIT_RULES = ("orthogonal", "torch")
+#: Allowed values of ModelConfig.bf16.
 BF16_MODES = ("auto", "on", "off")
 
 
@@ -267,8 +262,7 @@ class TrialPolicy(nn.Module):
         # The recovery recipe's auxiliary heads (training only; the policy and value never read them).
         hit_classes = hit_classes if self.memory.read_dim else 0
         self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, goal_classes, hit_classes, path_head)
-        if cfg.init == "orthogonal":
-            self._orthogonal_init()
+        self._orthogonal_init()  # CleanRL's convention; PyTorch's defaults did not learn here (docs/presets.md)
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
         nn.init.orthogonal_(self.v.weight, 1.0)
