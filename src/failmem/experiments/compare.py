@@ -253,7 +253,8 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             }
             run_rows.append(row | values)
             task_ci[(run.variant.name, run.seed)] = ci
-            loop_s[(run.variant.name, run.seed)] = float(progress[-1].get("wall_s") or "nan") if progress else float("nan")
+            last = progress[-1] if progress else {}
+            loop_s[(run.variant.name, run.seed)] = float(last.get("wall_s") or "nan")  # nan: not logged
             held_out.setdefault((run.variant.name, run.seed), {})[ev["env_steps"]] = values["Success"]
     _write_csv(out / "runs.csv", run_rows)
     if run_rows:
