@@ -502,3 +502,26 @@ def test_a_config_json_with_a_removed_option_is_refused():
     old["memory"]["cut_is_failure"] = True
     with pytest.raises(ConfigError, match="--memory.cut-is-failure True, an option failmem no longer has"):
         from_dict(old)
+
+
+def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_resume(tmp_path):
+    """failmem export: weights and config only (no optimiser, banks or RNG state), and failmem eval gives the
+    same figures as on the run itself; video and probe take it; --resume refuses it in one line."""
+    run, shipped = tmp_path / "run", tmp_path / "shipped"
+    cli("train", "--preset", "smoke", "--run-dir", str(run), "--threads", "1")
+    cli("export", str(run), str(shipped))
+    state = load_checkpoint(shipped / "checkpoints" / "latest.pt")
+    assert set(state) == {"version", "config", "model", "env_steps", "rollouts", "wall_s"}
+    assert (shipped / "config.json").read_text() == (run / "config.json").read_text()
+    on_run = json.loads(cli("eval", str(run), "--json", "--threads", "1").stdout)
+    on_shipped = json.loads(cli("eval", str(shipped), "--json", "--threads", "1").stdout)
+    assert {k: v for k, v in on_run.items() if k not in ("wall_s", "checkpoint")} == {
+        k: v for k, v in on_shipped.items() if k not in ("wall_s", "checkpoint")
+    }
+    cli("video", str(shipped), "--tasks", "1", "--threads", "1")
+    assert (shipped / "videos" / "test.mp4").is_file()
+    assert json.loads(cli("probe", str(shipped), "--tasks", "2", "--json").stdout)["shown"]["episodes"] == 4
+    again = ("--run-dir", str(tmp_path / "again"), "--resume", str(shipped))
+    proc = cli("train", "--preset", "smoke", *again, check=False)
+    assert proc.returncode == 2 and "weights only: it evaluates, but cannot be resumed" in proc.stderr
+    assert cli("export", str(run), str(shipped), check=False).returncode == 2  # not into a non-empty folder

@@ -29,6 +29,7 @@ commands:
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
   video         videos of a trained agent's test episodes with its memory bank and attention
   probe         the failure probe: does a trained agent avoid the block its stored failure ended on?
+  export        a trained run's weights and config as a shipped agent (pretrained/)
 
 failmem COMMAND --help lists the options of a command."""
 
@@ -315,6 +316,22 @@ def probe_command(
     return result
 
 
+# -- export ------------------------------------------------------------------------------------------
+def export_command(run_dir: tyro.conf.Positional[Path], out: tyro.conf.Positional[Path]) -> dict:
+    """A trained run as a shipped agent: its latest weights and config, and its small files, in a new run
+    directory that failmem eval, video and probe take (no optimiser state or banks: it does not resume).
+
+    Args:
+        run_dir: a training run directory (or one checkpoint file of it).
+        out: the new folder.
+    """
+    from failmem.runs import export_agent
+
+    path = export_agent(run_dir, out)
+    print(f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return {"checkpoint": str(path)}
+
+
 # -- compare -----------------------------------------------------------------------------------------
 def compare_command(
     spec: str = "gridworld-cpu",
@@ -454,6 +471,7 @@ def _commands() -> dict[str, Callable[[list[str], str], object]]:
         "compare": parsed(compare_command),
         "video": parsed(video_command),
         "probe": parsed(probe_command),
+        "export": parsed(export_command),
     }
 
 
@@ -472,7 +490,7 @@ def main(argv: list[str] | None = None) -> int:
     if name not in commands:
         print(
             f"failmem: error: unknown command {name!r}; "
-            "choose from train, eval, video, probe, bench env, bench train, compare",
+            "choose from train, eval, video, probe, export, bench env, bench train, compare",
             file=sys.stderr,
         )
         return 2

@@ -405,7 +405,7 @@ def from_dict(data: dict) -> TrainConfig:
         if value != kept:
             raise ConfigError(
                 f"this run was trained with --{section}.{name.replace('_', '-')} {value}, an option failmem no longer "
-                "has (docs/presets.md, \"Options removed\"); train it with failmem 0.1 of before 2026-12-21"
+                'has (docs/presets.md, "Options removed"); train it with failmem 0.1 of before 2026-12-21'
             )
     cfg = build(TrainConfig, data, apply_recipe(TrainConfig(), "paper"))
     name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))

@@ -83,6 +83,32 @@ def load_checkpoint(path: Path) -> dict:
         raise DamagedCheckpoint(f"{path} is damaged and cannot be loaded ({type(err).__name__}: {why})") from None
 
 
+#: What a shipped agent keeps of a checkpoint: enough to act and be evaluated (no optimiser, banks, RNGs).
+SHIPPED_KEYS = ("version", "config", "model", "env_steps", "rollouts", "wall_s")
+#: The small files of a run directory a shipped agent keeps beside its weights.
+SHIPPED_FILES = ("config.json", "eval.json", "progress.csv", "eval_during.csv", "learning_curve.png")
+
+
+def export_agent(run_dir: Path, out: Path) -> Path:
+    """``failmem export RUN_DIR OUT``: a run directory at ``out`` with the run's latest weights and config
+    (checkpoints/latest.pt without the optimiser's state, the banks or the RNGs) and its small files, which
+    ``failmem eval``, ``failmem video`` and ``failmem probe`` take as they take the run. Returns the
+    checkpoint's path."""
+    import shutil
+
+    run_dir, out = Path(run_dir), Path(out)
+    state = load_checkpoint(find_checkpoint(run_dir))
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"{out} exists and is not empty; export into a new folder")
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    for name in SHIPPED_FILES:
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, out / name)
+    path = out / "checkpoints" / "latest.pt"
+    atomic_save({k: state[k] for k in SHIPPED_KEYS if k in state}, path)
+    return path
+
+
 def numbered_checkpoints(run_dir: Path) -> list[Path]:
     """The run's numbered checkpoints (``checkpoints/step_*.pt``), newest first."""
     return sorted(Path(run_dir).glob("checkpoints/step_*.pt"), reverse=True)

@@ -82,7 +82,12 @@ class Trainer:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore a checkpoint; a shipped agent's (weights only, :func:`failmem.runs.export_agent`) restores
+        the weights and the step count, with empty banks."""
         self.net.load_state_dict(state["model"])
+        if "optimizer" not in state:  # weights only: enough to act and evaluate, not to resume
+            self.env_steps, self.rollouts, self.wall_s = state["env_steps"], state["rollouts"], state["wall_s"]
+            return
         self.ppo.optimizer.load_state_dict(state["optimizer"])
         for bank, bank_state in zip(self.banks, state["banks"]):
             bank.load_state_dict(bank_state)
@@ -210,6 +215,8 @@ class Trainer:
             (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
             return False
         state, target = self._load_resumable(target, latest=cfg.resume == "auto")
+        if "optimizer" not in state:
+            raise ConfigError(f"{target} holds a shipped agent's weights only: it evaluates, but cannot be resumed")
         check_resumable(cfg, from_dict(state["config"]), target)
         self.load_state_dict(state)
         (self.run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
