@@ -133,6 +133,10 @@ def test_error_modes_hand_built():
     s = summarize(success, np.zeros((5, 5)), np.ones((5, 5)), hit)
     assert s["error_modes"] == {"Success": 0.2, "EndDiff": 0.4, "EndSame": 0.2, "NoHit": 0.2}
     assert s["success_by_episode"] == [0, 0, 0.2, 0, 0]
+    # Solved within k episodes: cumulative where success by episode is not (task 0 solved at episode 3 only).
+    assert s["solved_within"] == [0, 0, 0.2, 0.2, 0.2] and s["solved_within"][-1] == s["error_modes"]["Success"]
+    two = summarize(np.array([[1, 0, 0], [0, 1, 1]], bool), np.zeros((2, 3)), np.ones((2, 3)), np.zeros((2, 3), int))
+    assert two["success_by_episode"] == [0.5, 0.5, 0.5] and two["solved_within"] == [0.5, 1.0, 1.0]
 
 
 def test_distance_fields_route_around_blocks():

@@ -78,7 +78,9 @@ def evaluations(during: list[dict], final: dict) -> list[dict]:
 
 
 def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit: np.ndarray) -> dict:
-    """The evaluation report: every figure with its 95% interval.
+    """The evaluation report: every figure with its 95% interval. ``solved_within`` [k]: the share of tasks
+    solved in at least one of their first k episodes (the measure fair to an agent whose success by episode
+    is not cumulative, such as SNAIL's; its last entry is the error mode Success).
 
     Args:
         success: bool [n, K]; returns, lengths: [n, K]; hit: int [n, K].
@@ -86,11 +88,14 @@ def summarize(success: np.ndarray, returns: np.ndarray, lengths: np.ndarray, hit
     n, k = success.shape
     modes = error_modes(success, hit)
     counts = {m: int((modes == m).sum()) for m in ERROR_MODES}
+    solved = np.cumsum(success, 1) > 0  # [n, K]: the task solved in at least one of its first k episodes
     return {
         "n_tasks": n,
         "episodes": k,
         "success_by_episode": [float(success[:, j].mean()) for j in range(k)],
         "success_by_episode_ci95": [wilson_interval(float(success[:, j].sum()), n) for j in range(k)],
+        "solved_within": [float(solved[:, j].mean()) for j in range(k)],
+        "solved_within_ci95": [wilson_interval(float(solved[:, j].sum()), n) for j in range(k)],
         "return_by_episode": [float(returns[:, j].mean()) for j in range(k)],
         "return_by_episode_ci95": [mean_interval(returns[:, j]) for j in range(k)],
         "length_by_episode": [float(lengths[:, j].mean()) for j in range(k)],
