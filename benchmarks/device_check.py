@@ -26,7 +26,6 @@ import torch
 
 
 def correctness(device: str, preset: str) -> dict:
-    from failmem.algos.ppo import RolloutTensors
     from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
     from failmem.config import parse_train_config
@@ -39,7 +38,7 @@ def correctness(device: str, preset: str) -> dict:
     idx = torch.arange(min(cfg.ppo.minibatch_trials, cfg.ppo.num_trials), device=trainer.device)
     results = []
     for share in (True, False):
-        data = RolloutTensors.from_batch(batch, cfg.ppo, trainer.device, share_frames=share)
+        data = trainer.rollout_tensors(batch, share_frames=share)
         trainer.net.zero_grad(set_to_none=True)
         loss, _ = trainer.ppo.loss(data, idx)
         loss.backward()

@@ -20,7 +20,6 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from failmem.algos.ppo import RolloutTensors
 from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
 from failmem.config import parse_train_config
@@ -46,7 +45,7 @@ def main():
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)
         fill_banks(trainer, 1)  # a full bank for every task of the rollout, as late in training
         batch = trainer.collect()
-        data = RolloutTensors.from_batch(batch, cfg.ppo, "cpu")
+        data = trainer.rollout_tensors(batch)
         with FlopCounterMode(display=False) as rollout_counter:
             trainer.net(
                 data.obs, data.prev_actions, data.prev_rewards, data.episode_start, data.memory, frames=data.frames

@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from failmem.algos.ppo import RolloutTensors
 from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
 from failmem.config import parse_train_config
@@ -112,7 +111,7 @@ def main():
             batch = trainer.collect()
             peaks["rollout"].append(status_mb("VmHWM"))
             reset_peak()
-            data = RolloutTensors.from_batch(batch, cfg.ppo, trainer.device)
+            data = trainer.rollout_tensors(batch)
             peaks["tensors"].append(status_mb("VmHWM"))
             out["rollout_record_mb"] = nbytes(batch) / MB
             out["rollout_tensors_mb"] = nbytes(data) / MB

@@ -44,7 +44,6 @@ def main():
         i = argv.index("--repeats")
         repeats = int(argv[i + 1])
         argv = argv[:i] + argv[i + 2 :]
-    from failmem.algos.ppo import RolloutTensors
     from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
     from failmem.config import parse_train_config
@@ -55,8 +54,8 @@ def main():
         torch.set_num_threads(cfg.threads)
     fill_banks(trainer, 1)
     batch = trainer.collect()
-    shared = RolloutTensors.from_batch(batch, cfg.ppo, "cpu")
-    plain = RolloutTensors.from_batch(batch, cfg.ppo, "cpu", share_frames=False)
+    shared = trainer.rollout_tensors(batch)
+    plain = trainer.rollout_tensors(batch, share_frames=False)
     net, ppo = trainer.net, trainer.ppo
     idx = torch.arange(min(cfg.ppo.minibatch_trials, cfg.ppo.num_trials))
 

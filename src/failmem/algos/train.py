@@ -143,12 +143,16 @@ class Trainer:
         includes its trial's own episodes where its history spans the trial)."""
         return path_labels(self.env, batch, self.cfg.ppo.path_target, own_record=self.net.context == "trial")
 
+    def rollout_tensors(self, batch, share_frames: bool = True) -> RolloutTensors:
+        """A rollout as the PPO update takes it, with the path head's labels where the run trains one."""
+        moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
+        return RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, share_frames=share_frames, goal_moves=moves)
+
     def iterate(self) -> dict:
         t0 = time.perf_counter()
         batch = self.collect()
         t1 = time.perf_counter()
-        moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
-        data = RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, goal_moves=moves)
+        data = self.rollout_tensors(batch)
         lr = self.lr_now()
         self.ppo.set_lr(lr)
         try:
