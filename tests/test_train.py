@@ -525,3 +525,40 @@ def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_
     proc = cli("train", "--preset", "smoke", *again, check=False)
     assert proc.returncode == 2 and "weights only: it evaluates, but cannot be resumed" in proc.stderr
     assert cli("export", str(run), str(shipped), check=False).returncode == 2  # not into a non-empty folder
+
+
+def test_every_committed_run_config_reads_back_and_validates():
+    """Old run directories still evaluate and resume: every config.json committed under docs/results/ (written
+    by failmem from 2026-12-12 on) maps onto today's fields and is a valid config; the runs of before the
+    recipe was an option read back with the recipe their fields amount to."""
+    from failmem.config import from_dict, validate
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "results"
+    paths = sorted(root.rglob("config.json"))
+    assert len(paths) > 50
+    recipes = {}
+    for path in paths:
+        cfg = from_dict(json.loads(path.read_text()))
+        validate(cfg)
+        recipes[cfg.recipe] = recipes.get(cfg.recipe, 0) + 1
+        assert cfg.preset in ("cpu", "paper", "smoke")
+    assert recipes.get("paper", 0) > 0 and recipes.get("recovery", 0) > 0
+
+
+@pytest.mark.parametrize("agent", ["snail", "rl2"])
+def test_trials_of_k_episodes_train_end_to_end(tmp_path, agent):
+    """--ppo.trial-episodes K: SNAIL and RL² train on trials shaped like their test (K episodes); the env steps
+    counted are the steps inside the trials, the first epoch replays the rollout exactly on them, and an agent
+    with a bank is refused in one line."""
+    cfg = replace(preset("smoke", agent=agent), agent=agent, run_dir=tmp_path / "run", threads=1, total_steps=60)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, trial_episodes=3, trial_steps=60))
+    trainer = Trainer(cfg, quiet=True)
+    trainer.run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
+    assert 0 < int(rows[0]["env_steps"]) <= 4 * 60
+    batch = trainer.collect()
+    ended = ((batch.outcome >= 0) & (batch.outcome != 3)).sum(0)
+    assert (ended <= 3).all() and batch.valid is not None and batch.num_valid_steps == int(batch.valid.sum())
+    with pytest.raises(ConfigError, match="--ppo.trial-episodes is for agents without a memory bank"):
+        Trainer(replace(preset("smoke"), ppo=replace(cfg.ppo)), quiet=True)

@@ -191,3 +191,47 @@ def test_eval_starts_with_an_empty_bank_and_admits_failures_only(small_cfg, smal
     failures = (~res.success).sum(1)
     assert [bank.count(t) for t in small_tasks.test_tasks[:20]] == failures.tolist()
     assert res.lengths.max() <= small_cfg.max_episode_steps and res.lengths.min() >= 1
+
+
+def test_trials_of_k_episodes_end_after_the_kth_and_pad_the_rest():
+    """run_trials(max_episodes=K): each trial's steps after its K-th episode ended are padding (not valid, no
+    reward, no outcome), and the record stops where the last trial ended."""
+    from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+    from failmem.eval.scripted import RandomAgent
+    from failmem.trials import Outcome, run_trials
+
+    env = GridworldBatch(GridworldConfig(size=4, cell_px=1, max_episode_steps=6, num_train_tasks=32), 8)
+    batch = run_trials(env, RandomAgent(8, 4, seed=0), env.train_tasks[:8], 60, [], max_episodes=2)
+    ended = (batch.outcome != Outcome.NONE) & (batch.outcome != Outcome.CUT)
+    for b in range(8):
+        ends = np.flatnonzero(ended[:, b])
+        assert len(ends) == 2  # 2 episodes of at most 6 steps fit in 60
+        assert batch.valid[: ends[1] + 1, b].all() and not batch.valid[ends[1] + 1 :, b].any()
+        assert (batch.rewards[ends[1] + 1 :, b] == 0).all()
+    assert batch.num_steps == max(np.flatnonzero(ended[:, b])[-1] for b in range(8)) + 1 <= 12
+    assert batch.num_valid_steps == sum(np.flatnonzero(ended[:, b])[1] + 1 for b in range(8))
+
+
+def test_the_end_of_a_trial_of_k_episodes_is_terminal_for_the_advantages():
+    """GAE over a padded trial: the step that ends the K-th episode bootstraps from nothing (V = 0 after it),
+    whatever value the network put on the padding, and the padding's advantages are 0."""
+    import torch
+
+    from failmem.algos.ppo import PPOConfig, RolloutTensors
+    from failmem.trials import TrialBatch
+
+    t, b = 4, 1
+    valid = np.array([[True], [True], [False], [False]])
+    batch = TrialBatch(
+        task_ids=np.zeros(b, np.int64), obs=np.zeros((t, b, 2, 2, 3), np.uint8), states=np.zeros((t, b, 2), np.int16),
+        actions=np.zeros((t, b), np.int64), prev_actions=np.zeros((t, b), np.int64),
+        prev_rewards=np.zeros((t, b), np.float32), rewards=np.array([[0.0], [5.0], [0.0], [0.0]], np.float32),
+        episode_start=np.zeros((t, b), bool), episode_index=np.zeros((t, b), np.int16),
+        outcome=np.full((t, b), -1, np.int8), hit=np.full((t, b), -1),
+        extras={"value": np.array([[1.0], [2.0], [7.0], [9.0]], np.float32), "logprob": np.zeros((t, b), np.float32)},
+        valid=valid,
+    )  # fmt: skip
+    cfg = PPOConfig(gamma=0.5, gae_lambda=1.0)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu", share_frames=False)
+    # delta_1 = 5 - 2 (nothing after), delta_0 = 0 + 0.5 * 2 - 1; A_0 = delta_0 + 0.5 * delta_1
+    torch.testing.assert_close(data.advantages[:, 0], torch.tensor([0.0 + 0.5 * 3.0, 3.0, 0.0, 0.0]))

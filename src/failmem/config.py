@@ -315,6 +315,11 @@ def validate(cfg: TrainConfig) -> None:
     check_choice("--device", cfg.device, DEVICES)
     check_choice("--train-context", cfg.train_context, TRAIN_CONTEXTS)
     check_choice("--eval.context", cfg.eval.context, EVAL_CONTEXTS)
+    if cfg.ppo.trial_episodes and spec.banks:
+        raise ConfigError(
+            f"--ppo.trial-episodes is for agents without a memory bank (snail, rl2, ppo-finetune, ...); --agent "
+            f"{cfg.agent} has one, whose episodes are written inside trials of T steps"
+        )
     if cfg.model.read_film and not spec.has_reader:
         raise ConfigError(f"--model.read-film needs an agent with a memory reader (--agent {cfg.agent} has none)")
     if spec.memory_input == "concat":

@@ -206,7 +206,9 @@ RENAMED_HEADS = {"goal_head.": "recovery.goal.", "hit_head.": "recovery.hit.", "
 
 
 # -- the losses -----------------------------------------------------------------------------------------
-def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list, goal_moves: torch.Tensor | None = None) -> dict:
+def aux_losses(
+    heads: dict, goal: torch.Tensor | None, memory: list, goal_moves: torch.Tensor | None = None, mask=None
+) -> dict:
     """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
 
     Args:
@@ -214,7 +216,8 @@ def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list, goal_moves:
         goal: int64 [B], each trial's goal object.
         memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
             labels each slot (-1: none, class X).
-        goal_moves: bool [T, B, A], the teacher's moves.
+        goal_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
+        mask: bool [T, B], the steps inside the trials (None: all); the goal head's loss is over these.
 
     Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
     the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
@@ -226,6 +229,8 @@ def aux_losses(heads: dict, goal: torch.Tensor | None, memory: list, goal_moves:
             raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
         logits = heads["goal"].float()
         target = goal.expand(logits.shape[0], -1)
+        if mask is not None:
+            logits, target = logits[mask], target[mask]
         out["goal_loss"] = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1))
         out["goal_acc"] = (logits.argmax(-1) == target).float().mean()
     if "hit" in heads:
@@ -274,12 +279,12 @@ def uses_heads(ppo) -> bool:
 
 
 def add_recovery_losses(
-    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, goal_moves
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, goal_moves, mask=None
 ) -> tuple[torch.Tensor, dict]:
     """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
     each part's statistics, detached."""
-    extra = aux_losses(heads, goal, memory, goal_moves)
+    extra = aux_losses(heads, goal, memory, goal_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], goal_moves.any(-1))
     for name, coef in (

@@ -59,6 +59,9 @@ class TrialBatch:
             ``episode_banks``): entry k holds, per bank, the snapshots that the trials' k-th episodes started
             with (entry 0 is ``memory``; a trial's column of entry k means something only if it reached
             episode k). Empty when the snapshot was fixed for the whole trial.
+        valid: bool [T, B], the steps inside each trial, where a trial ends after its K-th episode
+            (``run_trials`` with ``max_episodes``): the steps after it are padding (no reward, no outcome).
+            None: every step is inside (a trial of T steps).
     """
 
     task_ids: np.ndarray
@@ -76,10 +79,16 @@ class TrialBatch:
     goal: np.ndarray | None = None
     memory: list[MemoryRead] = field(default_factory=list)
     memory_by_episode: list[list[MemoryRead]] = field(default_factory=list)
+    valid: np.ndarray | None = None
 
     @property
     def num_steps(self) -> int:
         return self.actions.shape[0]
+
+    @property
+    def num_valid_steps(self) -> int:
+        """The env steps inside the trials (all T x B, unless trials ended after K episodes)."""
+        return int(self.valid.sum()) if self.valid is not None else self.num_steps * self.num_trials
 
     @property
     def num_trials(self) -> int:
@@ -157,8 +166,14 @@ def run_trials(
     num_steps: int,
     memory: list[MemoryRead],
     episode_banks: list[MemoryBank] | None = None,
+    max_episodes: int = 0,
 ) -> TrialBatch:
     """Run one trial of ``num_steps`` steps in every slot of ``env``; slot b runs task ``task_ids[b]``.
+
+    With ``max_episodes`` K > 0 a trial ends after its K-th episode (or after ``num_steps`` steps): the
+    slot's later steps are padding (``valid`` False, no reward, no outcome), and the record stops at the step
+    where the last trial ended. Trials shaped like the test (K episodes) for an agent whose test context spans
+    them; the banks are then not written inside the trial (``episode_banks`` must be None).
 
     The agent starts with the given bank snapshots (one per bank it reads) and keeps its context for the
     whole trial. With ``episode_banks`` (the banks those snapshots were read from), every episode that ends
@@ -192,7 +207,12 @@ def run_trials(
     episode_index = np.zeros(b, np.int16)
     episode_first = np.zeros(b, np.int64)  # first step of each slot's running episode
     if episode_banks is not None:
+        if max_episodes:
+            raise ValueError("trials of K episodes do not write the banks inside the trial")
         rec.memory_by_episode = [list(memory)]
+    inside = np.ones(b, bool)  # the slot's trial has not ended (trials of K episodes)
+    if max_episodes:
+        rec.valid = np.zeros((t_max, b), bool)
     for t in range(t_max):
         rec.obs[t] = obs
         rec.states[t] = info[INFO_STATE]
@@ -213,9 +233,31 @@ def run_trials(
         if episode_banks is not None and episode_start.any():
             _write_and_reread(env, agent, rec, episode_banks, t, episode_first, episode_start, episode_index, info)
         episode_first[episode_start] = t + 1
-    running = rec.outcome[-1] == Outcome.NONE
-    rec.outcome[-1, running] = Outcome.CUT
+        if max_episodes:
+            rec.valid[t] = inside
+            rec.rewards[t, ~inside] = 0.0
+            rec.outcome[t, ~inside] = Outcome.NONE
+            rec.hit[t, ~inside] = -1
+            inside &= episode_index < max_episodes
+            if not inside.any():  # every trial has ended: the record stops here
+                _truncate(rec, t + 1)
+                break
+    last = rec.num_steps - 1
+    running = (rec.outcome[last] == Outcome.NONE) & (rec.valid[last] if rec.valid is not None else True)
+    rec.outcome[last, running] = Outcome.CUT
     return rec
+
+
+#: The time-major arrays of a TrialBatch.
+TIME_MAJOR = ("obs", "states", "actions", "prev_actions", "prev_rewards", "rewards", "episode_start", "episode_index")
+TIME_MAJOR += ("outcome", "hit", "valid")
+
+
+def _truncate(rec: TrialBatch, steps: int) -> None:
+    """Keep the first ``steps`` steps of every time-major array of the record."""
+    for name in TIME_MAJOR:
+        setattr(rec, name, getattr(rec, name)[:steps])
+    rec.extras = {k: v[:steps] for k, v in rec.extras.items()}
 
 
 def _write_and_reread(env, agent, rec, banks, t, episode_first, ended, episode_index, info) -> None:

@@ -31,7 +31,12 @@ class PPOConfig:
     num_trials: int = 32
     """B: trials run in parallel per rollout (one env each)."""
     trial_steps: int = 80
-    """T: steps per trial."""
+    """T: steps per trial (with --ppo.trial-episodes, the most a trial may take)."""
+    trial_episodes: int = 0
+    """K > 0: a trial ends after its K-th episode instead of after T steps, so that an agent whose test context
+    spans K test episodes trains on trials shaped like its test (5 episodes: ``--ppo.trial-episodes 5
+    --ppo.trial-steps 400`` on the gridworld); the steps after a trial's end are padding, out of the loss and
+    of the env-step count. 0: trials of T steps (the paper)."""
     gamma: float = 0.999
     """Discount of rewards within a trial."""
     gae_lambda: float = 0.95
@@ -98,6 +103,7 @@ class PPOConfig:
         )
         check_non_negative(
             {
+                "--ppo.trial-episodes": self.trial_episodes,
                 "--ppo.goal-coef": self.goal_coef,
                 "--ppo.hit-coef": self.hit_coef,
                 "--ppo.path-coef": self.path_coef,
@@ -177,6 +183,9 @@ class RolloutTensors:
     goal_moves: torch.Tensor | None = None
     """bool [T, B, A], the moves from each step's cell that start a shortest walk to the goal (the path
     head's label; ``--ppo.path-coef``)."""
+    valid: torch.Tensor | None = None
+    """bool [T, B], the steps inside the trials where trials end after K episodes (``--ppo.trial-episodes``;
+    the loss is over these only, and the trial's end is terminal); None: every step."""
 
     @classmethod
     def from_batch(
@@ -184,6 +193,11 @@ class RolloutTensors:
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
+        valid = None if batch.valid is None else t(batch.valid)
+        if valid is not None:  # nothing follows a trial's end: V = 0 on the padding after it (its rewards are 0)
+            values = values * valid
+            if goal_moves is not None:
+                goal_moves = goal_moves & batch.valid[..., None]
         adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
         if batch.memory_by_episode:
             reads, visible = [], []
@@ -210,6 +224,7 @@ class RolloutTensors:
             frames=None if frames is None else t(frames),
             goal=None if batch.goal is None else t(batch.goal),
             goal_moves=None if goal_moves is None else t(goal_moves),
+            valid=valid,
         )
 
 
@@ -246,6 +261,7 @@ def ppo_loss(
     vf_coef: float,
     ent_coef: float,
     norm_adv: bool,
+    mask: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict]:
     """The clipped PPO objective, a pure function of the policy's outputs and the rollout's targets (the
     training update and PPO-finetune's test-time epochs both call it).
@@ -257,10 +273,17 @@ def ppo_loss(
         old_values: the rollout's values, to clip the value change to +-clip; None: no value clipping.
         clip: the probability ratio's clip range; vf_coef, ent_coef: weights of the value loss and of the
             entropy bonus; norm_adv: normalise the advantages over these steps first.
+        mask: bool, the leading shape: the loss is that of the steps where it is True alone (the padding
+            after trials of K episodes; None: every step).
 
     Returns the loss and its parts as 0-dim tensors (``policy_loss``, ``value_loss``, ``entropy``,
     ``approx_kl``, ``clipfrac``, ``ratio_dev`` = max |ratio - 1|), detached.
     """
+    if mask is not None:
+        logits, values, actions, old_logprobs, advantages, returns = (
+            x[mask] for x in (logits, values, actions, old_logprobs, advantages, returns)
+        )
+        old_values = None if old_values is None else old_values[mask]
     logp_all = F.log_softmax(logits, -1)
     logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
     entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
@@ -313,6 +336,7 @@ class PPO:
         """PPO loss on the trials idx (columns of the [T, B] arrays)."""
         cfg = self.cfg
         memory = [m.index(idx) for m in data.memory]
+        mask = None if data.valid is None else data.valid[:, idx]
         aux = uses_heads(cfg)
         out = self.net(
             data.obs[:, idx],
@@ -336,11 +360,12 @@ class PPO:
             vf_coef=cfg.vf_coef,
             ent_coef=cfg.ent_coef,
             norm_adv=cfg.norm_adv,
+            mask=mask,
         )
         if aux:
             goal = None if data.goal is None else data.goal[idx]
             moves = None if data.goal_moves is None else data.goal_moves[:, idx]
-            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves)
+            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask)
             stats.update(extra)
         return loss, stats
 
@@ -368,8 +393,11 @@ class PPO:
                 rows.append(torch.stack([v.float() for v in stats.values()]))
         keys = list(stats)
         table = torch.stack(rows)  # [minibatches, stats]
-        var_y = data.returns.var()
-        explained = 1 - (data.returns - data.values).var() / var_y
+        returns, values = (
+            (data.returns, data.values) if data.valid is None else (data.returns[data.valid], data.values[data.valid])
+        )
+        var_y = returns.var()
+        explained = 1 - (returns - values).var() / var_y
         means, first, ev, ok, var_ok = (
             table.mean(0).tolist(),
             table[0].tolist(),

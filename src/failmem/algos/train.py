@@ -122,8 +122,9 @@ class Trainer:
         agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
         each_episode = cfg.memory.write == "episode" and bool(self.banks)
         batch = run_trials(
-            self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None
-        )
+            self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None,
+            max_episodes=cfg.ppo.trial_episodes,
+        )  # fmt: skip
         if cfg.ppo.goal_coef > 0 and batch.goal is None:
             raise ConfigError(
                 f"--ppo.goal-coef needs the env to report each task's goal (info 'goal' or 'priv_goal'); "
@@ -164,7 +165,7 @@ class Trainer:
                 f"state saved to {path}; the last regular checkpoint is checkpoints/latest.pt"
             ) from err
         t2 = time.perf_counter()
-        steps = batch.num_steps * batch.num_trials
+        steps = batch.num_valid_steps  # the padding after trials of K episodes is not experience
         self.env_steps += steps
         self.rollouts += 1
         self.wall_s += t2 - t0

@@ -69,6 +69,9 @@ TESTED = ("--memory.write", "episode", "--train-context", "episode")
 #: The CPU preset of the evening of 2026-12-18 (before the distillation), as flags over the paper's rule.
 UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "untried", "--ppo.lr", "5e-4")
 
+#: Trials shaped like the test protocol: a trial ends after 5 episodes (at most 5 x 80 steps).
+K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
+
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
         PAPER_GRIDWORLD,
@@ -255,6 +258,9 @@ SPECS: dict[str, CompareSpec] = {
             Variant("rl2", "rl2"),
             Variant("snail-cat", "snail-cat"),
             Variant("memory-nogoal", "memory", ("--ppo.goal-coef", "0")),
+            # Trained on trials shaped like their test: 5 episodes (up to 400 steps) instead of 80 steps.
+            Variant("snail-k5", "snail", K5),
+            Variant("rl2-k5", "rl2", K5),
         ),
         recipe="recovery",
         total_steps=6_000_000,
@@ -267,7 +273,8 @@ SPECS: dict[str, CompareSpec] = {
         "memory reader, no bank); snail-cat gets the goal and path heads, the distillation and lr 5e-4, but keeps "
         "the paper's context and bank rule (its bank is the start of its context, which a per-episode context or "
         "per-episode bank writes would cut) and has no hit head (no reader); memory-nogoal is the default without "
-        "the goal head, the only label computed from hidden state",
+        "the goal head, the only label computed from hidden state; snail-k5 and rl2-k5 are snail and rl2 trained "
+        "on trials shaped like their test, 5 episodes of up to 80 steps each (--ppo.trial-episodes 5)",
         claims_against=("snail", "rl2"),
     ),
     "smoke": CompareSpec(
