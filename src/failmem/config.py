@@ -32,7 +32,7 @@ from failmem.envs.ur5_reacher import ReacherConfig
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
-from failmem.recovery import RECIPES, RULES, apply_recipe, default_recipe, has_teacher, recipe_of, rule_fields
+from failmem.recovery import RULES, apply_recipe, check_recipe, default_recipe, recipe_of, rule_fields
 
 
 @dataclass
@@ -286,12 +286,7 @@ def validate(cfg: TrainConfig) -> None:
     if env_cfg is not None:
         env_cfg.validate()
     check_choice("--preset", cfg.preset, tuple(PRESETS))
-    check_choice("--recipe", cfg.recipe, RECIPES)
-    if cfg.recipe == "recovery" and not has_teacher(cfg.env):
-        raise ConfigError(
-            f"--recipe recovery needs an env that offers a teacher (the oracle's move); --env {cfg.env} does not "
-            "(use --recipe paper; docs/tasks.md says how to offer one)"
-        )
+    check_recipe(cfg.recipe, cfg.env)
     cfg.ppo.validate()
     cfg.model.validate()
     cfg.memory.validate()

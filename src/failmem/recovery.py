@@ -100,6 +100,17 @@ def default_recipe(preset: str, env_name: str) -> str:
     return "recovery" if preset != "paper" and has_teacher(env_name) else "paper"
 
 
+def check_recipe(recipe: str, env_name: str) -> None:
+    """ConfigError unless ``recipe`` is one of RECIPES and the env can be trained by it."""
+    if recipe not in RECIPES:
+        raise ConfigError(f"--recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
+    if recipe == "recovery" and not has_teacher(env_name):
+        raise ConfigError(
+            f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHODS['untried']}); "
+            f"--env {env_name} does not (use --recipe paper; docs/tasks.md says how to offer one)"
+        )
+
+
 def apply_recipe(cfg, recipe: str, spec=None):
     """``cfg`` (a TrainConfig) trained by ``recipe``: every field of :data:`RULES` set to the recipe's value
     where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else to the paper's.
@@ -107,13 +118,7 @@ def apply_recipe(cfg, recipe: str, spec=None):
     matters with one; an agent whose bank is the start of its context (snail-cat) keeps the paper's context
     and bank rule, which it requires (``config.validate``). ``spec`` None (an unknown agent name) takes
     everything (validate names it)."""
-    if recipe not in RECIPES:
-        raise ConfigError(f"--recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
-    if recipe == "recovery" and not has_teacher(cfg.env):
-        raise ConfigError(
-            f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHODS['untried']}); "
-            f"--env {cfg.env} does not (use --recipe paper; docs/tasks.md says how to offer one)"
-        )
+    check_recipe(recipe, cfg.env)
     reader = spec is None or spec.has_reader
     prefix = spec is not None and spec.memory_input == "concat"
     untaken = set() if reader else {"ppo.hit_coef", "memory.write"}
