@@ -38,7 +38,7 @@ def test_every_agent_trains_and_evaluates_through_the_cli(tmp_path, agent):
 
 
 def test_memory_length_is_an_option_of_the_memory_agents(tmp_path):
-    cfg = replace(preset("smoke"), run_dir=tmp_path / "l20", threads=1, agent="memory-sf")
+    cfg = replace(preset("smoke", agent="memory-sf"), run_dir=tmp_path / "l20", threads=1, agent="memory-sf")
     cfg = replace(cfg, memory=replace(cfg.memory, length=20), total_steps=80)
     trainer = Trainer(cfg, quiet=True)
     trainer.run()
@@ -47,7 +47,8 @@ def test_memory_length_is_an_option_of_the_memory_agents(tmp_path):
 
 
 def _finetune_setup(tmp_path):
-    cfg = replace(preset("smoke"), run_dir=tmp_path / "ft", threads=1, agent="ppo-finetune", total_steps=80)
+    cfg = replace(preset("smoke", agent="ppo-finetune"), run_dir=tmp_path / "ft", threads=1, agent="ppo-finetune")
+    cfg = replace(cfg, total_steps=80)
     trainer = Trainer(cfg, quiet=True)
     trainer.run()
     return cfg, trainer.net

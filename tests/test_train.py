@@ -20,7 +20,8 @@ from failmem.runs import load_checkpoint
 
 
 def smoke(tmp_path, name="run", **overrides):
-    cfg = replace(preset("smoke"), run_dir=tmp_path / name, threads=1)
+    """The smoke preset for ``overrides["agent"]`` (the recipe's fields depend on the agent), overridden."""
+    cfg = replace(preset("smoke", agent=overrides.get("agent", "memory")), run_dir=tmp_path / name, threads=1)
     return replace(cfg, **overrides)
 
 
