@@ -514,6 +514,7 @@ def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_
     state = load_checkpoint(shipped / "checkpoints" / "latest.pt")
     assert set(state) == {"version", "config", "model", "env_steps", "rollouts", "wall_s"}
     assert (shipped / "config.json").read_text() == (run / "config.json").read_text()
+    assert json.loads((shipped / "shipped.json").read_text())["env_steps"] == state["env_steps"] == 160
     on_run = json.loads(cli("eval", str(run), "--json", "--threads", "1").stdout)
     on_shipped = json.loads(cli("eval", str(shipped), "--json", "--threads", "1").stdout)
     assert {k: v for k, v in on_run.items() if k not in ("wall_s", "checkpoint")} == {

@@ -13,6 +13,7 @@ A run directory holds::
 from __future__ import annotations
 
 import csv
+import json
 import os
 import sys
 import time
@@ -104,8 +105,18 @@ def export_agent(run_dir: Path, out: Path) -> Path:
     for name in SHIPPED_FILES:
         if (run_dir / name).is_file():
             shutil.copy2(run_dir / name, out / name)
+            if name.endswith(".csv"):  # a run still training has logged past its latest checkpoint
+                _truncate_csv(out / name, state["env_steps"])
+    if (out / "eval.json").is_file() and json.loads((out / "eval.json").read_text())["env_steps"] != state["env_steps"]:
+        (out / "eval.json").unlink()  # not these weights' evaluation
     path = out / "checkpoints" / "latest.pt"
     atomic_save({k: state[k] for k in SHIPPED_KEYS if k in state}, path)
+    source = {
+        "source": str(run_dir),
+        "env_steps": state["env_steps"],
+        "exported": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    (out / "shipped.json").write_text(json.dumps(source, indent=2))
     return path
 
 
