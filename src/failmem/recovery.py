@@ -18,7 +18,7 @@ budget in docs/presets.md:
   the agent's own states, through a teacher that sees only what the agent's inputs determine;
 - Adam's rate twice the paper's (5e-4).
 
-This module holds the recipe (:data:`RECOVERY`, :func:`apply_recipe`), the teacher's labels
+This module holds the recipe (:data:`RULES`, :func:`apply_recipe`), the teacher's labels
 (:func:`path_labels`), the heads (:class:`RecoveryHeads`) and their losses (:func:`add_recovery_losses`). The
 training loop (:mod:`failmem.algos.train`) and the PPO update (:mod:`failmem.algos.ppo`) call it; the policy
 (:mod:`failmem.models.policy`) holds the heads.
@@ -62,7 +62,6 @@ RULES = {
         "ppo.lr": 5e-4,
     },
 }
-RECOVERY = RULES["recovery"]
 
 
 def rule_fields(recipe: str, section: str) -> dict:
@@ -71,12 +70,10 @@ def rule_fields(recipe: str, section: str) -> dict:
     return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
 
 
-#: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged), or the
-#: scripted oracle's move given what the agent was shown.
-PATH_TARGETS = ("goal", "untried")
-
-#: The env method that gives each path target's labels.
+#: The labels of the path head (``--ppo.path-target``), each with the env method that gives them: the way to
+#: the task's goal (privileged), or the scripted oracle's move given what the agent was shown.
 TEACHER_METHODS = {"goal": "goal_moves", "untried": "untried_moves"}
+PATH_TARGETS = tuple(TEACHER_METHODS)
 
 #: Built-in envs that offer a teacher (the others get the paper's rule by default).
 TEACHER_ENVS = ("gridworld",)
@@ -244,11 +241,11 @@ def aux_losses(
             logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
             none = logits.shape[-1] - 1
             target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
-            mask = mem.slot_mask.float()
+            slots = mem.slot_mask.float()  # not ``mask`` (the steps), which this loop must not shadow
             ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
-            losses.append((ce * mask.reshape(-1)).sum())
-            right.append(((logits.argmax(-1) == target).float() * mask).sum())
-            count.append(mask.sum())
+            losses.append((ce * slots.reshape(-1)).sum())
+            right.append(((logits.argmax(-1) == target).float() * slots).sum())
+            count.append(slots.sum())
         n = torch.stack(count).sum().clamp(min=1.0)
         out["hit_loss"] = torch.stack(losses).sum() / n
         out["hit_acc"] = torch.stack(right).sum() / n
