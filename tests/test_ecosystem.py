@@ -2,6 +2,7 @@
 episode statistics wrappers, machine-readable --json output, the user's env through the command line,
 and the trial wrapper for other libraries' recurrent agents."""
 
+import csv
 import json
 import os
 import subprocess
@@ -104,19 +105,32 @@ def _user_package(tmp_path: Path) -> dict:
                 def reset(self, *, seed=None, options=None):
                     super().reset(seed=seed)
                     self.goal, self.t = int(options["task"]) % 3, 0
-                    return np.full((4, 4, 3), 0, np.uint8), {}
+                    return np.full((4, 4, 3), 0, np.uint8), {"priv_goal": self.goal}
 
                 def step(self, action):
                     self.t += 1
                     obs = np.full((4, 4, 3), 40 * self.t % 256, np.uint8)
                     if action == 3:
-                        return obs, 0.0, False, self.t >= 5, {"is_success": False, "hit": -1}
+                        return obs, 0.0, False, self.t >= 5, {"is_success": False, "hit": -1, "priv_goal": self.goal}
                     win = int(action) == self.goal
-                    return obs, 5.0 if win else -1.0, True, False, {"is_success": win, "hit": int(action)}
+                    info = {"is_success": win, "hit": int(action), "priv_goal": self.goal}
+                    return obs, 5.0 if win else -1.0, True, False, info
 
             def make(cfg, num_envs):
                 return GymTaskAdapter(Doors, num_envs, np.arange(60), np.arange(60, 80), num_objects=3,
                                       max_episode_steps=5)
+
+            def doors_teacher(task_ids, states, known):
+                # the first door that may still be the goal (the oracle's move); waiting is never taught
+                cand = np.where((known == 2).any(-1, keepdims=True), known == 2, known != 1)
+                first = np.cumsum(cand, -1) == 1
+                moves = np.zeros((*np.shape(known)[:-1], 4), bool)
+                moves[..., :3] = first & cand
+                return moves  # [..., B, 4], the shape of known but for the last axis
+
+            def make_taught(cfg, num_envs):
+                return GymTaskAdapter(Doors, num_envs, np.arange(60), np.arange(60, 80), num_objects=3,
+                                      max_episode_steps=5, teacher=doors_teacher)
             """
         )
     )
@@ -135,6 +149,28 @@ def test_a_users_env_trains_and_evaluates_through_the_command(tmp_path, name):
         "--eval.tasks", "8", "--eval-during-tasks", "4", env=env)  # fmt: skip
     out = json.loads(cli("eval", str(run_dir), "--tasks", "8", "--threads", "1", "--json", env=env).stdout)
     assert out["env"] == name and out["n_tasks"] == 8
+
+
+def test_a_users_env_gets_the_recovery_training_if_it_offers_a_teacher_and_says_so_if_not(tmp_path):
+    """No silent fallback: an env without a teacher trains by the paper's rule with one log line naming how to
+    offer one, and refuses --recipe recovery in one line; the same env with a teacher gets the recipe."""
+    env = _user_package(tmp_path)
+    plain, taught = tmp_path / "plain", tmp_path / "taught"
+    common = ("--preset", "smoke", "--threads", "1", "--eval.tasks", "4", "--eval-during-tasks", "4")
+    out = cli("train", "--env", "doors_pkg:make", "--run-dir", str(plain), *common, env=env).stdout
+    assert "offers no teacher" in out and "GymTaskAdapter(..., teacher=fn)" in out
+    assert json.loads((plain / "config.json").read_text())["recipe"] == "paper"
+    proc = cli("train", "--env", "doors_pkg:make", "--recipe", "recovery", "--run-dir", str(tmp_path / "r"),
+               *common, env=env, check=False)  # fmt: skip
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "--recipe recovery needs an env that offers a teacher" in proc.stderr
+    out = cli("train", "--env", "doors_pkg:make_taught", "--run-dir", str(taught), *common, env=env).stdout
+    assert "offers no teacher" not in out
+    config = json.loads((taught / "config.json").read_text())
+    assert config["recipe"] == "recovery" and config["ppo"]["distil_coef"] > 0
+    with open(taught / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(float(r["path_acc"]) >= 0 for r in rows) and rows[-1]["path_loss"] != ""
 
 
 def test_a_users_env_in_a_comparison(tmp_path):

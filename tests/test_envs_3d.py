@@ -145,6 +145,10 @@ def test_subprocess_env_equals_the_in_process_env():
             assert np.array_equal(a, b) and np.array_equal(ra, rb) and np.array_equal(ta, tb)
             assert np.array_equal(ia["state"], ib["state"]) and np.array_equal(ia["hit"], ib["hit"])
         assert np.array_equal(local.render_states(tasks, ia["state"]), remote.render_states(tasks, ib["state"]))
+        known = np.array([[1, 0, 0], [0, 0, 0], [0, 2, 0]], np.int8)  # the teacher comes through the workers
+        assert np.array_equal(
+            local.untried_moves(tasks, ia["state"], known), remote.untried_moves(tasks, ib["state"], known)
+        )
     finally:
         remote.close()
 

@@ -263,8 +263,9 @@ def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
         (["--agent", "memory-sf"], "episode", "episode", (0.5, 0.5, 0.5)),
         (["--preset", "cpu-paper-rule"], "agent", "trial", (0.0, 0.0, 0.0)),
         (["--preset", "paper"], "agent", "trial", (0.0, 0.0, 0.0)),
-        (["--env", "miniworld"], "agent", "trial", (0.0, 0.0, 0.0)),  # measured on the gridworld only
-        (["--env", "my_pkg.envs:make"], "agent", "trial", (0.0, 0.0, 0.0)),
+        (["--env", "miniworld"], "episode", "episode", (0.5, 0.5, 0.5)),  # the room's teacher
+        (["--env", "reacher", "--agent", "snail"], "trial", "trial", (0.5, 0.0, 0.5)),  # the arm's
+        (["--env", "my_pkg.envs:make"], "agent", "trial", (0.0, 0.0, 0.0)),  # cannot be asked: the paper's rule
         (["--ppo.path-coef", "0", "--ppo.distil-coef", "0"], "episode", "episode", (0.5, 0.5, 0.0)),  # flags override
     ],
 )
@@ -405,7 +406,8 @@ def test_trainconfig_and_failmem_train_agree_on_the_default():
         (["--preset", "paper", "--recipe", "recovery"], "recovery"),
         (["--recipe", "paper"], "paper"),
         (["--preset", "cpu-paper-rule"], "paper"),  # the earlier name
-        (["--env", "miniworld"], "paper"),  # no teacher
+        (["--env", "miniworld"], "recovery"),  # the room's teacher
+        (["--env", "reacher", "--preset", "smoke"], "recovery"),  # the arm's
     ],
 )
 def test_the_recipe_is_one_option(argv, recipe):
@@ -421,7 +423,7 @@ def test_the_recipe_is_one_option(argv, recipe):
 def test_a_bad_recipe_is_one_line():
     for args, needle in (
         (("--recipe", "imitation"), "--recipe must be one of paper, recovery (got 'imitation')"),
-        (("--env", "miniworld", "--recipe", "recovery"), "--recipe recovery needs an env that offers a teacher"),
+        (("--env", "my_pkg_xyz.envs:make", "--recipe", "recovery"), "cannot load my_pkg_xyz.envs:make"),
     ):
         proc = cli("train", *args, check=False)
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr

@@ -23,7 +23,7 @@ USAGE = """usage: failmem COMMAND [OPTIONS]
 
 commands:
   train         train an agent with PPO over trials (default: the memory agent, CPU preset, gridworld)
-  eval          evaluate a trained run (failmem eval RUN_DIR) or a scripted agent (--agent oracle|random)
+  eval          evaluate a trained run (failmem eval RUN_DIR) or a scripted agent (--agent oracle|teacher|random)
   bench env     measure environment steps per second
   bench train   measure the whole training loop (env, rollout, update)
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
@@ -108,7 +108,7 @@ def set_threads(threads: int) -> None:
 
 
 # -- eval --------------------------------------------------------------------------------------------
-SCRIPTED_AGENTS = ("oracle", "random")
+SCRIPTED_AGENTS = ("oracle", "teacher", "random")
 
 
 def eval_command(
@@ -133,7 +133,7 @@ def eval_command(
     Args:
         run_dir: a training run directory (its latest checkpoint) or one checkpoint file of it
             (``RUN/checkpoints/step_*.pt``); when given, its agent is evaluated and --agent/--env are ignored.
-        agent: scripted agent when no run_dir is given: oracle or random.
+        agent: scripted agent when no run_dir is given: oracle, teacher (acts by the env's teacher) or random.
         env: environment of a scripted agent.
         tasks: number of tasks (default: a run's whole split from --offset on, which is 500 held-out tasks at
             the cpu preset and 16 at smoke; 500 for a scripted agent).

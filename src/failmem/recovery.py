@@ -13,7 +13,8 @@ budget in docs/presets.md:
   the **goal head** predicts which object is the task's goal (the only label computed from hidden state),
   the **hit head** predicts from each stored episode's trajectory vector which object it ended on, and the
   **path head** predicts the scripted oracle's move: a shortest move to the nearest object that what the
-  agent was shown does not rule out (the env's teacher, ``untried_moves``);
+  agent was shown does not rule out (the env's teacher, :class:`failmem.envs.base.Teacher`: the gridworld,
+  the 3D room and the arm have one, a user's env offers one through ``GymTaskAdapter(..., teacher=fn)``);
 - the path head **distilled into the policy** (KL from the head, held fixed): imitation of the oracle on
   the agent's own states, through a teacher that sees only what the agent's inputs determine;
 - Adam's rate twice the paper's (5e-4).
@@ -27,6 +28,7 @@ training loop (:mod:`failmem.algos.train`) and the PPO update (:mod:`failmem.alg
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import torch
@@ -70,25 +72,45 @@ def rule_fields(recipe: str, section: str) -> dict:
     return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
 
 
-#: The labels of the path head (``--ppo.path-target``), each with the env method that gives them: the way to
-#: the task's goal (privileged), or the scripted oracle's move given what the agent was shown.
-TEACHER_METHODS = {"goal": "goal_moves", "untried": "untried_moves"}
-PATH_TARGETS = tuple(TEACHER_METHODS)
+#: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged: the teacher
+#: shown the goal), or the scripted oracle's move given what the agent was shown. Both come from the env's
+#: teacher, its method :data:`TEACHER_METHOD` (:class:`failmem.envs.base.Teacher`).
+PATH_TARGETS = ("goal", "untried")
+TEACHER_METHOD = "untried_moves"
 
-#: Built-in envs that offer a teacher (the others get the paper's rule by default).
-TEACHER_ENVS = ("gridworld",)
+#: Built-in envs, each of which offers a teacher (any other env is asked: :func:`has_teacher`).
+TEACHER_ENVS = ("gridworld", "miniworld", "reacher")
 
 
 #: The log line of a run on an env without a teacher (the paper's rule, not by choice).
 NO_TEACHER = (
     "--env {env} offers no teacher (the scripted oracle's move, untried_moves), so it trains by the paper's rule; "
-    "docs/tasks.md says how an env offers one"
+    "to offer one, pass GymTaskAdapter(..., teacher=fn) (docs/tasks.md)"
 )
 
 
 def has_teacher(env_name: str) -> bool:
-    """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher)."""
-    return env_name in TEACHER_ENVS
+    """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher): the
+    built-in envs do; any other env is built once, one copy, and asked (:func:`failmem.envs.base.has_teacher`)."""
+    return env_name in TEACHER_ENVS or _env_has_teacher(env_name)
+
+
+@functools.cache
+def _env_has_teacher(env_name: str) -> bool:
+    from failmem.envs.base import has_teacher as offers
+    from failmem.envs.registry import EnvConfig, make_env, resolve_env
+
+    try:
+        if resolve_env(env_name) is None:
+            return False
+        env = make_env(EnvConfig(name=env_name), 1)
+    except ConfigError:
+        return False  # an env that cannot be loaded or built: config.validate names it
+    try:
+        return offers(env)
+    finally:
+        if hasattr(env, "close"):
+            env.close()
 
 
 def default_recipe(preset: str, env_name: str) -> str:
@@ -99,11 +121,15 @@ def default_recipe(preset: str, env_name: str) -> str:
 
 def check_recipe(recipe: str, env_name: str) -> None:
     """ConfigError unless ``recipe`` is one of RECIPES and the env can be trained by it."""
+    from failmem.envs.registry import check_env_name
+
     if recipe not in RECIPES:
         raise ConfigError(f"--recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
+    if recipe == "recovery":
+        check_env_name(env_name)  # an env that cannot be loaded says so first
     if recipe == "recovery" and not has_teacher(env_name):
         raise ConfigError(
-            f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHODS['untried']}); "
+            f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHOD}); "
             f"--env {env_name} does not (use --recipe paper; docs/tasks.md says how to offer one)"
         )
 
@@ -151,11 +177,10 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
             f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {agent} has none "
             "(use memory, memory-sf or memory-sf-mix)"
         )
-    walks = TEACHER_METHODS[ppo.path_target]
-    if ppo.path_coef > 0 and not callable(getattr(env, walks, None)):
+    if ppo.path_coef > 0 and not callable(getattr(env, TEACHER_METHOD, None)):
         raise ConfigError(
-            f"--ppo.path-coef needs an env that reports shortest walks to the goal ({walks}: the gridworld); "
-            f"{env_name} does not"
+            f"--ppo.path-coef needs an env that offers a teacher ({TEACHER_METHOD}: the built-in envs do, a user's env "
+            f"through GymTaskAdapter(..., teacher=fn)); {env_name} does not (use --recipe paper)"
         )
 
 

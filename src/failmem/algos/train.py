@@ -125,10 +125,11 @@ class Trainer:
             self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None,
             max_episodes=cfg.ppo.trial_episodes,
         )  # fmt: skip
-        if cfg.ppo.goal_coef > 0 and batch.goal is None:
+        if (cfg.ppo.goal_coef > 0 or cfg.ppo.path_coef > 0) and batch.goal is None:
+            flag = "--ppo.goal-coef" if cfg.ppo.goal_coef > 0 else "--ppo.path-coef"
             raise ConfigError(
-                f"--ppo.goal-coef needs the env to report each task's goal (info 'goal' or 'priv_goal'); "
-                f"{cfg.env} does not"
+                f"{flag} needs the env to report each task's goal object (info 'goal' or 'priv_goal' of reset, "
+                f"a training label the policy never sees); {cfg.env} does not (docs/tasks.md)"
             )
         for bank in self.banks:
             write_trials(bank, batch, ended=not each_episode)

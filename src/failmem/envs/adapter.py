@@ -5,11 +5,13 @@ of the step that ends an episode; ``hit`` (index of the object the episode ended
 and enables the error modes. The adapter steps ``num_envs`` copies in this process, restarts finished
 episodes on the same task, and stores the observation itself as the compact state (so the memory bank
 holds raw frames: give the env a compact ``state`` in its info, with ``state_space`` and ``render`` here,
-if that is too big; the built-in MiniWorld and PyBullet tasks do).
+if that is too big; the built-in MiniWorld and PyBullet tasks do). ``teacher`` offers the recovery
+training's labels (:class:`failmem.envs.base.Teacher`): without one the env trains by the paper's rule.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -29,6 +31,9 @@ class GymTaskAdapter:
         max_episode_steps: the env's own time limit (its truncation counts as a timeout).
         state_space: the compact state the env reports as ``info["state"]`` (default: the observation).
         render: ``(task_ids [M], states [M, ...]) -> observations [M, H, W, C]`` for that compact state.
+        teacher: ``(task_ids [B], states [..., B, ...], known [..., B, X]) -> bool [..., B, A]``, the
+            scripted oracle's moves given what was shown (:meth:`failmem.envs.base.Teacher.untried_moves`);
+            it becomes this env's ``untried_moves``. It needs ``num_objects`` (what ``known`` is about).
     """
 
     def __init__(
@@ -41,9 +46,14 @@ class GymTaskAdapter:
         max_episode_steps: int = 80,
         state_space=None,
         render: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+        teacher: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
     ):
         if (state_space is None) != (render is None):
             raise ValueError("give both state_space and render, or neither")
+        if teacher is not None:
+            if not num_objects:
+                raise ValueError("a teacher labels moves by what was shown about each object: give num_objects")
+            self.untried_moves = teacher  # the Teacher protocol's method
         self.envs = [make_env() for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
@@ -114,21 +124,43 @@ class GymTaskAdapter:
 
 class StateRenderer:
     """The memory bank's renderer for an env that reports a compact state: a copy of the env of its own,
-    built on first use, draws ``(task_ids [M], states [M, ...])`` with its ``render_states``."""
+    built on first use, draws ``(task_ids [M], states [M, ...])`` with its ``render_states``.
 
-    def __init__(self, make_env: Callable[[], gym.Env]):
-        self.make_env, self.env = make_env, None
+    The bank renders every stored step again at every read (each episode start of each trial), so the
+    frames it drew last are kept: the ``cache`` most recent (task, state) pairs, whose frames come back
+    without drawing (a state always draws the same frame, so a hit is exact). 0 turns it off.
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env], cache: int = 4096):
+        self.make_env, self.env, self.cache = make_env, None, cache
+        self.frames: OrderedDict[tuple[int, bytes], np.ndarray] = OrderedDict()
+        self.hits = self.misses = 0
 
     def __call__(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
         if self.env is None:
             self.env = self.make_env()
-        return self.env.render_states(task_ids, states)
+        if not self.cache or len(task_ids) == 0:
+            return self.env.render_states(task_ids, states)
+        keys = [(int(t), np.ascontiguousarray(s).tobytes()) for t, s in zip(task_ids, states)]
+        missing = [i for i, k in enumerate(keys) if k not in self.frames]
+        self.hits += len(keys) - len(missing)
+        self.misses += len(missing)
+        drawn = self.env.render_states(np.asarray(task_ids)[missing], np.asarray(states)[missing]) if missing else None
+        for j, i in enumerate(missing):
+            self.frames[keys[i]] = drawn[j]
+        out = np.stack([self.frames[k] for k in keys])
+        for k in keys:
+            self.frames.move_to_end(k)
+        while len(self.frames) > self.cache:
+            self.frames.popitem(last=False)
+        return out
 
-
-def compact_state_adapter(make_env: Callable[[], gym.Env], cfg, num_envs: int, num_objects: int, state_dim: int):
+def compact_state_adapter(
+    make_env: Callable[[], gym.Env], cfg, num_envs: int, num_objects: int, state_dim: int, teacher=None
+):
     """``num_envs`` copies of a built-in env that reports a compact state of ``state_dim`` floats (and draws
     it with ``render_states``), on the train/test split of its config ``cfg`` (``validate()``,
-    ``num_train_tasks``, ``num_test_tasks``, ``max_episode_steps``)."""
+    ``num_train_tasks``, ``num_test_tasks``, ``max_episode_steps``), with its ``teacher`` if any."""
     from failmem.envs.base import task_splits
 
     cfg.validate()
@@ -142,4 +174,5 @@ def compact_state_adapter(make_env: Callable[[], gym.Env], cfg, num_envs: int, n
         max_episode_steps=cfg.max_episode_steps,
         state_space=gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
         render=StateRenderer(make_env),
+        teacher=teacher,
     )

@@ -12,6 +12,10 @@ next episode of that slot's task. A trial is therefore nothing more than ``T`` c
 The memory bank stores a compact ``state`` per step, not the observation, and renders observations back
 with ``render_states`` when it is read. An environment whose observation is its only state (any gymnasium
 env behind :class:`failmem.envs.adapter.GymTaskAdapter`) uses the observation itself as the state.
+
+An env may also be a :class:`Teacher`: it labels any stored state with the scripted oracle's move given
+what the agent was shown (``untried_moves``). That label is what the recovery training (``--recipe
+recovery``, :mod:`failmem.recovery`) distils into the policy; an env without one trains by the paper's rule.
 """
 
 from __future__ import annotations
@@ -90,6 +94,45 @@ class TaskEnv(Protocol):
             uint8 [M, H, W, C].
         """
         ...
+
+
+@runtime_checkable
+class Teacher(Protocol):
+    """The optional part of the task protocol that the recovery training needs: the scripted oracle's move.
+
+    The built-in envs implement it from the geometry their scripted oracles use; a user's gymnasium env
+    offers one through ``GymTaskAdapter(..., teacher=fn)``. The label must be a function of the state and
+    of what the agent was shown (``known``), never of the hidden goal alone: then imitating it teaches
+    the policy to recover, not to read the answer.
+    """
+
+    def untried_moves(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """The oracle's moves from stored states, given what was shown about each object.
+
+        Args:
+            task_ids: int [B].
+            states: [..., B, *state_shape], compact states (``info["state"]``; e.g. a trial's [T, B, ...]).
+            known: int8 [..., B, X] per step and object: 0 not shown, 1 shown to be a trap, 2 shown to be the
+                goal (:meth:`failmem.trials.TrialBatch.shown_outcomes`).
+
+        Returns:
+            bool [..., B, A]: the moves that head for the nearest object that may still be the goal (the
+            goal where it was shown; every move that does so where several tie); all False where the step has
+            no label (then it is left out of the loss).
+        """
+        ...
+
+
+def candidates(known: np.ndarray) -> np.ndarray:
+    """The objects that may still be the goal given what was shown (``known``, int8 [..., X]: 0 not shown,
+    1 a trap, 2 the goal): bool [..., X], the goal where it was shown, else every object not shown a trap."""
+    known = np.asarray(known)
+    return np.where((known == 2).any(-1, keepdims=True), known == 2, known != 1)
+
+
+def has_teacher(env: Any) -> bool:
+    """Whether a TaskEnv offers the recovery training's teacher (:class:`Teacher`)."""
+    return callable(getattr(env, "untried_moves", None))
 
 
 def task_splits(num_train: int, num_test: int) -> tuple[np.ndarray, np.ndarray]:

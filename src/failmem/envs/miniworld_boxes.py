@@ -17,6 +17,8 @@ pose (x, z, heading), so the memory bank renders frames back on read.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -26,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import task_splits
+from failmem.envs.base import candidates, task_splits
 from failmem.errors import ConfigError, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
@@ -154,15 +156,16 @@ class MiniWorldBoxesEnv(gym.Env):
         self._task = 0
         self._layout = layout(cfg, 0)
         try:
-            self.world = Room(
-                max_episode_steps=10**9,
-                obs_width=cfg.obs_px,
-                obs_height=cfg.obs_px,
-                window_width=64,
-                window_height=64,
-                params=params,
-                domain_rand=False,
-            )
+            with contextlib.redirect_stdout(io.StringIO()):  # MiniWorld prints its multisampling fallback
+                self.world = Room(
+                    max_episode_steps=10**9,
+                    obs_width=cfg.obs_px,
+                    obs_height=cfg.obs_px,
+                    window_width=64,
+                    window_height=64,
+                    params=params,
+                    domain_rand=False,
+                )
         except Exception as err:
             raise ConfigError(
                 f"--env miniworld could not render ({type(err).__name__}: {err}); "
@@ -261,11 +264,75 @@ def make_adapter(cfg: MiniWorldConfig, num_envs: int):
     """``num_envs`` rooms in this process, as a TaskEnv."""
     from failmem.envs.adapter import compact_state_adapter
 
-    return compact_state_adapter(partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3)
+    return compact_state_adapter(
+        partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3, teacher=MiniWorldTeacher(cfg)
+    )
+
+
+def oracle_moves(cfg: MiniWorldConfig, boxes: np.ndarray, pose: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+    """The scripted oracle's action: turn towards the nearest candidate box (or, where the straight walk to
+    it would run into another box, a point beside that box) and walk forward once facing it.
+
+    Args:
+        boxes: [..., X, 2] the task's boxes (x, z).
+        pose: [..., 3] the agent's pose (x, z, heading), as the env's ``state``.
+        candidate: bool [..., X], the boxes that may be the target (at least one per row).
+
+    Returns:
+        int64 [...]: TURN_LEFT, TURN_RIGHT or FORWARD.
+    """
+    boxes = np.asarray(boxes, np.float64)
+    pose = np.asarray(pose, np.float64)
+    pos, heading = pose[..., :2], pose[..., 2]
+    near = np.where(candidate, np.linalg.norm(boxes - pos[..., None, :], axis=-1), np.inf).argmin(-1)
+    target = np.take_along_axis(boxes, near[..., None, None], -2)[..., 0, :]  # [..., 2]
+    clear = AGENT_RADIUS + cfg.box_size * math.sqrt(2) / 2 + 0.05
+    seg = target - pos
+    length = np.linalg.norm(seg, axis=-1)
+    u = seg / np.maximum(length, 1e-6)[..., None]
+    way, found = target.copy(), length < 1e-6
+    for i in range(boxes.shape[-2]):  # the first other box in the way, in index order
+        rel = boxes[..., i, :] - pos
+        along = (rel * u).sum(-1)
+        side = rel - along[..., None] * u
+        off = np.linalg.norm(side, axis=-1)
+        block = ~found & (near != i) & (along > 0) & (along < length) & (off < clear)
+        normal = -side / np.maximum(off, 1e-6)[..., None]  # pass on the side away from the box
+        way = np.where(block[..., None], boxes[..., i, :] + normal * (clear + 0.2), way)
+        found |= block
+    d = way - pos
+    diff = (np.arctan2(-d[..., 1], d[..., 0]) - heading + math.pi) % (2 * math.pi) - math.pi
+    half = math.radians(cfg.turn_deg) / 2
+    return np.where(diff > half, TURN_LEFT, np.where(diff < -half, TURN_RIGHT, FORWARD)).astype(np.int64)
+
+
+class MiniWorldTeacher:
+    """The room's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move from a stored
+    pose, given what was shown. Picklable, so that a subprocess env can hand it to the trainer."""
+
+    def __init__(self, cfg: MiniWorldConfig):
+        self.cfg = cfg
+        self._boxes: dict[int, np.ndarray] = {}
+
+    def boxes(self, task_ids: np.ndarray) -> np.ndarray:
+        """[B, X, 2] the boxes of each task (layouts cached per task id)."""
+        for t in task_ids:
+            if int(t) not in self._boxes:
+                self._boxes[int(t)] = layout(self.cfg, int(t))["boxes"]
+        return np.stack([self._boxes[int(t)] for t in task_ids])
+
+    def __call__(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """bool [..., B, 3] from task_ids [B], poses [..., B, 3] and known [..., B, X] (see the Teacher)."""
+        states = np.asarray(states)
+        boxes = np.broadcast_to(self.boxes(np.asarray(task_ids)), (*states.shape[:-1], self.cfg.num_boxes, 2))
+        cand = candidates(known)
+        action = oracle_moves(self.cfg, boxes, states, np.broadcast_to(cand, boxes.shape[:-1]))
+        return (np.arange(3) == action[..., None]) & cand.any(-1)[..., None]
 
 
 class MiniWorldOracle:
-    """Turns towards and walks to the nearest box not yet failed on, from privileged state.
+    """Turns towards and walks to the nearest box not yet failed on, from privileged state
+    (:func:`oracle_moves`, the teacher's rule).
 
     Which boxes failed it learns, like the gridworld oracle, from its own record of the context and from
     the memory bank: the box nearest to the last stored pose of a stored failure."""
@@ -306,25 +373,6 @@ class MiniWorldOracle:
     def observe(self, reward, done):
         pass
 
-    def _waypoint(self, pos: np.ndarray, boxes: np.ndarray, goal: int) -> np.ndarray:
-        """The target box, or a point beside the first other box that the straight walk would run into."""
-        target = boxes[goal]
-        clear = AGENT_RADIUS + self.cfg.box_size * math.sqrt(2) / 2 + 0.05
-        seg = target - pos
-        length = float(np.linalg.norm(seg))
-        if length < 1e-6:
-            return target
-        u = seg / length
-        for i, box in enumerate(boxes):
-            if i == goal:
-                continue
-            along = float((box - pos) @ u)
-            side = (box - pos) - along * u
-            if 0 < along < length and np.linalg.norm(side) < clear:
-                normal = -side / max(float(np.linalg.norm(side)), 1e-6)  # pass on the side away from the box
-                return box + normal * (clear + 0.2)
-        return target
-
     def act(self, obs, prev_action, prev_reward, episode_start, info):
         self._boxes = info["priv_boxes"]
         if self._pending is not None:
@@ -334,14 +382,6 @@ class MiniWorldOracle:
         trap = (hit >= 0) & ~np.asarray(info["is_success"]) & ~self._forget
         self._forget[:] = False
         self.failed[np.flatnonzero(trap), hit[trap]] = True
-        agent = info["priv_agent"]
-        actions = np.zeros(self.num_envs, np.int64)
-        half = math.radians(self.cfg.turn_deg) / 2
-        for b in range(self.num_envs):
-            tried = self.failed[b] | self._bank_failed[b]
-            d = np.linalg.norm(self._boxes[b] - agent[b, :2], axis=-1) + 100.0 * tried
-            target = self._waypoint(agent[b, :2], self._boxes[b], int(d.argmin()))
-            dx, dz = target[0] - agent[b, 0], target[1] - agent[b, 1]
-            diff = (math.atan2(-dz, dx) - agent[b, 2] + math.pi) % (2 * math.pi) - math.pi
-            actions[b] = TURN_LEFT if diff > half else TURN_RIGHT if diff < -half else FORWARD
-        return actions, {}
+        tried = self.failed | self._bank_failed
+        untried = np.where(tried.all(-1, keepdims=True), True, ~tried)
+        return oracle_moves(self.cfg, self._boxes, info["priv_agent"], untried), {}

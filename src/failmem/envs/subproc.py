@@ -145,7 +145,10 @@ class SubprocTaskEnv:
 
 def _spec_worker(make_adapter, conn) -> None:
     adapter = make_adapter(1)
-    conn.send({key: getattr(adapter, key) for key in SPEC_KEYS})
+    spec = {key: getattr(adapter, key) for key in SPEC_KEYS}
+    if callable(getattr(adapter, "untried_moves", None)):  # pure geometry: the parent process calls it
+        spec["untried_moves"] = adapter.untried_moves
+    conn.send(spec)
     if hasattr(adapter, "close"):
         adapter.close()
     conn.close()

@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import task_splits
+from failmem.envs.base import candidates, task_splits
 from failmem.errors import ConfigError, check_choice, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
@@ -338,15 +338,67 @@ def make_adapter(cfg: ReacherConfig, num_envs: int):
     """``num_envs`` arms in this process, as a TaskEnv."""
     from failmem.envs.adapter import compact_state_adapter
 
-    return compact_state_adapter(partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9)
+    return compact_state_adapter(
+        partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9, teacher=ReacherTeacher(cfg)
+    )
+
+
+#: The height at which the oracle travels over the balls before it descends onto its target.
+SAFE_Z = 0.14
+
+
+def oracle_moves(balls: np.ndarray, tip: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+    """The scripted oracle's action: to the nearest candidate ball (in xy), travelling above the balls at
+    :data:`SAFE_Z`, then straight down onto it.
+
+    Args:
+        balls: [..., X, 3] the task's balls.
+        tip: [..., 3] the end effector (the first 3 numbers of the env's ``state``).
+        candidate: bool [..., X], the balls that may be the target (at least one per row).
+
+    Returns:
+        int64 [...]: an index into :data:`ACTIONS`.
+    """
+    balls, tip = np.asarray(balls, np.float64), np.asarray(tip, np.float64)
+    d = np.linalg.norm(balls[..., :2] - tip[..., None, :2], axis=-1)
+    near = np.where(candidate, d, np.inf).argmin(-1)
+    diff = np.take_along_axis(balls, near[..., None, None], -2)[..., 0, :] - tip  # [..., 3]
+    off = np.abs(diff[..., :2]) > STEP / 2
+    far = off.any(-1)
+    xy = np.where(far[..., None], np.sign(diff[..., :2]) * off, 0)
+    z = np.where(far, (tip[..., 2] < SAFE_Z).astype(np.float64), -1.0)
+    sign = np.concatenate([xy, z[..., None]], -1).astype(np.int64) + 1  # 0, 1, 2 per axis
+    return sign[..., 0] * 9 + sign[..., 1] * 3 + sign[..., 2]  # ACTIONS is the product of (-, 0, +) per axis
+
+
+class ReacherTeacher:
+    """The arm's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move from a stored
+    state (the tip's position), given what was shown. Picklable, for subprocess envs."""
+
+    def __init__(self, cfg: ReacherConfig):
+        self.cfg = cfg
+        self._balls: dict[int, np.ndarray] = {}
+
+    def balls(self, task_ids: np.ndarray) -> np.ndarray:
+        """[B, X, 3] the balls of each task (layouts cached per task id)."""
+        for t in task_ids:
+            if int(t) not in self._balls:
+                self._balls[int(t)] = layout(self.cfg, int(t))["balls"]
+        return np.stack([self._balls[int(t)] for t in task_ids])
+
+    def __call__(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """bool [..., B, 27] from task_ids [B], states [..., B, 9] and known [..., B, X] (see the Teacher)."""
+        states = np.asarray(states)
+        balls = np.broadcast_to(self.balls(np.asarray(task_ids)), (*states.shape[:-1], self.cfg.num_balls, 3))
+        cand = candidates(known)
+        action = oracle_moves(balls, states[..., :3], np.broadcast_to(cand, balls.shape[:-1]))
+        return (np.arange(len(ACTIONS)) == action[..., None]) & cand.any(-1)[..., None]
 
 
 class ReacherOracle:
-    """Reaches for the nearest ball not yet failed on, from privileged state: over it at a safe height,
-    then straight down. Failed balls come from its own record and from the memory bank (the ball nearest
+    """Reaches for the nearest ball not yet failed on, from privileged state (:func:`oracle_moves`, the
+    teacher's rule). Failed balls come from its own record and from the memory bank (the ball nearest
     to where a stored failure's last move ended)."""
-
-    SAFE_Z = 0.14
 
     def __init__(self, num_envs: int, cfg: ReacherConfig):
         self.num_envs, self.cfg = num_envs, cfg
@@ -386,16 +438,5 @@ class ReacherOracle:
         trap = (hit >= 0) & ~np.asarray(info["is_success"]) & ~self._forget
         self._forget[:] = False
         self.failed[np.flatnonzero(trap), hit[trap]] = True
-        actions = np.zeros(self.num_envs, np.int64)
-        for b in range(self.num_envs):
-            d = np.linalg.norm(balls[b, :, :2] - tip[b, :2], axis=-1) + 100.0 * self.failed[b]
-            target = balls[b, int(d.argmin())]
-            diff = target - tip[b]
-            step = np.zeros(3)
-            if np.abs(diff[:2]).max() > STEP / 2:  # travel above the balls, then descend
-                step[:2] = np.sign(diff[:2]) * (np.abs(diff[:2]) > STEP / 2)
-                step[2] = 1.0 if tip[b, 2] < self.SAFE_Z else 0.0
-            else:
-                step[2] = -1.0
-            actions[b] = int(np.flatnonzero((np.sign(ACTIONS) == step).all(1))[0])
-        return actions, {}
+        untried = np.where(self.failed.all(-1, keepdims=True), True, ~self.failed)
+        return oracle_moves(balls, tip, untried), {}

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from failmem.envs.base import has_teacher
 from failmem.envs.registry import EnvConfig, check_env_name, make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
-from failmem.eval.scripted import GridworldOracle, RandomAgent
+from failmem.eval.scripted import GridworldOracle, RandomAgent, TeacherAgent
 from failmem.memory.bank import MemoryBank
 
 #: Memory bank of the scripted oracle in the protocol: the paper's N = 8 failures of L = 6 steps.
@@ -15,7 +16,7 @@ ORACLE_BANK = {"capacity": 8, "length": 6}
 def evaluate_scripted(
     agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode", workers: int = 0
 ) -> dict:
-    """The protocol's summary for the ``oracle`` or ``random`` agent on ``env`` (default settings)."""
+    """The protocol's summary for the ``oracle``, ``teacher`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
     batch = 500 if env == "gridworld" else 50  # a Python-stepped env costs ~15 MB and a GL context per copy
     return evaluate_scripted_cfg(agent, EnvConfig(name=env, workers=workers), tasks, episodes, seed, context, batch)
@@ -50,7 +51,16 @@ def evaluate_scripted_cfg(
             def make(n):
                 return ReacherOracle(n, env_cfg.reacher)
         else:
-            raise ConfigError(f"--agent oracle supports --env gridworld, miniworld, reacher (got {env!r})")
+            raise ConfigError(
+                f"--agent oracle supports --env gridworld, miniworld, reacher (got {env!r}; "
+                "--agent teacher acts by the teacher of any env that offers one)"
+            )
+    elif agent == "teacher":
+        if not has_teacher(probe):
+            raise ConfigError(f"--agent teacher needs an env that offers a teacher (untried_moves); {env} does not")
+
+        def make(n):
+            return TeacherAgent(probe, n, seed)
     else:
 
         def make(n):

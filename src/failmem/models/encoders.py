@@ -15,6 +15,8 @@ from torch import nn
 from torch.nn import functional as F
 
 ENCODERS = ("impala", "small", "nature", "keypoints")
+#: The smallest image side each encoder can read (the DQN CNN's 8/4, 4/2 and 3/1 kernels need 36 pixels).
+MIN_SIDE = {"impala": 1, "small": 1, "nature": 36, "keypoints": 1}
 
 
 class ResidualBlock(nn.Module):
@@ -265,6 +267,14 @@ def make_encoder(
     coords: bool = False,
     invert: bool = False,
 ) -> Encoder:
+    from failmem.errors import ConfigError
+
+    if name in MIN_SIDE and min(obs_shape[:2]) < MIN_SIDE[name]:
+        fits = ", ".join(e for e, side in MIN_SIDE.items() if side <= min(obs_shape[:2]))
+        raise ConfigError(
+            f"--model.encoder {name} needs images of at least {MIN_SIDE[name]}x{MIN_SIDE[name]} pixels (the env "
+            f"gives {obs_shape[0]}x{obs_shape[1]}): use --model.encoder {fits.replace(', ', ' or ')}, or a larger view"
+        )
     if name == "impala":
         return ImpalaCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "small":
@@ -273,8 +283,6 @@ def make_encoder(
         return KeypointCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
     if name == "nature":
         return NatureCNN(obs_shape, out_dim=out_dim, bf16=bf16, chunk=chunk, invert=invert)
-    from failmem.errors import ConfigError
-
     raise ConfigError(f"--model.encoder must be one of {', '.join(ENCODERS)} (got {name!r})")
 
 
