@@ -316,10 +316,10 @@ def test_bad_aux_options_are_one_line_errors():
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_target="oracle")}))
     from failmem.algos.agents import policy_for
 
-    class NoWalks:  # an env that names its objects but cannot tell the way to the goal
+    class NoWalks:  # an env that names its objects but offers no teacher
         num_objects = 3
 
-    with pytest.raises(ConfigError, match="--ppo.path-coef needs an env that reports shortest walks"):
+    with pytest.raises(ConfigError, match="--ppo.path-coef needs an env that offers a teacher"):
         bad = TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_coef=0.5)})
         policy_for(bad, agent_spec("memory"), NoWalks(), "episode")
 

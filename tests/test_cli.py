@@ -55,7 +55,7 @@ def test_bench_env_json():
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["eval", "--agent", "nope"], "--agent must be one of oracle, random"),
+        (["eval", "--agent", "nope"], "--agent must be one of oracle, teacher, random"),
         (["eval", "--env", "atari"], "--env must be one of"),
         (["eval", "--tasks", "501"], "--tasks must be between 1 and 500"),
         (["eval", "--episodes", "0"], "--episodes must be positive"),

@@ -180,7 +180,7 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
     if ppo.path_coef > 0 and not callable(getattr(env, TEACHER_METHOD, None)):
         raise ConfigError(
             f"--ppo.path-coef needs an env that offers a teacher ({TEACHER_METHOD}: the built-in envs do, a user's env "
-            f"through GymTaskAdapter(..., teacher=fn)); {env_name} does not (use --recipe paper)"
+            f"through GymTaskAdapter(..., teacher=fn)); --env {env_name} does not (use --recipe paper)"
         )
 
 
