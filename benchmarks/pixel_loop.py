@@ -38,6 +38,12 @@ CONFIGS = {
                      "--ppo.minibatch-trials", "8"],
     "reacher-32px-small": ["--env", "reacher", "--reacher.obs-px", "32", "--model.encoder", "small",
                            "--ppo.num-trials", "32", "--ppo.minibatch-trials", "8"],
+    "miniworld-48px-2workers": ["--env", "miniworld", "--miniworld.obs-px", "48", "--ppo.num-trials", "32",
+                                "--ppo.minibatch-trials", "8", "--env-workers", "2"],
+    "reacher-32px-small-0workers": ["--env", "reacher", "--reacher.obs-px", "32", "--model.encoder", "small",
+                                    "--ppo.num-trials", "32", "--ppo.minibatch-trials", "8", "--env-workers", "0"],
+    "reacher-48px-0workers": ["--env", "reacher", "--reacher.obs-px", "48", "--ppo.num-trials", "32",
+                              "--ppo.minibatch-trials", "8", "--env-workers", "0"],
 }  # fmt: skip
 
 

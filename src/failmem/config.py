@@ -217,8 +217,9 @@ PIXEL_ENVS = ("miniworld", "reacher")
 def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
 
-    cpu: the DQN CNN with bf16 (IMPALA is 8x dearer), 16 trials per rollout (the envs step at 0.5-2k
-    steps/s), 1M steps; paper: the paper's settings on that env; smoke: tiny, for CI."""
+    cpu: 48x48 views (the paper's are 64x64), the DQN CNN with bf16 (IMPALA is 8x dearer), 32 trials per
+    rollout, 6M steps (measured, docs/presets.md); paper: the paper's settings on that env, its 64x64 views;
+    smoke: tiny, for CI."""
     if cfg.preset == "smoke":
         tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8)
         return dataclasses.replace(
@@ -235,15 +236,17 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     return dataclasses.replace(
         cfg,
         env=env,
-        total_steps=1_000_000,
+        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48),
+        reacher=dataclasses.replace(cfg.reacher, obs_px=48),
+        total_steps=6_000_000,
         ppo=PPOConfig(
-            num_trials=16, minibatch_trials=4, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
+            num_trials=32, minibatch_trials=8, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
         ),
         model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="on"),
-        eval=EvalConfig(tasks=100, episodes=5, context="agent", batch=100),
-        eval_during_tasks=50,
-        keep_every_steps=250_000,
-        eval_every_steps=250_000,
+        eval=EvalConfig(tasks=1000 if env == "miniworld" else 200, episodes=5, context="agent", batch=100),
+        eval_during_tasks=100,
+        keep_every_steps=1_000_000,
+        eval_every_steps=500_000,
         env_workers=2 if env == "reacher" else 0,  # measured: docs/performance.md
     )
 
