@@ -65,12 +65,14 @@ def main():
     p.add_argument("--only", default="", help="comma-separated names of CONFIGS (the gridworld always runs)")
     p.add_argument("--json", action="store_true", help="also print every measurement as JSON")
     p.add_argument("--base", default=None, help="another source tree's src/ for the (base) rows")
+    p.add_argument("--extra", default="", help="options added to every configuration (e.g. '--preset smoke')")
     a = p.parse_args()
     names = ["gridworld"] + [n for n in (a.only.split(",") if a.only else CONFIGS) if n and n != "gridworld"]
-    configs = {n: (CONFIGS[n], None) for n in names}
+    extra = a.extra.split()
+    configs = {n: (CONFIGS[n] + extra, None) for n in names}
     if a.base:
         for n in ("miniworld", "reacher"):
-            configs[f"{n} (base)"] = (CONFIGS[n], a.base)
+            configs[f"{n} (base)"] = (CONFIGS[n] + extra, a.base)
         names = [*names, "miniworld (base)", "reacher (base)"]
     rates: dict[str, list[float]] = {n: [] for n in names}
     shares: dict[str, list[float]] = {n: [] for n in names}

@@ -231,3 +231,12 @@ def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
     assert rows["4-5"]["goal_head_p_trap_again"] == 0.3 and rows["4-5"]["goal_head_p_trap_turned"] is None
     assert rows["1"]["lowest_top_prob_again"] == 0.4
     assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
+
+
+def test_pixel_loop_and_profile_train_run_at_the_smoke_preset():
+    out = run("benchmarks/profile_train.py", "--preset", "smoke", "--iterations", "1", "--top", "5")
+    assert "rollout_s" in out and "cumulative" in out
+    args = ("--repeats", "1", "--rollouts", "1", "--threads", "1", "--only", "miniworld", "--extra", "--preset smoke")
+    table = run("benchmarks/pixel_loop.py", *args)
+    rows = [line for line in table.splitlines() if line.startswith("| gridworld") or line.startswith("| miniworld")]
+    assert len(rows) == 2 and rows[0].split("|")[4].strip() == "1.00x"

@@ -162,3 +162,17 @@ def test_agents_train_and_evaluate_on_the_pixel_envs(tmp_path, env, agent):
     assert config["env"] == env and config[env]["num_train_tasks"] == 16
     saved = json.loads((run_dir / "eval.json").read_text())
     assert saved["n_tasks"] == 8 and saved["env"] == env
+
+
+def test_every_view_size_trains_or_is_refused_in_one_line(tmp_path):
+    """--miniworld.obs-px 32 under the DQN CNN (kernels larger than its input) is one line naming the encoders
+    that fit; the same view with the small CNN trains."""
+    args = ["train", "--env", "miniworld", "--preset", "smoke", "--miniworld.obs-px", "32", "--threads", "1"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "failmem.cli", *args, "--model.encoder", "nature", "--run-dir", str(tmp_path / "a")],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "--model.encoder nature needs images of at least 36x36" in proc.stderr and "small" in proc.stderr
+    cli(*args, "--model.encoder", "small", "--run-dir", str(tmp_path / "b"))
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["miniworld"]["obs_px"] == 32

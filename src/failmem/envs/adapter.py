@@ -155,6 +155,7 @@ class StateRenderer:
             self.frames.popitem(last=False)
         return out
 
+
 def compact_state_adapter(
     make_env: Callable[[], gym.Env], cfg, num_envs: int, num_objects: int, state_dim: int, teacher=None
 ):
