@@ -15,7 +15,8 @@ from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, pool_by_episode
 from failmem.models.policy import MemoryTensors, ModelConfig
-from failmem.recovery import aux_losses, distil_loss
+from failmem.recovery import aux_losses, distil_loss, path_labels
+from failmem.recovery import goal_shown as shown_the_goal
 from failmem.trials import Outcome, run_trials, write_trials
 
 TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
@@ -117,8 +118,8 @@ def test_the_heads_leave_the_policy_and_the_cached_step_unchanged():
     assert heads["path"].shape == (24, 4, 4)
     # The rollout's log-probabilities (the cached step) are the full pass's: the first ratio is 1.
     ppo = PPO(net, PPOConfig(epochs=1, minibatch_trials=4, goal_coef=0.5, hit_coef=0.5, path_coef=0.5))
-    moves = env.goal_moves(batch.task_ids, batch.states)
-    data = RolloutTensors.from_batch(batch, ppo.cfg, "cpu", goal_moves=moves)
+    moves = path_labels(env, batch, "goal", own_record=False)
+    data = RolloutTensors.from_batch(batch, ppo.cfg, "cpu", path_moves=moves)
     stats = ppo.update(data, torch.Generator().manual_seed(0))
     assert stats["first_ratio_dev"] < 1e-5
     assert 0 < stats["goal_loss"] and 0 <= stats["goal_acc"] <= 1 and stats["hit_loss"] > 0
@@ -144,14 +145,14 @@ def _walk_lengths(blocks: np.ndarray, goal: int, size: int) -> np.ndarray:
     return dist
 
 
-def test_goal_moves_are_the_first_steps_of_the_shortest_walks_to_the_goal():
+def test_the_goal_label_is_the_first_steps_of_the_shortest_walks_to_the_goal():
     """The path head's label against a breadth-first search, on every free cell of 30 tasks (walls
     included: a move off the grid stays put and is never on a shortest walk)."""
     size = 6
     env = GridworldBatch(GridworldConfig(size=size, cell_px=1, num_train_tasks=30, num_test_tasks=5), 30)
     lay, tasks = env.tasks.layouts, np.arange(30)
     cells = np.stack(np.meshgrid(np.arange(size), np.arange(size), indexing="ij"), -1).reshape(-1, 1, 2)
-    moves = env.goal_moves(tasks, np.broadcast_to(cells, (size * size, 30, 2)))  # [W * W, B, A]
+    moves = env.untried_moves(tasks, np.broadcast_to(cells, (size * size, 30, 2)), shown_the_goal(lay.goal[tasks], 3))
     checked = 0
     for b in tasks:
         dist = _walk_lengths(lay.blocks[b], int(lay.goal[b]), size)
@@ -217,7 +218,7 @@ def test_the_ppo_loss_adds_the_weighted_distillation_and_a_run_logs_it(tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert len(rows) == 2 and all(float(r["distil_loss"]) > 0 for r in rows)
     batch = trainer.collect()
-    data = RolloutTensors.from_batch(batch, cfg.ppo, trainer.device, goal_moves=trainer.path_labels(batch))
+    data = RolloutTensors.from_batch(batch, cfg.ppo, trainer.device, path_moves=trainer.path_labels(batch))
     idx = torch.arange(batch.num_trials)
     with_it, stats = trainer.ppo.loss(data, idx)
     trainer.ppo.cfg = replace(cfg.ppo, distil_coef=0.0)
@@ -477,7 +478,7 @@ def test_untried_moves_walk_to_the_nearest_block_not_shown_to_be_a_trap():
                         want[a] |= walks[b][x][n] == d[x] - 1
                 assert moves[i, b].tolist() == want.tolist(), (case, b, r, c)
         if case in ("traps", "goal"):  # one candidate, the goal: the goal's walks
-            np.testing.assert_array_equal(moves, env.goal_moves(tasks, cells))
+            np.testing.assert_array_equal(moves, env.untried_moves(tasks, cells, shown_the_goal(lay.goal[tasks], 3)))
 
 
 def test_shown_outcomes_follow_the_banks_and_the_trials_own_record():

@@ -94,12 +94,11 @@ def test_the_label_is_a_function_of_what_was_shown(env_name, monkeypatch):
             lay.goal[:] = old
     else:
         module = miniworld_boxes if env_name == "miniworld" else ur5_reacher
-        teacher = module.MiniWorldTeacher if env_name == "miniworld" else module.ReacherTeacher
         cfg = EnvConfig().miniworld if env_name == "miniworld" else EnvConfig().reacher
         goal_before = np.array([module.layout(cfg, t)["goal"] for t in tasks])
         real = module.layout
         monkeypatch.setattr(module, "layout", lambda c, t: {**real(c, t), "goal": (real(c, t)["goal"] + 1) % 3})
-        fresh = teacher(cfg)  # no layouts cached from before the change
+        fresh = module.teacher(cfg)  # no layouts cached from before the change
         after = fresh(tasks, states, known)
         shown_after = fresh(tasks, states, shown_goal((goal_before + 1) % 3))
     np.testing.assert_array_equal(before, after)

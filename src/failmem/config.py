@@ -217,9 +217,9 @@ PIXEL_ENVS = ("miniworld", "reacher")
 def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
 
-    cpu: 48x48 views (the paper's are 64x64), the DQN CNN with bf16 (IMPALA is 8x dearer), 32 trials per
-    rollout, 6M steps (measured, docs/presets.md); paper: the paper's settings on that env, its 64x64 views;
-    smoke: tiny, for CI."""
+    cpu: 48x48 views (the paper's are 64x64), the room's camera at 0.8 m (MiniWorld's 1.5 hides the boxes),
+    the DQN CNN with bf16 (IMPALA is 8x dearer), 32 trials per rollout, 6M steps (measured, docs/presets.md);
+    paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
     if cfg.preset == "smoke":
         tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8)
         return dataclasses.replace(
@@ -236,7 +236,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     return dataclasses.replace(
         cfg,
         env=env,
-        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48),
+        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/room_view.py
         reacher=dataclasses.replace(cfg.reacher, obs_px=48),
         total_steps=6_000_000,
         ppo=PPOConfig(

@@ -78,7 +78,7 @@ def rule_fields(recipe: str, section: str) -> dict:
 PATH_TARGETS = ("goal", "untried")
 TEACHER_METHOD = "untried_moves"
 
-#: Built-in envs, each of which offers a teacher (any other env is asked: :func:`has_teacher`).
+#: Built-in envs, each of which offers a teacher (any other env is asked: :func:`env_offers_teacher`).
 TEACHER_ENVS = ("gridworld", "miniworld", "reacher")
 
 
@@ -89,14 +89,14 @@ NO_TEACHER = (
 )
 
 
-def has_teacher(env_name: str) -> bool:
+def env_offers_teacher(env_name: str) -> bool:
     """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher): the
     built-in envs do; any other env is built once, one copy, and asked (:func:`failmem.envs.base.has_teacher`)."""
-    return env_name in TEACHER_ENVS or _env_has_teacher(env_name)
+    return env_name in TEACHER_ENVS or _built_env_has_teacher(env_name)
 
 
 @functools.cache
-def _env_has_teacher(env_name: str) -> bool:
+def _built_env_has_teacher(env_name: str) -> bool:
     from failmem.envs.base import has_teacher as offers
     from failmem.envs.registry import EnvConfig, make_env, resolve_env
 
@@ -116,7 +116,7 @@ def _env_has_teacher(env_name: str) -> bool:
 def default_recipe(preset: str, env_name: str) -> str:
     """``recovery`` where the env offers a teacher, else ``paper``; the ``paper`` preset is the paper's
     setting throughout, its training rule included."""
-    return "recovery" if preset != "paper" and has_teacher(env_name) else "paper"
+    return "recovery" if preset != "paper" and env_offers_teacher(env_name) else "paper"
 
 
 def check_recipe(recipe: str, env_name: str) -> None:
@@ -127,7 +127,7 @@ def check_recipe(recipe: str, env_name: str) -> None:
         raise ConfigError(f"--recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
     if recipe == "recovery":
         check_env_name(env_name)  # an env that cannot be loaded says so first
-    if recipe == "recovery" and not has_teacher(env_name):
+    if recipe == "recovery" and not env_offers_teacher(env_name):
         raise ConfigError(
             f"--recipe recovery needs an env that offers a teacher (the oracle's move: {TEACHER_METHOD}); "
             f"--env {env_name} does not (use --recipe paper; docs/tasks.md says how to offer one)"
@@ -184,13 +184,20 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
         )
 
 
+def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:
+    """``known`` int8 [B, X] (:meth:`failmem.envs.base.Teacher.untried_moves`) with each task's goal, int
+    [B], shown: the teacher's label is then a shortest walk to the goal (privileged: ``--ppo.path-target
+    goal``)."""
+    return np.where(np.arange(num_objects) == np.asarray(goal)[:, None], 2, 0).astype(np.int8)
+
+
 def path_labels(env, batch, path_target: str, own_record: bool) -> np.ndarray:
     """The path head's label of a rollout, bool [T, B, A]: the moves that start a shortest walk to the
     task's goal (``goal``), or to the nearest object not shown to be a trap (``untried``: what the agent was
     shown is its bank snapshots' stored episodes and, with ``own_record`` (a history that spans the trial),
     the trial's own earlier episodes: :meth:`failmem.trials.TrialBatch.shown_outcomes`)."""
-    if path_target == "goal":
-        return env.goal_moves(batch.task_ids, batch.states)
+    if path_target == "goal":  # the same teacher, shown the goal: the shortest walks to it
+        return env.untried_moves(batch.task_ids, batch.states, goal_shown(batch.goal, env.num_objects))
     shown = batch.shown_outcomes(env.num_objects, own_record=own_record)
     return env.untried_moves(batch.task_ids, batch.states, shown)
 
@@ -234,7 +241,7 @@ RENAMED_HEADS = {"goal_head.": "recovery.goal.", "hit_head.": "recovery.hit.", "
 
 # -- the losses -----------------------------------------------------------------------------------------
 def aux_losses(
-    heads: dict, goal: torch.Tensor | None, memory: list, goal_moves: torch.Tensor | None = None, mask=None
+    heads: dict, goal: torch.Tensor | None, memory: list, path_moves: torch.Tensor | None = None, mask=None
 ) -> dict:
     """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
 
@@ -243,7 +250,7 @@ def aux_losses(
         goal: int64 [B], each trial's goal object.
         memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
             labels each slot (-1: none, class X).
-        goal_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
+        path_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
         mask: bool [T, B], the steps inside the trials (None: all); the goal head's loss is over these.
 
     Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
@@ -275,15 +282,15 @@ def aux_losses(
         out["hit_loss"] = torch.stack(losses).sum() / n
         out["hit_acc"] = torch.stack(right).sum() / n
     if "path" in heads:
-        if goal_moves is None:
+        if path_moves is None:
             raise ValueError("the path head needs each step's teacher moves (the env reports none)")
         logits = heads["path"].float()
-        valid = goal_moves.any(-1)  # [T, B]
-        on_path = torch.logsumexp(logits.masked_fill(~goal_moves, float("-inf")), -1)
+        valid = path_moves.any(-1)  # [T, B]
+        on_path = torch.logsumexp(logits.masked_fill(~path_moves, float("-inf")), -1)
         nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
         n = valid.sum().clamp(min=1)
         out["path_loss"] = nll.sum() / n
-        out["path_acc"] = goal_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
+        out["path_acc"] = path_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
     return out
 
 
@@ -306,14 +313,14 @@ def uses_heads(ppo) -> bool:
 
 
 def add_recovery_losses(
-    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, goal_moves, mask=None
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None
 ) -> tuple[torch.Tensor, dict]:
     """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
     each part's statistics, detached."""
-    extra = aux_losses(heads, goal, memory, goal_moves, mask)
+    extra = aux_losses(heads, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
-        extra["distil_loss"] = distil_loss(logits, heads["path"], goal_moves.any(-1))
+        extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),

@@ -26,7 +26,7 @@ import torch
 from failmem.config import TrainConfig, to_dict
 from failmem.errors import ConfigError
 from failmem.eval.metrics import ERROR_MODES
-from failmem.recovery import NO_TEACHER, has_teacher
+from failmem.recovery import NO_TEACHER, env_offers_teacher
 
 PROGRESS_FIELDS = [
     "env_steps",
@@ -243,7 +243,7 @@ class RunLog:
                 f"{cfg.recipe} recipe) in {run_dir} at env step {start_steps:,}",
                 flush=True,
             )
-        if not quiet and cfg.recipe == "paper" and not has_teacher(cfg.env):
+        if not quiet and cfg.recipe == "paper" and not env_offers_teacher(cfg.env):
             print(NO_TEACHER.format(env=cfg.env), flush=True)
 
     def progress(self, row: dict) -> None:

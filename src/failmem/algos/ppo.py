@@ -75,8 +75,8 @@ class PPOConfig:
     path_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, at every step, a move that starts a shortest walk
     to the task's goal (around its traps) from the policy's trunk: the log of the probability the head puts
-    on the set of such moves (privileged: the env's ``goal_moves``, the gridworld's; training only; 0: off,
-    the paper). It teaches the trunk "which way" to the block it believes is the goal."""
+    on the set of such moves (privileged: the env's teacher, ``untried_moves``, shown the goal; training only;
+    0: off, the paper). It teaches the trunk "which way" to the block it believes is the goal."""
     path_target: str = "goal"
     """The path head's label: ``goal``, the shortest walks to the task's goal; ``untried``, the shortest
     walks to the nearest block that may still be the goal given what the agent was shown (the blocks its
@@ -180,7 +180,7 @@ class RolloutTensors:
     frames: torch.Tensor | None = None
     goal: torch.Tensor | None = None
     """int64 [B], each trial's goal object (the auxiliary goal head's label), where the env reports it."""
-    goal_moves: torch.Tensor | None = None
+    path_moves: torch.Tensor | None = None
     """bool [T, B, A], the moves from each step's cell that start a shortest walk to the goal (the path
     head's label; ``--ppo.path-coef``)."""
     valid: torch.Tensor | None = None
@@ -189,15 +189,15 @@ class RolloutTensors:
 
     @classmethod
     def from_batch(
-        cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True, goal_moves: np.ndarray | None = None
+        cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True, path_moves: np.ndarray | None = None
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
         valid = None if batch.valid is None else t(batch.valid)
         if valid is not None:  # nothing follows a trial's end: V = 0 on the padding after it (its rewards are 0)
             values = values * valid
-            if goal_moves is not None:
-                goal_moves = goal_moves & batch.valid[..., None]
+            if path_moves is not None:
+                path_moves = path_moves & batch.valid[..., None]
         adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
         if batch.memory_by_episode:
             reads, visible = [], []
@@ -223,7 +223,7 @@ class RolloutTensors:
             memory=[MemoryTensors.from_read(r, device, vis) for r, vis in zip(reads, visible)],
             frames=None if frames is None else t(frames),
             goal=None if batch.goal is None else t(batch.goal),
-            goal_moves=None if goal_moves is None else t(goal_moves),
+            path_moves=None if path_moves is None else t(path_moves),
             valid=valid,
         )
 
@@ -364,7 +364,7 @@ class PPO:
         )
         if aux:
             goal = None if data.goal is None else data.goal[idx]
-            moves = None if data.goal_moves is None else data.goal_moves[:, idx]
+            moves = None if data.path_moves is None else data.path_moves[:, idx]
             loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask)
             stats.update(extra)
         return loss, stats

@@ -148,7 +148,7 @@ class Trainer:
     def rollout_tensors(self, batch, share_frames: bool = True) -> RolloutTensors:
         """A rollout as the PPO update takes it, with the path head's labels where the run trains one."""
         moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
-        return RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, share_frames=share_frames, goal_moves=moves)
+        return RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves)
 
     def iterate(self) -> dict:
         t0 = time.perf_counter()

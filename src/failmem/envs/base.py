@@ -20,6 +20,7 @@ recovery``, :mod:`failmem.recovery`) distils into the policy; an env without one
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -128,6 +129,43 @@ def candidates(known: np.ndarray) -> np.ndarray:
     1 a trap, 2 the goal): bool [..., X], the goal where it was shown, else every object not shown a trap."""
     known = np.asarray(known)
     return np.where((known == 2).any(-1, keepdims=True), known == 2, known != 1)
+
+
+class LayoutTeacher:
+    """A :class:`Teacher` built from a task's object layout and a vectorised move rule: the scripted
+    oracle's move towards the nearest object that may still be the goal (:func:`candidates`).
+
+    The 3D room and the arm are teachers of this kind. Picklable where its two functions are (module-level
+    functions or ``functools.partial`` of them), so that a subprocess env can hand it to the trainer.
+
+    Args:
+        objects_of: task id -> float [X, D], where the task's objects are (cached per task id).
+        moves: (objects [..., X, D], states [..., S], candidate bool [..., X]) -> int64 [...], the oracle's
+            action (states are vectors: ``state_shape`` is (S,)).
+        num_actions: A.
+    """
+
+    def __init__(self, objects_of: Callable[[int], np.ndarray], moves: Callable, num_actions: int):
+        self.objects_of, self.moves, self.num_actions = objects_of, moves, num_actions
+        self._objects: dict[int, np.ndarray] = {}
+
+    def objects(self, task_ids: np.ndarray) -> np.ndarray:
+        """float [B, X, D], the objects of each task."""
+        for t in task_ids:
+            if int(t) not in self._objects:
+                self._objects[int(t)] = np.asarray(self.objects_of(int(t)))
+        return np.stack([self._objects[int(t)] for t in task_ids])
+
+    def __call__(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """bool [..., B, A] from task_ids [B], states [..., B, S] and known [..., B, X]: the
+        :meth:`Teacher.untried_moves` label (one move per step: the oracle's rule picks one)."""
+        objects = self.objects(np.asarray(task_ids))  # [B, X, D]
+        states, known = np.asarray(states), np.asarray(known)
+        lead = np.broadcast_shapes(states.shape[:-1], known.shape[:-1])  # (..., B)
+        objects = np.broadcast_to(objects, (*lead, *objects.shape[-2:]))
+        cand = np.broadcast_to(candidates(known), objects.shape[:-1])
+        action = self.moves(objects, states, cand)
+        return (np.arange(self.num_actions) == action[..., None]) & cand.any(-1)[..., None]
 
 
 def has_teacher(env: Any) -> bool:

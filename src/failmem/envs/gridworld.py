@@ -349,23 +349,6 @@ class GridworldBatch:
         """Observations of stored states (agent cells): task_ids [M], states [M, 2] -> uint8 [M, H, W, 3]."""
         return self.render_layout(task_ids, states)
 
-    def goal_moves(self, task_ids: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """Privileged training label (``--ppo.path-coef``): which moves start a shortest walk to the task's
-        goal, around its traps.
-
-        Args:
-            task_ids: int [B].
-            cells: int [..., B, 2], the agent's cells (e.g. a trial record's ``states`` [T, B, 2]).
-
-        Returns:
-            bool [..., B, A]: move a (:data:`MOVES`) from the cell brings the agent one step closer to the
-            goal; all False on a block and where the goal cannot be reached: :meth:`untried_moves` with the
-            goal shown. (About 10 ms for B = 64 on the 16x16 grid: the path lengths are computed at each call.)
-        """
-        task_ids = self.tasks.check_task_ids(task_ids)
-        goal = np.arange(self.num_objects) == self.tasks.layouts.goal[task_ids][:, None]  # [B, X]
-        return self.untried_moves(task_ids, cells, np.where(goal, 2, 0))  # [B, X] broadcasts over steps
-
     def untried_moves(self, task_ids: np.ndarray, cells: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Privileged training label (``--ppo.path-target untried``): which moves start a shortest walk to
         the nearest block that may still be the goal, given what the agent was shown (the scripted oracle's

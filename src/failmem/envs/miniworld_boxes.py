@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import candidates, task_splits
+from failmem.envs.base import LayoutTeacher, task_splits
 from failmem.errors import ConfigError, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
@@ -53,6 +53,10 @@ class MiniWorldConfig:
     """Degrees per turn."""
     obs_px: int = 64
     """The first-person view is obs_px x obs_px RGB."""
+    cam_height: float = 1.5
+    """Height of the agent's camera, metres (MiniWorld's agent: 1.5, level, 60 degrees of view). From 1.5 m
+    a box of 0.6 m near the agent lies mostly below the view: the ``cpu`` preset lowers it to 0.8, where
+    the boxes are drawn 4.7 times larger (docs/presets.md, ``benchmarks/room_view.py``)."""
     max_episode_steps: int = 80
     num_train_tasks: int = 10_000
     num_test_tasks: int = 1_000
@@ -64,7 +68,7 @@ class MiniWorldConfig:
         check_positive_fields(
             self,
             "miniworld",
-            ("room_size", "box_size", "forward_step", "turn_deg", "obs_px", "max_episode_steps")
+            ("room_size", "box_size", "forward_step", "turn_deg", "obs_px", "cam_height", "max_episode_steps")
             + ("num_train_tasks", "num_test_tasks"),
         )
 
@@ -152,6 +156,7 @@ class MiniWorldBoxesEnv(gym.Env):
                     task_env.boxes.append(box)
                 x, z, heading = lay["agent"]
                 self.place_agent(pos=np.array([x, 0.0, z]), dir=float(heading))
+                self.agent.cam_height = cfg.cam_height
 
         self._task = 0
         self._layout = layout(cfg, 0)
@@ -265,7 +270,7 @@ def make_adapter(cfg: MiniWorldConfig, num_envs: int):
     from failmem.envs.adapter import compact_state_adapter
 
     return compact_state_adapter(
-        partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3, teacher=MiniWorldTeacher(cfg)
+        partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3, teacher=teacher(cfg)
     )
 
 
@@ -306,28 +311,14 @@ def oracle_moves(cfg: MiniWorldConfig, boxes: np.ndarray, pose: np.ndarray, cand
     return np.where(diff > half, TURN_LEFT, np.where(diff < -half, TURN_RIGHT, FORWARD)).astype(np.int64)
 
 
-class MiniWorldTeacher:
-    """The room's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move from a stored
-    pose, given what was shown. Picklable, so that a subprocess env can hand it to the trainer."""
+def _boxes_of(cfg: MiniWorldConfig, task_id: int) -> np.ndarray:
+    return layout(cfg, task_id)["boxes"]
 
-    def __init__(self, cfg: MiniWorldConfig):
-        self.cfg = cfg
-        self._boxes: dict[int, np.ndarray] = {}
 
-    def boxes(self, task_ids: np.ndarray) -> np.ndarray:
-        """[B, X, 2] the boxes of each task (layouts cached per task id)."""
-        for t in task_ids:
-            if int(t) not in self._boxes:
-                self._boxes[int(t)] = layout(self.cfg, int(t))["boxes"]
-        return np.stack([self._boxes[int(t)] for t in task_ids])
-
-    def __call__(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
-        """bool [..., B, 3] from task_ids [B], poses [..., B, 3] and known [..., B, X] (see the Teacher)."""
-        states = np.asarray(states)
-        boxes = np.broadcast_to(self.boxes(np.asarray(task_ids)), (*states.shape[:-1], self.cfg.num_boxes, 2))
-        cand = candidates(known)
-        action = oracle_moves(self.cfg, boxes, states, np.broadcast_to(cand, boxes.shape[:-1]))
-        return (np.arange(3) == action[..., None]) & cand.any(-1)[..., None]
+def teacher(cfg: MiniWorldConfig) -> LayoutTeacher:
+    """The room's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move
+    (:func:`oracle_moves`) from a stored pose, given what was shown. Picklable."""
+    return LayoutTeacher(partial(_boxes_of, cfg), partial(oracle_moves, cfg), 3)
 
 
 class MiniWorldOracle:

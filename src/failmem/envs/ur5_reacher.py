@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import candidates, task_splits
+from failmem.envs.base import LayoutTeacher, task_splits
 from failmem.errors import ConfigError, check_choice, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
@@ -339,7 +339,7 @@ def make_adapter(cfg: ReacherConfig, num_envs: int):
     from failmem.envs.adapter import compact_state_adapter
 
     return compact_state_adapter(
-        partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9, teacher=ReacherTeacher(cfg)
+        partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9, teacher=teacher(cfg)
     )
 
 
@@ -371,28 +371,18 @@ def oracle_moves(balls: np.ndarray, tip: np.ndarray, candidate: np.ndarray) -> n
     return sign[..., 0] * 9 + sign[..., 1] * 3 + sign[..., 2]  # ACTIONS is the product of (-, 0, +) per axis
 
 
-class ReacherTeacher:
-    """The arm's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move from a stored
-    state (the tip's position), given what was shown. Picklable, for subprocess envs."""
+def _balls_of(cfg: ReacherConfig, task_id: int) -> np.ndarray:
+    return layout(cfg, task_id)["balls"]
 
-    def __init__(self, cfg: ReacherConfig):
-        self.cfg = cfg
-        self._balls: dict[int, np.ndarray] = {}
 
-    def balls(self, task_ids: np.ndarray) -> np.ndarray:
-        """[B, X, 3] the balls of each task (layouts cached per task id)."""
-        for t in task_ids:
-            if int(t) not in self._balls:
-                self._balls[int(t)] = layout(self.cfg, int(t))["balls"]
-        return np.stack([self._balls[int(t)] for t in task_ids])
+def _state_moves(balls: np.ndarray, states: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+    return oracle_moves(balls, states[..., :3], candidate)  # the tip is the state's first 3 numbers
 
-    def __call__(self, task_ids: np.ndarray, states: np.ndarray, known: np.ndarray) -> np.ndarray:
-        """bool [..., B, 27] from task_ids [B], states [..., B, 9] and known [..., B, X] (see the Teacher)."""
-        states = np.asarray(states)
-        balls = np.broadcast_to(self.balls(np.asarray(task_ids)), (*states.shape[:-1], self.cfg.num_balls, 3))
-        cand = candidates(known)
-        action = oracle_moves(balls, states[..., :3], np.broadcast_to(cand, balls.shape[:-1]))
-        return (np.arange(len(ACTIONS)) == action[..., None]) & cand.any(-1)[..., None]
+
+def teacher(cfg: ReacherConfig) -> LayoutTeacher:
+    """The arm's teacher (:class:`failmem.envs.base.Teacher`): the scripted oracle's move
+    (:func:`oracle_moves`) from a stored state (the tip's position), given what was shown. Picklable."""
+    return LayoutTeacher(partial(_balls_of, cfg), _state_moves, len(ACTIONS))
 
 
 class ReacherOracle:
