@@ -73,6 +73,25 @@ def test_miniworld_touch_is_a_real_contact_and_ends_the_episode():
     assert gap <= dist < gap + 0.02
 
 
+def test_the_room_camera_height_decides_whether_a_box_ahead_is_seen():
+    """A 0.6 m box about a metre ahead lies below MiniWorld's view from 1.5 m; the cpu preset's 0.8 m camera
+    draws it (benchmarks/room_view.py), in the env's frames and in the bank's frames of stored poses alike."""
+    task = next(t for t in range(200) if layout(MiniWorldConfig(), t)["boxes"][0][0] > 1.6)
+    red = {}
+    for h in (1.5, 0.8):
+        env = MiniWorldBoxesEnv(cfg=MiniWorldConfig(obs_px=48, cam_height=h))
+        env.reset(options={"task": task})
+        box = env.boxes[0]
+        pose = np.array([box.pos[0] - 1.1, box.pos[2], 0.0], np.float32)  # facing +x, towards box 0
+        env.set_pose(pose)
+        view = env.world.render_obs().astype(int)
+        red[h] = int(((view[..., 0] > 90) & (view[..., 1:].max(-1) < 0.5 * view[..., 0])).sum())
+        stored = env.render_states(np.array([task]), pose[None])[0]
+        np.testing.assert_array_equal(stored, view)
+        env.close()
+    assert red[1.5] == 0 and red[0.8] > 100, red
+
+
 def test_miniworld_actions_and_timeout():
     cfg = MiniWorldConfig(max_episode_steps=5)
     env = MiniWorldBoxesEnv(cfg=cfg)

@@ -142,6 +142,7 @@ class MiniWorldBoxesEnv(gym.Env):
         params.set("forward_step", cfg.forward_step)
         params.set("forward_drift", 0.0)
         params.set("turn_step", cfg.turn_deg)
+        params.set("cam_height", cfg.cam_height)  # the agent takes it from the params at each reset
         task_env = self
 
         class Room(mw.MiniWorldEnv):
@@ -156,7 +157,6 @@ class MiniWorldBoxesEnv(gym.Env):
                     task_env.boxes.append(box)
                 x, z, heading = lay["agent"]
                 self.place_agent(pos=np.array([x, 0.0, z]), dir=float(heading))
-                self.agent.cam_height = cfg.cam_height
 
         self._task = 0
         self._layout = layout(cfg, 0)
