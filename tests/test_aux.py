@@ -329,16 +329,21 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     """The scripted oracle reads its bank: shown a failure on trap k, it never ends its first episode on k;
     shown a failure on every trap, it goes to the goal; with an empty bank it walks to the nearest block,
     which is sometimes k."""
-    from failmem.eval.probe import failure_probe, walk_to
+    from failmem.eval.probe import failure_probe, teacher_walks
     from failmem.eval.scripted import GridworldOracle
 
     cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=50, num_test_tasks=40)
     env = GridworldBatch(cfg, 16)
     lay = env.tasks.layouts
-    t = int(env.test_tasks[0])
-    states, actions = walk_to(lay.blocks[t], lay.agent[t], 1, 8)
-    end = states[-1] + np.array([[0, -1], [0, 1], [-1, 0], [1, 0]])[actions[-1]]
-    assert (end == lay.blocks[t, 1]).all() and (states[0] == lay.agent[t]).all()
+    tasks = np.asarray(env.test_tasks)
+    walks, goal = teacher_walks(env, tasks, 80)
+    np.testing.assert_array_equal(goal, lay.goal[tasks])
+    assert len(walks) == 3 * len(tasks)  # every block of every task reached
+    for (t, k), (states, actions, rewards) in walks.items():  # a shortest walk from the start onto block k
+        end = states[-1] + MOVES[actions[-1]]
+        assert (end == lay.blocks[t, k]).all() and (states[0] == lay.agent[t]).all()
+        assert len(actions) == _walk_lengths(lay.blocks[t], k, 8)[tuple(lay.agent[t])]  # breadth-first search
+        assert rewards[-1] == (5.0 if k == lay.goal[t] else -1.0) and not rewards[:-1].any()
     out = failure_probe(
         env,
         lambda n: GridworldOracle(n, 8, 3),
@@ -350,7 +355,7 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     assert out["shown"]["on_shown"] == 0.0 and out["empty"]["on_shown"] > 0.2
     assert out["shown"]["on_goal"] > out["empty"]["on_goal"]
     assert out["shown"]["no_hit"] == out["empty"]["no_hit"] == 0.0
-    assert out["all"]["episodes"] == 80 and out["all"]["on_goal"] == 1.0
+    assert out["all"]["episodes"] == 80 and out["all"]["on_goal"] == 1.0 and out["walks_missed"] == 0
     # shown the trap its empty-bank walk ends on, it never goes back there: it ends on another block
     own = out["shown_own"]
     assert own["episodes"] == round(out["empty"]["on_shown"] * 80) > 0

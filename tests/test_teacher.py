@@ -104,3 +104,26 @@ def test_the_label_is_a_function_of_what_was_shown(env_name, monkeypatch):
     np.testing.assert_array_equal(before, after)
     shown_before = env.untried_moves(tasks, states, shown_goal(goal_before))
     assert (shown_before != shown_after).any()  # a shown goal does move the label
+
+
+@pytest.mark.parametrize("env_name", ["miniworld", "reacher"])
+def test_the_failure_probe_walks_onto_each_trap_by_the_teacher(env_name):
+    """The probe's stored failure is the teacher's walk onto trap k, on the room and the arm as on the grid:
+    the scripted oracle, which reads a failure's object from its stored states, never ends its first
+    episode on the trap it is shown, and shown every trap it goes to the goal."""
+    from failmem.envs.miniworld_boxes import MiniWorldOracle
+    from failmem.envs.ur5_reacher import ReacherOracle
+    from failmem.eval.probe import failure_probe
+
+    cfg = EnvConfig(name=env_name)
+    env = make_env(cfg, 4)
+    oracle = {
+        "miniworld": lambda n: MiniWorldOracle(n, cfg.miniworld),
+        "reacher": lambda n: ReacherOracle(n, cfg.reacher),
+    }
+    tasks = np.asarray(env.test_tasks[:4])
+    out = failure_probe(env, oracle[env_name], lambda: [MemoryBank.for_env(env, **ORACLE_BANK)], tasks, 80)
+    pairs = out["shown"]["episodes"]
+    assert pairs + out["walks_missed"] == 8 and pairs >= 6
+    assert out["shown"]["on_shown"] == 0.0 and out["all"]["on_goal"] == 1.0
+    assert out["empty"]["episodes"] == pairs and out["shown"]["on_goal"] >= out["empty"]["on_goal"]

@@ -283,15 +283,16 @@ def probe_command(
     threads: int = 0,
     json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
 ) -> dict:
-    """The failure probe (gridworld): does a trained agent avoid the block its stored failure ended on?
+    """The failure probe: does a trained agent avoid the object its stored failure ended on?
 
     With the run's latest weights, frozen and greedy, for each trap k of each held-out task: one first
-    episode whose bank holds a single failed walk onto k (``shown``), the same with a failure on every trap
-    (``all``) and with an empty bank (``empty``) (:mod:`failmem.eval.probe`). An agent that reads its bank
-    ends ``shown`` episodes on k far less often than ``empty`` ones, and ``all`` ones on the goal.
+    episode whose bank holds a single failed walk onto k, acted by the env's teacher (``shown``), the same
+    with a failure on every trap (``all``) and with an empty bank (``empty``) (:mod:`failmem.eval.probe`). An
+    agent that reads its bank ends ``shown`` episodes on k far less often than ``empty`` ones, and ``all``
+    ones on the goal.
 
     Args:
-        run_dir: a gridworld training run directory.
+        run_dir: a training run directory, on an env with a teacher (the gridworld, the room, the arm).
         tasks: held-out tasks to probe (default: all of the run's).
         threads: torch CPU threads (0: all cores; 1 beside a training run).
         json_out: print one JSON object instead of a table.
@@ -313,6 +314,8 @@ def probe_command(
                 f"{r['on_other']:>7.3f} {r['no_hit']:>7.3f}"
             )
         print("(on k: the trap shown, or last shown; for an empty bank the same trap k)")
+        if result.get("walks_missed"):
+            print(f"left out: {result['walks_missed']} (task, trap) pairs whose teacher's walk ended elsewhere")
     return result
 
 

@@ -1,14 +1,17 @@
-"""The failure probe: does the agent read *which* block its stored failure ended on? (gridworld)
+"""The failure probe: does the agent read *which* object its stored failure ended on? (any env with a teacher)
 
 For each held-out task and each of its traps k, the agent starts a first episode with a bank that holds
-exactly one failed episode: a shortest walk from the start onto trap k (its last L steps, the last one the
+exactly one failed episode: a walk from the task's start onto trap k (its last L steps, the last one the
 move onto k and its -1), as the agent's own failure would be stored. The same tasks are also run with an
 empty bank. An agent that reads its bank ends the first episode on k far less often than 1/3 (it avoids the
 trap it is shown) and finds the goal more often than with an empty bank; an agent that only needs *some*
 bank (the bank ablation's "shuffled ~ own") ends on k about as often as it ends on any block.
 
-The walks are built from the privileged layout (the scripted oracle's distance fields); the agent sees
-them only as stored frames, actions and rewards, exactly like its own failures.
+The walks are the env's own episodes, acted by its teacher (:class:`failmem.envs.base.Teacher`) told that
+every object but k is a trap: on the gridworld a shortest walk onto k, in the 3D room the scripted oracle's
+walk to box k, on the arm its reach. The agent sees them only as stored frames, actions and rewards, exactly
+like its own failures. A walk that ends elsewhere (the room's walk brushes another box in about 2% of
+rooms) is left out, and counted (``walks_missed``).
 """
 
 from __future__ import annotations
@@ -17,23 +20,40 @@ from collections.abc import Callable
 
 import numpy as np
 
-from failmem.envs.gridworld import MOVES, GridworldBatch, distance_fields
 from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.trials import Outcome, run_trials
 
 
-def walk_to(blocks: np.ndarray, start: np.ndarray, k: int, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """A shortest walk from ``start`` onto block k around the other blocks: (states int16 [n, 2], the cell
-    before each move; actions int64 [n]). blocks int [X, 2]."""
-    field = distance_fields(blocks[None].astype(np.int64), size)[0, k]
-    pos, states, actions = np.asarray(start, np.int64), [], []
-    while field[pos[0], pos[1]] > 0:
-        nxt = np.clip(pos[None] + MOVES, 0, size - 1)
-        a = int(field[nxt[:, 0], nxt[:, 1]].argmin())
-        states.append(pos.copy())
-        actions.append(a)
-        pos = nxt[a]
-    return np.array(states, np.int16).reshape(-1, 2), np.array(actions, np.int64)
+def teacher_walks(env, tasks: np.ndarray, steps: int) -> tuple[dict, np.ndarray]:
+    """Every task's walk onto each of its objects, acted by the env's teacher (told that every other object
+    is a trap), in chunks of ``env.num_envs``.
+
+    Returns ({(task, k): (states [n, *state_shape], actions int64 [n], rewards float32 [n])} for the walks
+    whose episode ended on k within ``steps`` steps, goal int64 [len(tasks)] from the env's reset info)."""
+    from failmem.eval.scripted import TeacherAgent
+
+    x, b = env.num_objects, env.num_envs
+    pairs = [(int(t), k) for t in tasks for k in range(x)]
+    walks, goal = {}, {}
+    for start in range(0, len(pairs), b):
+        chunk = pairs[start : start + b]
+        pad = chunk + [chunk[-1]] * (b - len(chunk))
+        targets = np.array([k for _, k in pad])
+        told = np.where(np.arange(x) == targets[:, None], 0, 1)  # every object but k shown a trap
+        agent = TeacherAgent(env, b, told=told)
+        batch = run_trials(env, agent, np.array([t for t, _ in pad]), steps, [], max_episodes=1)
+        for bslot, first, last, outcome in batch.episodes():
+            if bslot >= len(chunk):
+                continue
+            t, k = chunk[bslot]
+            if batch.goal is not None:
+                goal[t] = int(batch.goal[bslot])
+            if outcome in (Outcome.TRAP, Outcome.SUCCESS) and int(batch.hit[last, bslot]) == k:
+                span = slice(first, last + 1)
+                walks[(t, k)] = (batch.states[span, bslot], batch.actions[span, bslot], batch.rewards[span, bslot])
+    if len(goal) < len(set(int(t) for t in tasks)):
+        raise ValueError("the failure probe needs each task's goal (the env reports none)")
+    return walks, np.array([goal[int(t)] for t in tasks], np.int64)
 
 
 def first_episode_ends(batch) -> np.ndarray:
@@ -54,7 +74,7 @@ def concat_reads(reads: list[MemoryRead]) -> MemoryRead:
 
 
 def failure_probe(
-    env: GridworldBatch,
+    env,
     make_agent: Callable[[int], object],
     make_bank: Callable[[], list[MemoryBank]],
     tasks: np.ndarray,
@@ -63,7 +83,7 @@ def failure_probe(
     """Run the probe on ``tasks`` (held-out ids) in chunks of ``env.num_envs`` trials.
 
     Args:
-        env: a gridworld batch (its task splits hold ``tasks``).
+        env: a TaskEnv with a teacher whose task splits hold ``tasks``.
         make_agent: ``make_agent(num_envs)`` -> an Agent (weights frozen; greedy for the test-time rule).
         make_bank: fresh, empty banks as the agent reads them; the failure goes into each bank that admits
             failures (the success bank of Memory S&F stays empty).
@@ -77,12 +97,17 @@ def failure_probe(
     (``no_hit``), and the number of first episodes (``episodes``). ``shown_own`` is ``shown`` on the pairs
     (task, k) whose empty-bank episode ended on k: shown the failure its own first choice would make, as
     in its second test episode after a failed first (an agent that reads its bank: ``on_shown`` near 0;
-    one that does not: near 1, since the greedy walk is the same)."""
-    lay, size, x = env.tasks.layouts, env.cfg.size, env.cfg.num_blocks
-    pairs = [(int(t), k) for t in tasks for k in range(x) if k != lay.goal[t]]
+    one that does not: near 1, since the greedy walk is the same). ``walks_missed``: the (task, trap) pairs
+    left out because the teacher's walk onto the trap ended elsewhere (with ``all``, a task is left out if
+    any of its walks is)."""
+    x, b = env.num_objects, env.num_envs
+    walks, goals = teacher_walks(env, np.asarray(tasks), steps)
+    goal_of = dict(zip((int(t) for t in tasks), goals))
+    traps = {int(t): [k for k in range(x) if k != goal_of[int(t)]] for t in tasks}
+    pairs = [(t, k) for t in traps for k in traps[t] if all((t, j) in walks for j in traps[t])]
+    missed = sum(len(v) for v in traps.values()) - len(pairs)
     trap = np.array([k for _, k in pairs])  # the shown trap of each pair, in every condition
-    goal = lay.goal[[t for t, _ in pairs]]
-    b = env.num_envs
+    goal = np.array([goal_of[t] for t, _ in pairs])
     out, ends_by = {}, {}
     for condition in ("shown", "all", "empty"):
         ends = []
@@ -96,21 +121,20 @@ def failure_probe(
                 banks = make_bank()
                 stored = {"shown": [k], "empty": []}.get(condition)
                 if stored is None:  # all: every trap, k last
-                    stored = [j for j in range(x) if j not in (k, lay.goal[t])] + [k]
+                    stored = [j for j in traps[t] if j != k] + [k]
                 for j in stored:
-                    states, actions = walk_to(lay.blocks[t], lay.agent[t], j, size)
-                    rewards = np.zeros(len(actions), np.float32)
-                    rewards[-1] = -1.0
+                    states, actions, rewards = walks[(t, j)]
                     for bank in banks:
                         bank.add(t, states, actions, rewards, success=False, hit=j)  # failure banks only
                 reads.append([bank.read(np.array([t]), env.render_states) for bank in banks])
             memory = [concat_reads([r[i] for r in reads]) for i in range(len(reads[0]))]
             batch = run_trials(env, make_agent(b), ids, steps, memory)
             ends.append(first_episode_ends(batch)[: len(chunk)])
-        ends_by[condition] = np.concatenate(ends)
+        ends_by[condition] = np.concatenate(ends) if ends else np.zeros(0, np.int64)
         out[condition] = _shares(ends_by[condition], trap, goal)
     own = ends_by["empty"] == trap
     out["shown_own"] = _shares(ends_by["shown"][own], trap[own], goal[own])
+    out["walks_missed"] = missed
     return out
 
 
@@ -129,25 +153,29 @@ def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
 
 
 def probe_run(run_dir, tasks: int | None = None) -> dict:
-    """``failmem probe RUN_DIR``: the probe with a gridworld run's latest weights, frozen, greedy, on its first
-    ``tasks`` held-out tasks (None: all of them). ConfigError for a run on another env."""
+    """``failmem probe RUN_DIR``: the probe with a run's latest weights, frozen, greedy, on its first ``tasks``
+    held-out tasks (None: all of them). ConfigError for a run on an env without a teacher."""
     import torch
 
     from failmem.algos.agents import NetAgent, make_banks
     from failmem.algos.train import trainer_from_run
+    from failmem.envs.base import has_teacher
     from failmem.errors import ConfigError
 
     trainer = trainer_from_run(run_dir)
     cfg = trainer.cfg
-    if cfg.env != "gridworld":
-        raise ConfigError(f"the failure probe walks gridworld layouts (the run is on {cfg.env})")
+    if not has_teacher(trainer.env):
+        raise ConfigError(
+            f"the failure probe walks onto each trap by the env's teacher (untried_moves); --env {cfg.env} "
+            "offers none (GymTaskAdapter(..., teacher=fn))"
+        )
     pool = np.asarray(trainer.env.test_tasks)
     tasks = len(pool) if tasks is None else tasks
     if not 1 <= tasks <= len(pool):
         raise ConfigError(f"--tasks must be between 1 and {len(pool)}, the run's held-out tasks (got {tasks})")
     trainer.net.eval()
     gen = torch.Generator().manual_seed(0)
-    steps = cfg.gridworld.max_episode_steps
+    steps = int(trainer.env.max_episode_steps)
     result = failure_probe(
         trainer.env,
         lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),

@@ -49,11 +49,15 @@ class TeacherAgent:
         env: a TaskEnv with a teacher (its ``untried_moves`` is called with the states of ``info``).
         num_envs: B.
         seed: for the moves of steps the teacher leaves unlabelled.
+        told: int8 [B, X], what each slot is told before it is shown anything (the ``known`` code of
+            :meth:`failmem.envs.base.Teacher.untried_moves`; None: nothing). Told that every object but k
+            is a trap, it walks onto k (the failure probe's walks).
     """
 
-    def __init__(self, env, num_envs: int, seed: int = 0):
+    def __init__(self, env, num_envs: int, seed: int = 0, told: np.ndarray | None = None):
         self.env, self.num_envs = env, num_envs
-        self.known = np.zeros((num_envs, env.num_objects), np.int8)
+        self.told = np.zeros((num_envs, env.num_objects), np.int8) if told is None else np.asarray(told, np.int8)
+        self.known = self.told.copy()
         self.task_ids = np.zeros(num_envs, np.int64)
         self._forget = np.zeros(num_envs, bool)
         self.rng = np.random.default_rng(seed)
@@ -70,14 +74,14 @@ class TeacherAgent:
 
     def start(self, task_ids, memory):
         self.task_ids = np.asarray(task_ids, np.int64).copy()
-        self.known[:] = 0
+        self.known[:] = self.told
         self._shown(memory, np.arange(self.num_envs))
 
     def restart(self, mask, memory, keep_context):
         if keep_context:
             return
         slots = np.flatnonzero(mask)
-        self.known[slots] = 0
+        self.known[slots] = self.told[slots]
         self._forget[slots] = True  # the end that restarted them is outside the new context
         self._shown(memory, slots)
 
