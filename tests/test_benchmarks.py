@@ -94,7 +94,8 @@ def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_p
     printed = run("benchmarks/failure_probe.py", str(run_dir), "--tasks", "4", "--out", str(probe))
     out = json.loads(printed.splitlines()[-1])
     assert json.loads(probe.read_text()) == out
-    assert out["agent"] == "memory" and out["shown"]["episodes"] == out["empty"]["episodes"] == 8
+    pairs = 8 - out["walks_missed"]  # the smoke preset's episodes end after 20 steps: longer walks are left out
+    assert out["agent"] == "memory" and out["shown"]["episodes"] == out["empty"]["episodes"] == pairs > 0
     for cond in ("shown", "all", "empty"):
         shares = out[cond]
         assert abs(shares["on_shown"] + shares["on_goal"] + shares["on_other"] + shares["no_hit"] - 1) < 1e-3
