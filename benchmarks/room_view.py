@@ -80,19 +80,13 @@ def drawn(cfg: MiniWorldConfig, samples, views: np.ndarray) -> dict:
     }
 
 
-def probe(cfg: MiniWorldConfig, train, test, epochs: int, seed: int = 0) -> dict:
-    """Held-out accuracy of the Nature CNN and a linear head trained on (view, teacher's move) pairs."""
+def fit_probe(xtr, ytr, xte, yte, classes: int, epochs: int, seed: int = 0) -> dict:
+    """Held-out accuracy of the Nature CNN and a linear head trained on (frame uint8 [n, H, W, 3], move int
+    [n]) pairs for ``epochs`` passes (Adam 5e-4, batches of 64), and the majority move's share."""
     torch.manual_seed(seed)
-    red = np.arange(cfg.num_boxes) == 0
-
-    def labels(samples):
-        return torch.tensor([int(oracle_moves(cfg, layout(cfg, t)["boxes"], pose, red)) for t, pose in samples])
-
-    (xtr, str_), (xte, ste) = train, test
-    ytr, yte = labels(str_), labels(ste)
-    xtr, xte = torch.from_numpy(xtr), torch.from_numpy(xte)
-    enc = make_encoder("nature", xtr.shape[1:], 256, False, 0)
-    head = nn.Linear(256, 3)
+    xtr, xte, ytr, yte = (torch.as_tensor(np.asarray(a)) for a in (xtr, xte, ytr, yte))
+    enc = make_encoder("nature", tuple(xtr.shape[1:]), 256, False, 0)
+    head = nn.Linear(256, classes)
     opt = torch.optim.Adam([*enc.parameters(), *head.parameters()], 5e-4)
     for _ in range(epochs):
         perm = torch.randperm(len(xtr))
@@ -105,6 +99,17 @@ def probe(cfg: MiniWorldConfig, train, test, epochs: int, seed: int = 0) -> dict
     with torch.no_grad():
         acc = (head(torch.relu(enc(xte))).argmax(-1) == yte).float().mean().item()
     return {"probe_accuracy": acc, "majority": float(np.bincount(yte.numpy()).max() / len(yte))}
+
+
+def probe(cfg: MiniWorldConfig, train, test, epochs: int, seed: int = 0) -> dict:
+    """The teacher's move towards the red box, from one frame (:func:`fit_probe`)."""
+    red = np.arange(cfg.num_boxes) == 0
+
+    def labels(samples):
+        return np.array([int(oracle_moves(cfg, layout(cfg, t)["boxes"], pose, red)) for t, pose in samples])
+
+    (xtr, str_), (xte, ste) = train, test
+    return fit_probe(xtr, labels(str_), xte, labels(ste), 3, epochs, seed)
 
 
 def main() -> None:

@@ -105,6 +105,20 @@ def test_miniworld_actions_and_timeout():
     assert truncated and not terminated and not info["is_success"]
 
 
+def test_the_arm_field_of_view_draws_its_balls_larger_when_narrower():
+    """``--reacher.cam-fov``: the same state drawn with a narrower view shows more ball pixels (the
+    benchmark that measured it, benchmarks/arm_view.py), in the env's frames and the bank's alike."""
+    counts = {}
+    for fov in (50.0, 30.0):
+        env = URReacherEnv(cfg=ReacherConfig(obs_px=48, cam_fov=fov))
+        _, info = env.reset(options={"task": 3})
+        view = env.render_obs().astype(int)
+        np.testing.assert_array_equal(env.render_states(np.array([3]), info["state"][None])[0], view)
+        counts[fov] = int(((view[..., 0] > 90) & (view[..., 1:].max(-1) < 0.5 * view[..., 0])).sum())  # red
+        env.close()
+    assert counts[30.0] > 1.5 * counts[50.0] > 0, counts
+
+
 def _action(dx, dy, dz):
     return int(np.flatnonzero(np.isclose(ACTIONS, [dx, dy, dz]).all(1))[0])
 

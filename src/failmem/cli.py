@@ -28,7 +28,7 @@ commands:
   bench train   measure the whole training loop (env, rollout, update)
   compare       train agents x seeds side by side into one results folder (the paper's comparisons)
   video         videos of a trained agent's test episodes with its memory bank and attention
-  probe         the failure probe: does a trained agent avoid the block its stored failure ended on?
+  probe         the failure probe: does a trained agent avoid the object its stored failure ended on?
   export        a trained run's weights and config as a shipped agent (pretrained/)
 
 failmem COMMAND --help lists the options of a command."""

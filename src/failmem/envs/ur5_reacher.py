@@ -126,6 +126,9 @@ class ReacherConfig:
     home: tuple[float, float, float] = (0.45, 0.0, 0.30)
     """The end effector's position at the start of every episode."""
     obs_px: int = 64
+    cam_fov: float = 50.0
+    """The camera's vertical field of view, degrees (it looks at the table from in front of and above the
+    arm; a smaller one draws the balls larger: ``benchmarks/arm_view.py``)."""
     max_episode_steps: int = 80
     num_train_tasks: int = 1_000
     num_test_tasks: int = 200
@@ -137,7 +140,9 @@ class ReacherConfig:
         if not 1 <= self.num_balls <= len(COLOURS):
             raise ConfigError(f"--reacher.num-balls must be between 1 and {len(COLOURS)} (got {self.num_balls})")
         check_choice("--reacher.arm", self.arm, ("primitive", "mesh"))
-        check_positive_fields(self, "reacher", ("obs_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"))
+        check_positive_fields(
+            self, "reacher", ("obs_px", "cam_fov", "max_episode_steps", "num_train_tasks", "num_test_tasks")
+        )
 
 
 def layout(cfg: ReacherConfig, task_id: int) -> dict:
@@ -212,7 +217,7 @@ class URReacherEnv(gym.Env):
         self.view = c.computeViewMatrix(
             cameraEyePosition=[1.2, 0, 0.9], cameraTargetPosition=[0.4, 0, 0], cameraUpVector=[-1, 0, 0]
         )
-        self.proj = c.computeProjectionMatrixFOV(fov=50, aspect=1.0, nearVal=0.05, farVal=3.0)
+        self.proj = c.computeProjectionMatrixFOV(fov=cfg.cam_fov, aspect=1.0, nearVal=0.05, farVal=3.0)
         self.observation_space = spaces.Box(0, 255, (cfg.obs_px, cfg.obs_px, 3), np.uint8)
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.down = c.getQuaternionFromEuler([0, math.pi / 2, 0])  # the ee frame's x axis (the tool) points down

@@ -11,7 +11,7 @@ The walks are the env's own episodes, acted by its teacher (:class:`failmem.envs
 every object but k is a trap: on the gridworld a shortest walk onto k, in the 3D room the scripted oracle's
 walk to box k, on the arm its reach. The agent sees them only as stored frames, actions and rewards, exactly
 like its own failures. A walk that ends elsewhere (the room's walk brushes another box in about 2% of
-rooms) is left out, and counted (``walks_missed``).
+rooms) or runs past the episode's step limit is left out, and counted (``walks_missed``).
 """
 
 from __future__ import annotations

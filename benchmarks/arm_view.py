@@ -1,0 +1,99 @@
+"""What the arm's camera shows of its balls, by field of view (issue 38; the room's: room_view.py).
+
+For each ``--reacher.cam-fov`` given, on the same random tip positions (inside the balls' region, at the
+env's heights) of random training tasks:
+
+- **drawn**: the fraction of balls with at least one pixel of their colour in the frame, and their mean
+  pixel count;
+- **probe**: how well the cpu preset's encoder (the Nature CNN) learns, from that one frame, the teacher's
+  move towards the red ball (:func:`failmem.envs.ur5_reacher.oracle_moves` with only ball 0 a candidate,
+  one of 27 moves), held out, against always answering the most frequent move.
+
+    python benchmarks/arm_view.py [--fovs 50 35] [--px 48] [--frames 6000] [--epochs 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+from room_view import fit_probe
+
+from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
+
+COLOUR_CHANNEL = (0, 1, 2)  # red, green, blue: ball i's dominant channel
+
+
+def samples(cfg: ReacherConfig, n: int, seed: int) -> list[tuple[int, np.ndarray]]:
+    """n (training task, tip target) pairs, the tip anywhere over the region at the env's heights."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([cfg.region_x[0], cfg.region_y[0], cfg.z_range[0] + 0.06])
+    hi = np.array([cfg.region_x[1], cfg.region_y[1], cfg.z_range[1]])
+    return [(int(rng.integers(cfg.num_train_tasks)), rng.uniform(lo, hi)) for _ in range(n)]
+
+
+def frames(env: URReacherEnv, pairs) -> tuple[np.ndarray, np.ndarray]:
+    """uint8 [n, px, px, 3] views and float [n, 3] tips (where the inverse kinematics put it)."""
+    views, tips = [], []
+    for t, target in pairs:
+        env.set_task(t)
+        env.move_tip(target)
+        views.append(env.render_obs())
+        tips.append(env.tip())
+    return np.stack(views), np.stack(tips)
+
+
+def drawn(cfg: ReacherConfig, views: np.ndarray) -> dict:
+    seen, pixels = [], []
+    for img in views.astype(np.int64):
+        for i in range(cfg.num_balls):
+            own = img[..., COLOUR_CHANNEL[i]]
+            mask = (own > 90) & (np.delete(img, COLOUR_CHANNEL[i], -1).max(-1) < 0.5 * own)
+            seen.append(mask.any())
+            pixels.append(int(mask.sum()))
+    return {"balls": len(seen), "drawn": float(np.mean(seen)), "pixels": float(np.mean(pixels))}
+
+
+def labels(cfg: ReacherConfig, pairs, tips: np.ndarray) -> np.ndarray:
+    red = np.arange(cfg.num_balls) == 0
+    return np.array([int(oracle_moves(layout(cfg, t)["balls"], tip, red)) for (t, _), tip in zip(pairs, tips)])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--fovs", type=float, nargs="+", default=[50.0, 35.0])
+    p.add_argument("--px", type=int, default=48)
+    p.add_argument("--frames", type=int, default=6000, help="training frames of the probe (held out: a sixth)")
+    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for fov in args.fovs:
+        t0 = time.perf_counter()
+        cfg = ReacherConfig(obs_px=args.px, cam_fov=fov)
+        env = URReacherEnv(cfg=cfg)
+        train_p, test_p = samples(cfg, args.frames, 1), samples(cfg, max(args.frames // 6, 1), 2)
+        (xtr, ttr), (xte, tte) = frames(env, train_p), frames(env, test_p)
+        env.close()
+        fit = fit_probe(xtr, labels(cfg, train_p, ttr), xte, labels(cfg, test_p, tte), len(ACTIONS), args.epochs)
+        row = {"cam_fov": fov, "px": args.px, **drawn(cfg, xte), **fit}
+        rows.append(row | {"seconds": time.perf_counter() - t0})
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return
+    print("| field of view (deg) | balls drawn | their pixels | probe accuracy | majority move |")
+    print("| --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(
+            f"| {r['cam_fov']:g} | {r['drawn']:.3f} of {r['balls']} | {r['pixels']:.1f} of {r['px'] ** 2} "
+            f"| {r['probe_accuracy']:.3f} | {r['majority']:.3f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
