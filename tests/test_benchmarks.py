@@ -241,3 +241,12 @@ def test_pixel_loop_and_profile_train_run_at_the_smoke_preset():
     table = run("benchmarks/pixel_loop.py", *args)
     rows = [line for line in table.splitlines() if line.startswith("| gridworld") or line.startswith("| miniworld")]
     assert len(rows) == 2 and rows[0].split("|")[4].strip() == "1.00x"
+
+
+def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_probe():
+    tiny = ("--frames", "60", "--epochs", "1", "--json")
+    room = json.loads(run("benchmarks/room_view.py", "--heights", "1.5", "0.8", *tiny))
+    assert [r["cam_height"] for r in room] == [1.5, 0.8]
+    assert room[1]["pixels"] > room[0]["pixels"]  # the lower camera draws the boxes in front larger
+    arm = json.loads(run("benchmarks/arm_view.py", "--fovs", "50", *tiny))
+    assert arm[0]["balls"] == 30 and 0 < arm[0]["pixels"] and 0 <= arm[0]["probe_accuracy"] <= 1
