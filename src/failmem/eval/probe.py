@@ -52,7 +52,9 @@ def teacher_walks(env, tasks: np.ndarray, steps: int) -> tuple[dict, np.ndarray]
                 span = slice(first, last + 1)
                 walks[(t, k)] = (batch.states[span, bslot], batch.actions[span, bslot], batch.rewards[span, bslot])
     if len(goal) < len(set(int(t) for t in tasks)):
-        raise ValueError("the failure probe needs each task's goal (the env reports none)")
+        from failmem.errors import ConfigError
+
+        raise ConfigError("the failure probe needs each task's goal: the env reports none (info 'goal' at reset)")
     return walks, np.array([goal[int(t)] for t in tasks], np.int64)
 
 
