@@ -19,12 +19,9 @@ import json
 import time
 
 import numpy as np
-import torch
-from room_view import fit_probe
+from room_view import colour_mask, fit_probe, parse_view_args
 
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
-
-COLOUR_CHANNEL = (0, 1, 2)  # red, green, blue: ball i's dominant channel
 
 
 def samples(cfg: ReacherConfig, n: int, seed: int) -> list[tuple[int, np.ndarray]]:
@@ -50,8 +47,7 @@ def drawn(cfg: ReacherConfig, views: np.ndarray) -> dict:
     seen, pixels = [], []
     for img in views.astype(np.int64):
         for i in range(cfg.num_balls):
-            own = img[..., COLOUR_CHANNEL[i]]
-            mask = (own > 90) & (np.delete(img, COLOUR_CHANNEL[i], -1).max(-1) < 0.5 * own)
+            mask = colour_mask(img, i)  # red, green, blue: ball i's channel
             seen.append(mask.any())
             pixels.append(int(mask.sum()))
     return {"balls": len(seen), "drawn": float(np.mean(seen)), "pixels": float(np.mean(pixels))}
@@ -65,13 +61,7 @@ def labels(cfg: ReacherConfig, pairs, tips: np.ndarray) -> np.ndarray:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--fovs", type=float, nargs="+", default=[50.0, 35.0])
-    p.add_argument("--px", type=int, default=48)
-    p.add_argument("--frames", type=int, default=6000, help="training frames of the probe (held out: a sixth)")
-    p.add_argument("--epochs", type=int, default=6)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    args = parse_view_args(p)
     rows = []
     for fov in args.fovs:
         t0 = time.perf_counter()

@@ -57,6 +57,13 @@ def frames(env: MiniWorldBoxesEnv, samples) -> np.ndarray:
     return np.stack(out)
 
 
+def colour_mask(img: np.ndarray, channel: int) -> np.ndarray:
+    """bool [H, W]: the pixels of int [H, W, 3] where ``channel`` (0 red, 1 green, 2 blue) is bright and
+    dominates the other two (an object of that colour, lit or shaded)."""
+    own = img[..., channel]
+    return (own > 90) & (np.delete(img, channel, -1).max(-1) < 0.5 * own)
+
+
 def drawn(cfg: MiniWorldConfig, samples, views: np.ndarray) -> dict:
     """How much of the boxes in front of the agent the views show (the module docstring)."""
     seen, pixels, top = [], [], []
@@ -66,8 +73,7 @@ def drawn(cfg: MiniWorldConfig, samples, views: np.ndarray) -> dict:
             bearing = (math.atan2(-rel[1], rel[0]) - pose[2] + math.pi) % (2 * math.pi) - math.pi  # MiniWorld's
             if abs(bearing) >= math.radians(25):  # dir_vec is (cos d, 0, -sin d)
                 continue
-            own = img[..., i]  # red, green, blue: box i's channel
-            mask = (own > 90) & (np.delete(img, i, -1).max(-1) < 0.5 * own)
+            mask = colour_mask(img, i)  # red, green, blue: box i's channel
             seen.append(mask.any())
             pixels.append(int(mask.sum()))
             if mask.any():
@@ -112,9 +118,9 @@ def probe(cfg: MiniWorldConfig, train, test, epochs: int, seed: int = 0) -> dict
     return fit_probe(xtr, labels(str_), xte, labels(ste), 3, epochs, seed)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--heights", type=float, nargs="+", default=[1.5, 0.8])
+def parse_view_args(p: argparse.ArgumentParser) -> argparse.Namespace:
+    """The options every view benchmark shares (view size, probe size, threads, --json), parsed; sets the
+    torch threads."""
     p.add_argument("--px", type=int, default=48)
     p.add_argument("--frames", type=int, default=6000, help="training frames of the probe (held out: a sixth)")
     p.add_argument("--epochs", type=int, default=6)
@@ -122,6 +128,13 @@ def main() -> None:
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    return args
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--heights", type=float, nargs="+", default=[1.5, 0.8])
+    args = parse_view_args(p)
     rows = []
     for h in args.heights:
         t0 = time.perf_counter()
