@@ -44,6 +44,8 @@ CONFIGS = {
                                     "--ppo.num-trials", "32", "--ppo.minibatch-trials", "8", "--env-workers", "0"],
     "reacher-48px-0workers": ["--env", "reacher", "--reacher.obs-px", "48", "--ppo.num-trials", "32",
                               "--ppo.minibatch-trials", "8", "--env-workers", "0"],
+    "miniworld-redraw": ["--env", "miniworld", "--memory.frames-mb", "0"],  # the banks keep no frames
+    "reacher-redraw": ["--env", "reacher", "--memory.frames-mb", "0"],
 }  # fmt: skip
 
 

@@ -81,35 +81,3 @@ def test_protocol_through_the_adapter_reaches_the_optimal_curve():
     s = result.summary()
     assert s["success_by_episode"] == [1 / 3, 2 / 3, 1.0, 1.0]
     assert s["error_modes"]["Success"] == 1.0
-
-
-def test_the_bank_renderer_draws_each_stored_state_once_and_stays_bounded():
-    """The bank renders its stored steps at every read; StateRenderer keeps the frames it drew, so a second
-    read of the same states draws nothing and returns the same frames, and the cache holds at most its size."""
-    from failmem.envs.adapter import StateRenderer
-
-    class Painter:
-        drawn = 0
-
-        def render_states(self, task_ids, states):
-            Painter.drawn += len(task_ids)
-            return (
-                (np.asarray(task_ids)[:, None, None, None] * 7 + np.asarray(states)[:, None, None, :1])
-                .astype(np.uint8)
-                .repeat(2, 1)
-                .repeat(2, 2)
-                .repeat(3, 3)
-            )
-
-    render = StateRenderer(Painter, cache=10)
-    tasks, states = np.array([1, 1, 2, 3]), np.arange(8, dtype=np.float32).reshape(4, 2)
-    first = render(tasks, states)
-    assert Painter.drawn == 4
-    again = render(tasks[::-1], states[::-1])
-    assert Painter.drawn == 4 and np.array_equal(again, first[::-1])
-    assert np.array_equal(first, Painter().render_states(tasks, states))  # a hit is the frame itself
-    render(np.arange(20), np.zeros((20, 2), np.float32))
-    assert len(render.frames) == 10
-    off = StateRenderer(Painter, cache=0)
-    off(tasks, states), off(tasks, states)
-    assert len(off.frames) == 0

@@ -34,10 +34,11 @@ def test_task_protocol_and_disjoint_splits(name):
     assert obs.dtype == np.uint8 and np.array_equal(obs[0], obs[1])  # a task is deterministic by its id
     again, _ = env.reset(np.array([4, 3]))
     assert not np.array_equal(again[0], again[1])
-    # The bank's compact state renders back to the observation it came from.
-    for _ in range(5):
-        obs, *_, info = env.step(np.zeros(2, np.int64))
-    assert np.abs(env.render_states(env.task_ids, info["state"]).astype(int) - obs.astype(int)).mean() < 1.0
+    # The bank's compact state draws back exactly the observation it came from (the banks keep either).
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, *_, info = env.step(rng.integers(0, env.single_action_space.n, 2))
+        np.testing.assert_array_equal(env.render_states(env.task_ids, info["state"]), obs)
 
 
 @pytest.mark.parametrize("env_id", ["failmem/MiniWorldBoxes-v0", "failmem/URReacher-v0"])
@@ -209,3 +210,26 @@ def test_every_view_size_trains_or_is_refused_in_one_line(tmp_path):
     assert "--model.encoder nature needs images of at least 36x36" in proc.stderr and "small" in proc.stderr
     cli(*args, "--model.encoder", "small", "--run-dir", str(tmp_path / "b"))
     assert json.loads((tmp_path / "b" / "config.json").read_text())["miniworld"]["obs_px"] == 32
+
+
+def test_keeping_the_banks_frames_changes_no_weight_and_saves_draws(tmp_path):
+    """The room trained with the banks keeping their frames (--memory.frames-mb, the default) ends with the
+    same weights as with every stored step drawn at every read, and its banks drew fewer frames."""
+    from dataclasses import replace
+
+    import torch
+
+    from failmem.algos.train import Trainer
+    from failmem.config import preset
+
+    cfg = replace(preset("smoke", env="miniworld"), threads=1, total_steps=3 * 8 * 20)
+    runs = {}
+    for frames_mb in (0, 64):
+        memory = replace(cfg.memory, frames_mb=frames_mb)
+        trainer = Trainer(replace(cfg, memory=memory, run_dir=tmp_path / f"mb{frames_mb}"), quiet=True)
+        trainer.run()
+        runs[frames_mb] = trainer
+    a, b = runs[0].state_dict()["model"], runs[64].state_dict()["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert runs[64].banks[0].frames_nbytes() > 0 and runs[0].banks[0].frames_nbytes() == 0
+    assert runs[64].banks[0].frames_drawn < runs[0].banks[0].frames_drawn

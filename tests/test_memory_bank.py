@@ -90,6 +90,85 @@ def test_read_renders_observations():
     assert (read.obs[0] == 0).all() and (read.obs[:, 1] == 0).all()
 
 
+def paint(task_ids, states):
+    """A renderer whose frame encodes (task, state): [M, 2, 2, 3]."""
+    out = np.zeros((len(states), 2, 2, 3), np.uint8)
+    out[:, 0, 0, 0] = task_ids
+    out[:, 0, 1, 1], out[:, 1, 0, 2] = np.asarray(states)[:, 0] % 256, np.asarray(states)[:, 1]
+    return out
+
+
+class Counting:
+    def __init__(self):
+        self.drawn = 0
+
+    def __call__(self, task_ids, states):
+        self.drawn += len(task_ids)
+        return paint(task_ids, states)
+
+
+@pytest.mark.parametrize("when_full", ["evict_oldest", "clear", "clear_successes"])
+@pytest.mark.parametrize("frames_mb", [1.0, 300 / 2**20])  # every task's frames, or two tasks' (144 B each)
+def test_kept_frames_are_the_frames_drawn_and_stay_within_the_budget(when_full, frames_mb):
+    """A bank that keeps its episodes' frames reads the same observations as one that draws every step,
+    draws nothing a second time while the frames fit, and holds at most ``frames_mb`` of them."""
+    admit = "all" if when_full == "clear_successes" else "failures"
+    keeping = MemoryBank(3, 4, (2,), np.int16, admit=admit, when_full=when_full, frames_mb=frames_mb)
+    drawing = MemoryBank(3, 4, (2,), np.int16, admit=admit, when_full=when_full)
+    count, rng = Counting(), np.random.default_rng(0)
+    for _ in range(300):
+        task, n = int(rng.integers(0, 6)), int(rng.integers(1, 7))
+        states, actions, rewards = episode(n, int(rng.integers(0, 999)))
+        success = bool(rng.random() < 0.3)
+        for bank in (keeping, drawing):
+            bank.add(task, states, actions, rewards, success=success, obs=paint(np.full(n, task), states))
+        tasks = rng.integers(0, 6, int(rng.integers(1, 4)))
+        np.testing.assert_array_equal(keeping.read(tasks, count).obs, drawing.read(tasks, paint).obs)
+        assert keeping.frames_nbytes() <= frames_mb * 2**20
+    before = keeping.frames_drawn  # stored steps drawn (not the one frame that tells an empty read's shape)
+    keeping.read([1, 2], count), keeping.read([1, 2], count)
+    if frames_mb >= 1:
+        assert before == 0 and keeping.frames_drawn == 0  # every frame came with its episode
+    else:
+        assert before > 0 and keeping.frames_drawn - before <= 24  # the first of the two reads at most
+    assert drawing.frames_nbytes() == 0 and drawing.frames_drawn > 0  # frames_mb 0 keeps none
+
+
+def test_kept_frames_are_not_checkpointed_and_are_drawn_again():
+    bank = MemoryBank(2, 3, (2,), np.int16, frames_mb=1)
+    states, actions, rewards = episode(3, 5)
+    bank.add(4, states, actions, rewards, success=False, obs=paint(np.full(3, 4), states))
+    copy = MemoryBank(2, 3, (2,), np.int16, frames_mb=1)
+    copy.load_state_dict(bank.state_dict())
+    count = Counting()
+    np.testing.assert_array_equal(copy.read([4], count).obs, bank.read([4], count).obs)
+    assert count.drawn == 3  # the copy drew its 3 steps once; the original kept them
+    copy.read([4], count)
+    assert count.drawn == 3
+
+
+def test_a_checkpoint_of_float32_states_loads_into_a_float64_bank():
+    """The room's states were float32 until 2026-12-21 (float64 now, to draw exactly): old runs resume."""
+    old = MemoryBank(2, 3, (3,), np.float32)
+    old.add(5, np.full((3, 3), 0.1, np.float32), np.zeros(3), np.zeros(3), success=False)
+    new = MemoryBank(2, 3, (3,), np.float64)
+    new.load_state_dict(old.state_dict())
+    assert new.read([5]).states.dtype == np.float64 and np.allclose(new.read([5]).states[:, 0, 0], 0.1)
+    with pytest.raises(ValueError, match="differ"):
+        MemoryBank(2, 3, (3,), np.int16).load_state_dict(old.state_dict())
+
+
+def test_a_bank_keeps_frames_only_on_an_env_that_draws_them():
+    from types import SimpleNamespace
+
+    from gymnasium import spaces
+
+    space = spaces.Box(0, 9, (2,), np.int16)
+    assert MemoryBank.for_env(SimpleNamespace(state_space=space), 2, 3, frames_mb=64).frames_bytes == 0
+    drawn = SimpleNamespace(state_space=space, draws_frames=True)
+    assert MemoryBank.for_env(drawn, 2, 3, frames_mb=64).frames_bytes == 64 * 2**20
+
+
 def test_state_dict_round_trip():
     bank = MemoryBank(3, 4, (2,), np.int16)
     rng = np.random.default_rng(0)
@@ -117,6 +196,8 @@ def test_bad_settings_name_the_option():
         MemoryBank(8, 6, (2,), np.int16, admit="some")
     with pytest.raises(ConfigError, match="--memory.capacity"):
         MemoryBank(0, 6, (2,), np.int16)
+    with pytest.raises(ConfigError, match="--memory.frames-mb"):
+        MemoryBank(8, 6, (2,), np.int16, frames_mb=-1)
 
 
 def test_paper_scale_fits_in_ram():

@@ -61,7 +61,8 @@ def fill_banks(trainer, rollouts: int, seed: int = 0) -> None:
     """Fill the banks of the tasks of the trainer's next ``rollouts`` rollouts to capacity (the steady state
     of a long run, when the memory reader has the most to encode). Each stored episode is L consecutive
     steps of a random-action walk on its task, so the stored frames repeat as a wandering agent's do (the
-    update encodes each distinct frame once: a bank of identical frames would flatter it)."""
+    update encodes each distinct frame once: a bank of identical frames would flatter it). The banks keep the
+    walk's frames as a run's banks keep its episodes' (``--memory.frames-mb``)."""
     env, mem = trainer.env, trainer.cfg.memory
     rng = np.random.default_rng(seed)
     tasks = upcoming_tasks(trainer, rollouts)
@@ -69,11 +70,12 @@ def fill_banks(trainer, rollouts: int, seed: int = 0) -> None:
     for start in range(0, len(tasks), env.num_envs):
         chunk = tasks[start : start + env.num_envs]
         slots = np.resize(chunk, env.num_envs)  # pad a last partial chunk with repeats
-        _, info = env.reset(slots)
+        obs, info = env.reset(slots)
         states = np.empty((walk, env.num_envs, *env.state_space.shape), env.state_space.dtype)
+        frames = np.empty((walk, *obs.shape), obs.dtype)
         for t in range(walk):
-            states[t] = info[INFO_STATE]
-            _, _, _, _, info = env.step(rng.integers(0, env.single_action_space.n, env.num_envs))
+            states[t], frames[t] = info[INFO_STATE], obs
+            obs, _, _, _, info = env.step(rng.integers(0, env.single_action_space.n, env.num_envs))
         actions = rng.integers(0, env.single_action_space.n, mem.length)
         rewards = np.zeros(mem.length, np.float32)
         rewards[-1] = -1.0
@@ -81,8 +83,8 @@ def fill_banks(trainer, rollouts: int, seed: int = 0) -> None:
             for bank in trainer.banks:
                 success = bank.admit == "successes"
                 for k in range(mem.capacity):
-                    window = states[k * mem.length : (k + 1) * mem.length, i]
-                    bank.add(task, window, actions, rewards, success=success)
+                    window = slice(k * mem.length, (k + 1) * mem.length)
+                    bank.add(task, states[window, i], actions, rewards, success=success, obs=frames[window, i])
 
 
 def bench_train(cfg, rollouts: int = 5, full_banks: bool = True) -> dict:

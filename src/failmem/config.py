@@ -50,10 +50,17 @@ class MemoryConfig:
     forget: float = 0.0
     """Probability that a training trial's task has its bank emptied before the trial, so that training
     also meets first visits with an empty bank, as every evaluation task does (0: the paper)."""
+    frames_mb: float = 4096
+    """Megabytes of observations the banks keep beside their stored steps, on an env that draws its frames
+    (the 3D room, the arm: a draw costs about an env step): the frames the episodes were acted on, so that
+    a read draws only what no longer fits (the frames of the tasks read longest ago). The same frames either
+    way, so it changes only the time: 0 draws every stored step at every read. The room's 10,000 tasks with
+    full banks take 3.3 GB at 48x48 (docs/performance.md); not saved in checkpoints."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
         check_positive({"--memory.capacity": self.capacity, "--memory.length": self.length})
+        check_non_negative({"--memory.frames-mb": self.frames_mb})
         check_choice("--memory.write", self.write, MEMORY_WRITE_RULES)
         if not 0 <= self.forget <= 1:
             raise ConfigError(f"--memory.forget must lie in [0, 1] (got {self.forget})")

@@ -154,9 +154,9 @@ RESUMABLE_CHANGES = {
 
 def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
     """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES."""
-    mine, theirs = (
-        to_dict(replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES})),
-        to_dict(saved),
+    mine, theirs = (  # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
+        json.loads(json.dumps(to_dict(c)))
+        for c in (replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES}), saved)
     )
     if mine != theirs:
         diff = sorted(k for k in mine if mine[k] != theirs[k])

@@ -269,7 +269,7 @@ def _write_and_reread(env, agent, rec, banks, t, episode_first, ended, episode_i
         for bank in banks:
             bank.add(
                 rec.task_ids[i], rec.states[steps, i], rec.actions[steps, i], rec.rewards[steps, i],
-                bool(info[INFO_IS_SUCCESS][i]), hit=int(rec.hit[t, i]),
+                bool(info[INFO_IS_SUCCESS][i]), hit=int(rec.hit[t, i]), obs=rec.obs[steps, i],
             )  # fmt: skip
     if t + 1 == rec.num_steps:
         return
@@ -304,5 +304,6 @@ def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = Fal
             batch.rewards[steps, b],
             success=outcome == Outcome.SUCCESS,
             hit=int(batch.hit[last, b]),
+            obs=batch.obs[steps, b],
         )
     return admitted

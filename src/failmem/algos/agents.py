@@ -99,8 +99,12 @@ def agent_spec(name: str) -> AgentSpec:
     return AGENTS[name]
 
 
-def make_banks(spec: AgentSpec, env, capacity: int, length: int) -> list[MemoryBank]:
-    return [MemoryBank.for_env(env, capacity, length, admit, when_full) for admit, when_full in spec.banks]
+def make_banks(spec: AgentSpec, env, memory) -> list[MemoryBank]:
+    """The agent's banks on ``env`` with the sizes of ``memory`` (a :class:`failmem.config.MemoryConfig`)."""
+    return [
+        MemoryBank.for_env(env, memory.capacity, memory.length, admit, when_full, memory.frames_mb)
+        for admit, when_full in spec.banks
+    ]
 
 
 def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:

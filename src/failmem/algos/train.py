@@ -54,7 +54,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
-        self.banks = make_banks(self.spec, self.env, cfg.memory.capacity, cfg.memory.length)
+        self.banks = make_banks(self.spec, self.env, cfg.memory)
         self.net = policy_for(cfg, self.spec, self.env, train_context(cfg)).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks

@@ -11,7 +11,6 @@ training's labels (:class:`failmem.envs.base.Teacher`): without one the env trai
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -60,6 +59,7 @@ class GymTaskAdapter:
         self.single_action_space = self.envs[0].action_space
         self.state_space = self.single_observation_space if state_space is None else state_space
         self._render = render
+        self.draws_frames = render is not None  # the banks keep the frames (``--memory.frames-mb``)
         self.train_tasks = np.asarray(train_tasks, np.int64)
         self.test_tasks = np.asarray(test_tasks, np.int64)
         self.num_objects = num_objects
@@ -124,44 +124,31 @@ class GymTaskAdapter:
 
 class StateRenderer:
     """The memory bank's renderer for an env that reports a compact state: a copy of the env of its own,
-    built on first use, draws ``(task_ids [M], states [M, ...])`` with its ``render_states``.
+    built on first use, draws ``(task_ids [M], states [M, ...])`` with its ``render_states``. (The banks keep
+    the frames, ``--memory.frames-mb``: it draws only what they lost.)"""
 
-    The bank renders every stored step again at every read (each episode start of each trial), so the
-    frames it drew last are kept: the ``cache`` most recent (task, state) pairs, whose frames come back
-    without drawing (a state always draws the same frame, so a hit is exact). 0 turns it off.
-    """
-
-    def __init__(self, make_env: Callable[[], gym.Env], cache: int = 4096):
-        self.make_env, self.env, self.cache = make_env, None, cache
-        self.frames: OrderedDict[tuple[int, bytes], np.ndarray] = OrderedDict()
-        self.hits = self.misses = 0
+    def __init__(self, make_env: Callable[[], gym.Env]):
+        self.make_env, self.env = make_env, None
 
     def __call__(self, task_ids: np.ndarray, states: np.ndarray) -> np.ndarray:
         if self.env is None:
             self.env = self.make_env()
-        if not self.cache or len(task_ids) == 0:
-            return self.env.render_states(task_ids, states)
-        keys = [(int(t), np.ascontiguousarray(s).tobytes()) for t, s in zip(task_ids, states)]
-        missing = [i for i, k in enumerate(keys) if k not in self.frames]
-        self.hits += len(keys) - len(missing)
-        self.misses += len(missing)
-        drawn = self.env.render_states(np.asarray(task_ids)[missing], np.asarray(states)[missing]) if missing else None
-        for j, i in enumerate(missing):
-            self.frames[keys[i]] = drawn[j]
-        out = np.stack([self.frames[k] for k in keys])
-        for k in keys:
-            self.frames.move_to_end(k)
-        while len(self.frames) > self.cache:
-            self.frames.popitem(last=False)
-        return out
+        return self.env.render_states(task_ids, states)
 
 
 def compact_state_adapter(
-    make_env: Callable[[], gym.Env], cfg, num_envs: int, num_objects: int, state_dim: int, teacher=None
+    make_env: Callable[[], gym.Env],
+    cfg,
+    num_envs: int,
+    num_objects: int,
+    state_dim: int,
+    teacher=None,
+    dtype=np.float32,
 ):
-    """``num_envs`` copies of a built-in env that reports a compact state of ``state_dim`` floats (and draws
-    it with ``render_states``), on the train/test split of its config ``cfg`` (``validate()``,
-    ``num_train_tasks``, ``num_test_tasks``, ``max_episode_steps``), with its ``teacher`` if any."""
+    """``num_envs`` copies of a built-in env that reports a compact state of ``state_dim`` floats of
+    ``dtype`` (and draws it with ``render_states``: exact enough to draw the frame the agent saw), on the
+    train/test split of its config ``cfg`` (``validate()``, ``num_train_tasks``, ``num_test_tasks``,
+    ``max_episode_steps``), with its ``teacher`` if any."""
     from failmem.envs.base import task_splits
 
     cfg.validate()
@@ -173,7 +160,7 @@ def compact_state_adapter(
         test,
         num_objects=num_objects,
         max_episode_steps=cfg.max_episode_steps,
-        state_space=gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
+        state_space=gym.spaces.Box(-np.inf, np.inf, (state_dim,), dtype),
         render=StateRenderer(make_env),
         teacher=teacher,
     )

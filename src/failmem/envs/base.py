@@ -11,7 +11,9 @@ next episode of that slot's task. A trial is therefore nothing more than ``T`` c
 
 The memory bank stores a compact ``state`` per step, not the observation, and renders observations back
 with ``render_states`` when it is read. An environment whose observation is its only state (any gymnasium
-env behind :class:`failmem.envs.adapter.GymTaskAdapter`) uses the observation itself as the state.
+env behind :class:`failmem.envs.adapter.GymTaskAdapter`) uses the observation itself as the state. One
+whose ``draws_frames`` attribute is True (an adapter given ``render``: the 3D room, the arm) draws a frame
+at a cost: the banks then also keep the frames of their stored steps (``--memory.frames-mb``).
 
 An env may also be a :class:`Teacher`: it labels any stored state with the scripted oracle's move given
 what the agent was shown (``untried_moves``). That label is what the recovery training (``--recipe

@@ -178,7 +178,7 @@ class MiniWorldBoxesEnv(gym.Env):
             ) from None
         self.observation_space = spaces.Box(0, 255, (cfg.obs_px, cfg.obs_px, 3), np.uint8)
         self.action_space = spaces.Discrete(3)
-        self.state_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
+        self.state_space = spaces.Box(-np.inf, np.inf, (3,), np.float64)
         self.t = 0
         self._last = None
 
@@ -199,7 +199,7 @@ class MiniWorldBoxesEnv(gym.Env):
 
     def pose(self) -> np.ndarray:
         a = self.world.agent
-        return np.array([a.pos[0], a.pos[2], a.dir], np.float32)
+        return np.array([a.pos[0], a.pos[2], a.dir], np.float64)  # float32 moves texels: 34% of views differ
 
     def _info(self, success=False, hit=-1) -> dict:
         return {
@@ -270,7 +270,7 @@ def make_adapter(cfg: MiniWorldConfig, num_envs: int):
     from failmem.envs.adapter import compact_state_adapter
 
     return compact_state_adapter(
-        partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, state_dim=3, teacher=teacher(cfg)
+        partial(MiniWorldBoxesEnv, cfg=cfg), cfg, num_envs, cfg.num_boxes, 3, teacher(cfg), dtype=np.float64
     )
 
 

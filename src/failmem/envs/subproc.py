@@ -52,6 +52,7 @@ SPEC_KEYS = (
     "test_tasks",
     "num_objects",
     "max_episode_steps",
+    "draws_frames",
 )
 
 

@@ -270,7 +270,9 @@ class URReacherEnv(gym.Env):
         self.set_joints(self._home_q)
 
     def state(self) -> np.ndarray:
-        return np.concatenate([self.tip(), self.joints_now()]).astype(np.float32)
+        """(tip xyz, six joint angles) in float64: exact, so that ``render_states`` draws the view it came from."""
+        joints = [self.client.getJointState(self.arm, j)[0] for j in self.joints]
+        return np.array([*self.tip(), *joints], np.float64)
 
     def _info(self, success=False, hit=-1) -> dict:
         return {
@@ -344,7 +346,7 @@ def make_adapter(cfg: ReacherConfig, num_envs: int):
     from failmem.envs.adapter import compact_state_adapter
 
     return compact_state_adapter(
-        partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, state_dim=9, teacher=teacher(cfg)
+        partial(URReacherEnv, cfg=cfg), cfg, num_envs, cfg.num_balls, 9, teacher(cfg), dtype=np.float64
     )
 
 

@@ -181,7 +181,7 @@ def probe_run(run_dir, tasks: int | None = None) -> dict:
     result = failure_probe(
         trainer.env,
         lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),
-        lambda: make_banks(trainer.spec, trainer.env, cfg.memory.capacity, cfg.memory.length),
+        lambda: make_banks(trainer.spec, trainer.env, cfg.memory),
         pool[:tasks],
         steps,
     )

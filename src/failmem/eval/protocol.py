@@ -85,6 +85,7 @@ def evaluate_batch(
     ep_states = np.zeros((max_steps, b, *env.state_space.shape), env.state_space.dtype)
     ep_actions = np.zeros((max_steps, b), np.int64)
     ep_rewards = np.zeros((max_steps, b), np.float32)
+    ep_obs = np.zeros((max_steps, *obs.shape), obs.dtype) if any(bank.frames_bytes for bank in banks) else None
     episode = np.zeros(b, np.int64)
     step = np.zeros(b, np.int64)
     prev_action = np.full(b, NO_ACTION, np.int64)
@@ -93,6 +94,8 @@ def evaluate_batch(
     slots = np.arange(b)
     while (episode < k).any():
         ep_states[step, slots] = info[INFO_STATE]
+        if ep_obs is not None:
+            ep_obs[step, slots] = obs
         actions, _ = agent.act(obs, prev_action, prev_reward, episode_start, info)
         obs, reward, terminated, truncated, info = env.step(actions)
         agent.observe(reward, terminated | truncated)
@@ -119,6 +122,7 @@ def evaluate_batch(
                         ep_rewards[:n, i],
                         bool(info[INFO_IS_SUCCESS][i]),
                         hit=int(info[INFO_HIT][i]),
+                        obs=None if ep_obs is None else ep_obs[:n, i],
                     )
             episode[idx] += 1
             step[idx] = 0

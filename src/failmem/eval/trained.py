@@ -63,7 +63,7 @@ def evaluate_policy(
             lambda n: make_env(cfg.env_config, n),
             make_agent,
             ecfg,
-            lambda: make_banks(spec, probe, cfg.memory.capacity, cfg.memory.length),
+            lambda: make_banks(spec, probe, cfg.memory),
             test_tasks,
         )
     finally:

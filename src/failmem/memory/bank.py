@@ -16,10 +16,18 @@ A stored step is ``(state, action, reward)``: the compact state of the observati
 (rendered back to an observation on read), the action it took and the reward that action earned, so the
 last step of a failed episode shows the move onto the trap and its -1. Task banks are created lazily, the
 first time a task admits an episode.
+
+Drawing a 3D view costs about as much as an env step, and a task's bank is read at the start of each of its
+episodes, so a bank with ``frames_mb`` > 0 also keeps the observations of its stored steps: those the
+episode was acted on (``add(..., obs=)``) and those a read had to draw. They are the same frames ``render``
+draws from the states (the envs test it), so keeping them changes no result, only the time. When they pass
+``frames_mb``, the frames of the task read longest ago are dropped (drawn again at its next read). They are
+not part of ``state_dict``: a resumed run draws them again.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -142,7 +150,7 @@ def pool_by_episode(reads: list[MemoryRead]) -> tuple[MemoryRead, np.ndarray]:
 class _TaskBank:
     """The stored episodes of one task: a ring of N slots of L steps."""
 
-    __slots__ = ("states", "actions", "rewards", "lengths", "hits", "success", "count", "head")
+    __slots__ = ("states", "actions", "rewards", "lengths", "hits", "success", "count", "head", "frames", "framed")
 
     def __init__(self, n: int, length: int, state_shape: tuple, state_dtype: np.dtype):
         self.states = np.zeros((n, length, *state_shape), state_dtype)
@@ -153,6 +161,8 @@ class _TaskBank:
         self.success = np.zeros(n, bool)  # each episode's label
         self.count = 0  # stored episodes
         self.head = 0  # slot the next episode is written to
+        self.frames: np.ndarray | None = None  # uint8 [N, L, H, W, C], the kept observations (frames_mb > 0)
+        self.framed = np.zeros((n, length), bool)  # which steps' observations are in ``frames``
 
     def order(self) -> np.ndarray:
         """Slot indices from the oldest stored episode to the newest."""
@@ -172,6 +182,11 @@ class _TaskBank:
             kept = a[slots].copy()
             a[len(slots) :] = 0 if f != "hits" else -1
             a[: len(slots)] = kept
+        framed = self.framed[slots].copy()
+        self.framed[:] = False
+        self.framed[: len(slots)] = framed
+        if self.frames is not None:
+            self.frames[: len(slots)] = self.frames[slots].copy()
         self.count = len(slots)
         self.head = self.count % len(self.lengths)
 
@@ -185,6 +200,8 @@ class MemoryBank:
         state_shape, state_dtype: one step's compact state (the env's ``state_space``).
         admit: which episodes enter (``failures``, ``successes`` or ``all``).
         when_full: ``evict_oldest`` (FIFO) or ``clear``.
+        frames_mb: keep the observations of the stored steps, up to this many megabytes over all tasks
+            (0: draw every stored step at every read); see the module's docstring.
     """
 
     def __init__(
@@ -195,6 +212,7 @@ class MemoryBank:
         state_dtype: np.dtype | type,
         admit: Admit = "failures",
         when_full: WhenFull = "evict_oldest",
+        frames_mb: float = 0,
     ):
         if capacity < 1:
             raise ConfigError(f"--memory.capacity must be positive (got {capacity})")
@@ -207,7 +225,13 @@ class MemoryBank:
         self.capacity, self.length = capacity, length
         self.state_shape, self.state_dtype = tuple(state_shape), np.dtype(state_dtype)
         self.admit, self.when_full = admit, when_full
+        if frames_mb < 0:
+            raise ConfigError(f"--memory.frames-mb must be >= 0 (got {frames_mb})")
+        self.frames_bytes = int(frames_mb * 2**20)
         self._banks: dict[int, _TaskBank] = {}
+        self._framed_tasks: OrderedDict[int, None] = OrderedDict()  # tasks holding frames, least recent first
+        self.frames_drawn = 0  # stored steps a read had to draw (the rest came from kept frames)
+        self._obs_shape: tuple | None = None  # one observation's shape, once seen
 
     # -- writing --------------------------------------------------------------------------------------
     def admits(self, success: bool) -> bool:
@@ -221,6 +245,7 @@ class MemoryBank:
         rewards: np.ndarray,
         success: bool,
         hit: int = -1,
+        obs: np.ndarray | None = None,
     ) -> bool:
         """Offer one finished episode to the task's bank; returns whether it was admitted.
 
@@ -230,6 +255,7 @@ class MemoryBank:
             rewards: float [l].
             success: the episode's label f(episode).
             hit: the object the episode ended on (-1: none), kept as a training label (``MemoryRead.hits``).
+            obs: uint8 [l, H, W, C], the observations the states stand for (kept if ``frames_mb`` > 0).
         """
         if not self.admits(success):
             return False
@@ -243,6 +269,7 @@ class MemoryBank:
             bank = self._banks[int(task_id)] = _TaskBank(self.capacity, self.length, self.state_shape, self.state_dtype)
         if bank.count == self.capacity and self.when_full == "clear":
             bank.count = 0
+            bank.framed[:] = False
         elif bank.count == self.capacity and self.when_full == "clear_successes":
             order = bank.order()
             failures = order[~bank.success[order]]
@@ -257,18 +284,43 @@ class MemoryBank:
         bank.actions[slot, self.length - keep :] = actions[n_steps - keep :]
         bank.rewards[slot, self.length - keep :] = rewards[n_steps - keep :]
         bank.lengths[slot] = keep
+        bank.framed[slot] = False
+        if obs is not None and self.frames_bytes:
+            self._obs_shape = tuple(np.shape(obs)[1:])
+            frames = self._frames_of(int(task_id), bank, self._obs_shape)
+            if frames is not None:
+                frames[slot, self.length - keep :] = obs[n_steps - keep :]
+                bank.framed[slot, self.length - keep :] = True
         bank.hits[slot] = hit
         bank.success[slot] = bool(success)
         bank.head = (slot + 1) % self.capacity
         bank.count = min(bank.count + 1, self.capacity)
         return True
 
+    def _frames_of(self, task: int, bank: _TaskBank, shape: tuple) -> np.ndarray | None:
+        """The task's kept frames [N, L, *shape] (made on first use), now the most recent; the frames of the
+        tasks read longest ago are dropped to stay within ``frames_mb``. None if one task's do not fit."""
+        if bank.frames is None:
+            size = self.capacity * self.length * int(np.prod(shape))
+            if size > self.frames_bytes:
+                return None
+            while self._framed_tasks and (len(self._framed_tasks) + 1) * size > self.frames_bytes:
+                old = self._banks.get(self._framed_tasks.popitem(last=False)[0])
+                if old is not None:
+                    old.frames, old.framed[:] = None, False
+            bank.frames = np.zeros((self.capacity, self.length, *shape), np.uint8)
+        self._framed_tasks[task] = None
+        self._framed_tasks.move_to_end(task)
+        return bank.frames
+
     def clear(self, task_id: int | None = None) -> None:
         """Empty one task's bank, or every bank."""
         if task_id is None:
             self._banks.clear()
+            self._framed_tasks.clear()
         else:
             self._banks.pop(int(task_id), None)
+            self._framed_tasks.pop(int(task_id), None)
 
     # -- reading --------------------------------------------------------------------------------------
     def count(self, task_id: int) -> int:
@@ -293,11 +345,13 @@ class MemoryBank:
         step_mask = np.zeros((b, n, length), bool)
         slot_mask = np.zeros((b, n), bool)
         hits = np.full((b, n), -1, np.int64)
+        framed = np.zeros((b, n, length), bool)  # steps whose observation the bank kept
+        orders: dict[int, np.ndarray] = {}
         for i, task in enumerate(task_ids):
             bank = self._banks.get(int(task))
             if bank is None or bank.count == 0:
                 continue
-            order = bank.order()
+            order = orders[i] = bank.order()
             c = len(order)
             states[i, :c] = bank.states[order]
             actions[i, :c] = bank.actions[order]
@@ -305,15 +359,10 @@ class MemoryBank:
             step_mask[i, :c] = np.arange(length)[None, :] >= length - bank.lengths[order][:, None]
             slot_mask[i, :c] = True
             hits[i, :c] = bank.hits[order]
+            framed[i, :c] = bank.framed[order] & step_mask[i, :c]
         obs = None
         if render is not None:
-            flat_task = np.broadcast_to(task_ids[:, None, None], (b, n, length))[step_mask]
-            frames = render(flat_task, states[step_mask]) if step_mask.any() else None
-            shape = frames.shape[1:] if frames is not None else render(task_ids[:1], states[:1, 0, 0]).shape[1:]
-            full = np.zeros((b, n, length, *shape), np.uint8)
-            if frames is not None:
-                full[step_mask] = frames
-            obs = full.transpose(2, 0, 1, *range(3, 3 + len(shape)))
+            obs = self._observations(task_ids, states, step_mask, framed, orders, render)
         tm = (2, 0, 1)  # to time-major [L, B, N, ...]
         return MemoryRead(
             states.transpose(*tm, *range(3, states.ndim)),
@@ -325,6 +374,36 @@ class MemoryBank:
             hits,
         )
 
+    def _observations(self, task_ids, states, step_mask, framed, orders, render) -> np.ndarray:
+        """uint8 [L, B, N, H, W, C]: the kept frames of the stored steps, the others drawn by ``render``
+        (and kept for the next read)."""
+        b, n, length = step_mask.shape
+        need = step_mask & ~framed
+        flat_task = np.broadcast_to(task_ids[:, None, None], (b, n, length))
+        drawn = render(flat_task[need], states[need]) if need.any() else None
+        self.frames_drawn += int(need.sum())
+        if drawn is not None:
+            self._obs_shape = tuple(drawn.shape[1:])
+        elif self._obs_shape is None:  # nothing stored yet: one frame tells the shape
+            self._obs_shape = tuple(render(task_ids[:1], states[:1, 0, 0]).shape[1:])
+        shape = self._obs_shape
+        full = np.zeros((b, n, length, *shape), np.uint8)
+        if drawn is not None:
+            full[need] = drawn
+        for i, order in orders.items():  # first every kept frame: keeping the drawn ones may drop some
+            slot, step = np.nonzero(framed[i, : len(order)])
+            if len(slot):
+                full[i, slot, step] = self._banks[int(task_ids[i])].frames[order[slot], step]
+                self._framed_tasks.move_to_end(int(task_ids[i]))
+        for i, order in orders.items() if self.frames_bytes else ():
+            slot, step = np.nonzero(need[i, : len(order)])
+            bank = self._banks[int(task_ids[i])]
+            frames = self._frames_of(int(task_ids[i]), bank, shape) if len(slot) else None
+            if frames is not None:
+                frames[order[slot], step] = full[i, slot, step]
+                bank.framed[order[slot], step] = True
+        return full.transpose(2, 0, 1, *range(3, 3 + len(shape)))
+
     # -- bookkeeping ----------------------------------------------------------------------------------
     def __len__(self) -> int:
         """Number of tasks with a bank."""
@@ -334,8 +413,12 @@ class MemoryBank:
         return sum(bank.count for bank in self._banks.values())
 
     def nbytes(self) -> int:
-        """Bytes held by the stored arrays (not counting Python object overhead)."""
+        """Bytes held by the stored arrays (not counting Python object overhead or the kept frames)."""
         return sum(bank.nbytes() for bank in self._banks.values())
+
+    def frames_nbytes(self) -> int:
+        """Bytes held by the kept frames (at most ``frames_mb``)."""
+        return sum(bank.frames.nbytes for bank in self._banks.values() if bank.frames is not None)
 
     def _settings(self) -> dict:
         """What a checkpoint's bank must share with this one to be loaded into it."""
@@ -365,9 +448,13 @@ class MemoryBank:
 
     def load_state_dict(self, state: dict) -> None:
         cfg, mine = state["config"], self._settings()
-        if {k: (tuple(v) if k == "state_shape" else v) for k, v in cfg.items()} != mine:
+        theirs = {k: (tuple(v) if k == "state_shape" else v) for k, v in cfg.items()}
+        if np.dtype(theirs["state_dtype"]).kind == "f" and self.state_dtype.kind == "f":
+            theirs["state_dtype"] = mine["state_dtype"]  # float states are cast (the room's were float32)
+        if theirs != mine:
             raise ValueError(f"memory bank settings differ from the checkpoint's: {cfg} vs {mine}")
         self._banks = {}
+        self._framed_tasks.clear()  # frames are not checkpointed: drawn again at the next reads
         for i, task in enumerate(state["tasks"]):
             bank = _TaskBank(self.capacity, self.length, self.state_shape, self.state_dtype)
             bank.states[:] = state["states"][i]
@@ -382,7 +469,15 @@ class MemoryBank:
 
     @classmethod
     def for_env(
-        cls, env, capacity: int, length: int, admit: Admit = "failures", when_full: WhenFull = "evict_oldest"
+        cls,
+        env,
+        capacity: int,
+        length: int,
+        admit: Admit = "failures",
+        when_full: WhenFull = "evict_oldest",
+        frames_mb: float = 0,
     ) -> MemoryBank:
-        """A bank whose steps hold ``env.state_space`` states."""
-        return cls(capacity, length, env.state_space.shape, env.state_space.dtype, admit, when_full)
+        """A bank whose steps hold ``env.state_space`` states; it keeps frames (``frames_mb``) only for an env
+        whose ``draws_frames`` says that rendering a state costs a draw (the 3D room, the arm)."""
+        frames_mb = frames_mb if getattr(env, "draws_frames", False) else 0
+        return cls(capacity, length, env.state_space.shape, env.state_space.dtype, admit, when_full, frames_mb)
