@@ -19,8 +19,9 @@ import json
 import time
 
 import numpy as np
-from room_view import colour_mask, fit_probe, parse_view_args
+from room_view import fit_probe, parse_view_args
 
+from failmem.envs.base import colour_mask
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
 
 

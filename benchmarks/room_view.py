@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from failmem.envs.base import colour_mask
 from failmem.envs.miniworld_boxes import MiniWorldBoxesEnv, MiniWorldConfig, layout, oracle_moves
 from failmem.models.encoders import make_encoder
 
@@ -55,13 +56,6 @@ def frames(env: MiniWorldBoxesEnv, samples) -> np.ndarray:
         env.set_pose(pose)
         out.append(env.world.render_obs())
     return np.stack(out)
-
-
-def colour_mask(img: np.ndarray, channel: int) -> np.ndarray:
-    """bool [H, W]: the pixels of int [H, W, 3] where ``channel`` (0 red, 1 green, 2 blue) is bright and
-    dominates the other two (an object of that colour, lit or shaded)."""
-    own = img[..., channel]
-    return (own > 90) & (np.delete(img, channel, -1).max(-1) < 0.5 * own)
 
 
 def drawn(cfg: MiniWorldConfig, samples, views: np.ndarray) -> dict:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import failmem.envs  # noqa: F401  (registers the gymnasium ids)
+from failmem.envs.base import colour_mask
 from failmem.envs.miniworld_boxes import AGENT_RADIUS, FORWARD, MiniWorldBoxesEnv, MiniWorldConfig, layout
 from failmem.envs.registry import EnvConfig, make_env
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, mesh_ur5_urdf
@@ -86,7 +87,7 @@ def test_the_room_camera_height_decides_whether_a_box_ahead_is_seen():
         pose = np.array([box.pos[0] - 1.1, box.pos[2], 0.0], np.float32)  # facing +x, towards box 0
         env.set_pose(pose)
         view = env.world.render_obs().astype(int)
-        red[h] = int(((view[..., 0] > 90) & (view[..., 1:].max(-1) < 0.5 * view[..., 0])).sum())
+        red[h] = int(colour_mask(view, 0).sum())
         stored = env.render_states(np.array([task]), pose[None])[0]
         np.testing.assert_array_equal(stored, view)
         env.close()
@@ -115,7 +116,7 @@ def test_the_arm_field_of_view_draws_its_balls_larger_when_narrower():
         _, info = env.reset(options={"task": 3})
         view = env.render_obs().astype(int)
         np.testing.assert_array_equal(env.render_states(np.array([3]), info["state"][None])[0], view)
-        counts[fov] = int(((view[..., 0] > 90) & (view[..., 1:].max(-1) < 0.5 * view[..., 0])).sum())  # red
+        counts[fov] = int(colour_mask(view, 0).sum())  # red
         env.close()
     assert counts[30.0] > 1.5 * counts[50.0] > 0, counts
 

@@ -126,6 +126,15 @@ class Teacher(Protocol):
         ...
 
 
+def colour_mask(img: np.ndarray, channel: int) -> np.ndarray:
+    """bool [H, W]: the pixels of int [H, W, 3] where ``channel`` (0 red, 1 green, 2 blue) is bright and
+    dominates the other two: object ``channel`` of the 3D room (its boxes) and of the arm (its balls), lit or
+    shaded. What the view benchmarks and tests count."""
+    img = np.asarray(img, np.int64)
+    own = img[..., channel]
+    return (own > 90) & (np.delete(img, channel, -1).max(-1) < 0.5 * own)
+
+
 def candidates(known: np.ndarray) -> np.ndarray:
     """The objects that may still be the goal given what was shown (``known``, int8 [..., X]: 0 not shown,
     1 a trap, 2 the goal): bool [..., X], the goal where it was shown, else every object not shown a trap."""
