@@ -338,12 +338,13 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     tasks = np.asarray(env.test_tasks)
     walks, goal = teacher_walks(env, tasks, 80)
     np.testing.assert_array_equal(goal, lay.goal[tasks])
-    assert len(walks) == 3 * len(tasks)  # every block of every task reached
+    assert len(walks) == 2 * len(tasks)  # every trap of every task reached (the goal is read, not walked to)
+    assert all(k != lay.goal[t] for t, k in walks)
     for (t, k), (states, actions, rewards) in walks.items():  # a shortest walk from the start onto block k
         end = states[-1] + MOVES[actions[-1]]
         assert (end == lay.blocks[t, k]).all() and (states[0] == lay.agent[t]).all()
         assert len(actions) == _walk_lengths(lay.blocks[t], k, 8)[tuple(lay.agent[t])]  # breadth-first search
-        assert rewards[-1] == (5.0 if k == lay.goal[t] else -1.0) and not rewards[:-1].any()
+        assert rewards[-1] == -1.0 and not rewards[:-1].any()
     out = failure_probe(
         env,
         lambda n: GridworldOracle(n, 8, 3),

@@ -24,8 +24,25 @@ from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.trials import Outcome, run_trials
 
 
+def task_goals(env, tasks: np.ndarray) -> np.ndarray:
+    """int64 [len(tasks)]: each task's goal object, from the env's reset info (ConfigError if it has none)."""
+    from failmem.trials import task_goal
+
+    b, goals = env.num_envs, []
+    for start in range(0, len(tasks), b):
+        chunk = np.asarray(tasks[start : start + b], np.int64)
+        _, info = env.reset(np.resize(chunk, b))
+        goal = task_goal(info)
+        if goal is None:
+            from failmem.errors import ConfigError
+
+            raise ConfigError("the failure probe needs each task's goal: the env reports none (info 'goal' at reset)")
+        goals.append(goal[: len(chunk)])
+    return np.concatenate(goals) if goals else np.zeros(0, np.int64)
+
+
 def teacher_walks(env, tasks: np.ndarray, steps: int) -> tuple[dict, np.ndarray]:
-    """Every task's walk onto each of its objects, acted by the env's teacher (told that every other object
+    """Every task's walk onto each of its traps, acted by the env's teacher (told that every other object
     is a trap), in chunks of ``env.num_envs``.
 
     Returns ({(task, k): (states [n, *state_shape], actions int64 [n], rewards float32 [n])} for the walks
@@ -33,8 +50,9 @@ def teacher_walks(env, tasks: np.ndarray, steps: int) -> tuple[dict, np.ndarray]
     from failmem.eval.scripted import TeacherAgent
 
     x, b = env.num_objects, env.num_envs
-    pairs = [(int(t), k) for t in tasks for k in range(x)]
-    walks, goal = {}, {}
+    goal = dict(zip((int(t) for t in tasks), task_goals(env, np.asarray(tasks)).tolist()))
+    pairs = [(int(t), k) for t in tasks for k in range(x) if k != goal[int(t)]]
+    walks = {}
     for start in range(0, len(pairs), b):
         chunk = pairs[start : start + b]
         pad = chunk + [chunk[-1]] * (b - len(chunk))
@@ -46,15 +64,9 @@ def teacher_walks(env, tasks: np.ndarray, steps: int) -> tuple[dict, np.ndarray]
             if bslot >= len(chunk):
                 continue
             t, k = chunk[bslot]
-            if batch.goal is not None:
-                goal[t] = int(batch.goal[bslot])
-            if outcome in (Outcome.TRAP, Outcome.SUCCESS) and int(batch.hit[last, bslot]) == k:
+            if outcome == Outcome.TRAP and int(batch.hit[last, bslot]) == k:
                 span = slice(first, last + 1)
                 walks[(t, k)] = (batch.states[span, bslot], batch.actions[span, bslot], batch.rewards[span, bslot])
-    if len(goal) < len(set(int(t) for t in tasks)):
-        from failmem.errors import ConfigError
-
-        raise ConfigError("the failure probe needs each task's goal: the env reports none (info 'goal' at reset)")
     return walks, np.array([goal[int(t)] for t in tasks], np.int64)
 
 
