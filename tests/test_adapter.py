@@ -81,3 +81,27 @@ def test_protocol_through_the_adapter_reaches_the_optimal_curve():
     s = result.summary()
     assert s["success_by_episode"] == [1 / 3, 2 / 3, 1.0, 1.0]
     assert s["error_modes"]["Success"] == 1.0
+
+
+def test_a_worker_whose_trainer_is_gone_stops_quietly():
+    """A trainer killed mid-run closes its pipes: its env workers stop and clean up, with no traceback."""
+    import multiprocessing as mp
+    from multiprocessing import shared_memory
+
+    from failmem.envs.subproc import _worker
+
+    closed = []
+
+    class Adapter:
+        def close(self):
+            closed.append(True)
+
+    shm = shared_memory.SharedMemory(create=True, size=12)
+    try:
+        ours, theirs = mp.Pipe()
+        ours.close()  # the trainer is gone
+        _worker(lambda n: Adapter(), 0, 1, shm.name, (1, 2, 2, 3), theirs)  # returns instead of raising EOFError
+        assert closed == [True]
+    finally:
+        shm.close()
+        shm.unlink()

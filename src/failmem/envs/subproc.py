@@ -24,7 +24,10 @@ def _worker(make_adapter, lo: int, hi: int, shm_name: str, shape, conn) -> None:
         obs_all = np.ndarray(shape, np.uint8, buffer=shm.buf)
         mine = obs_all[lo:hi]
         while True:
-            cmd, *args = conn.recv()
+            try:
+                cmd, *args = conn.recv()
+            except (EOFError, ConnectionError, KeyboardInterrupt):  # the trainer is gone (killed): stop quietly
+                break
             if cmd == "reset":
                 obs, info = adapter.reset(*args)
                 mine[:] = obs
