@@ -99,12 +99,15 @@ def agent_spec(name: str) -> AgentSpec:
     return AGENTS[name]
 
 
-def make_banks(spec: AgentSpec, env, memory) -> list[MemoryBank]:
-    """The agent's banks on ``env`` with the sizes of ``memory`` (a :class:`failmem.config.MemoryConfig`)."""
-    return [
-        MemoryBank.for_env(env, memory.capacity, memory.length, admit, when_full, memory.frames_mb)
-        for admit, when_full in spec.banks
-    ]
+def bank_sizes(cfg) -> tuple[int, int, float]:
+    """(capacity, length, frames_mb) of a run's banks (``cfg`` a :class:`failmem.config.TrainConfig`)."""
+    return cfg.memory.capacity, cfg.memory.length, cfg.memory.frames_mb
+
+
+def make_banks(spec: AgentSpec, env, capacity: int, length: int, frames_mb: float = 0) -> list[MemoryBank]:
+    """The agent's banks on ``env``: N = ``capacity`` episodes of L = ``length`` steps per task, keeping
+    ``frames_mb`` of frames where the env draws them (``--memory.frames-mb``)."""
+    return [MemoryBank.for_env(env, capacity, length, admit, when_full, frames_mb) for admit, when_full in spec.banks]
 
 
 def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
