@@ -1,15 +1,19 @@
-"""What the arm's camera shows of its balls, by field of view (issue 38; the room's: room_view.py).
+"""What the arm's camera shows of its balls, by camera (issue 38; the room's: room_view.py).
 
-For each ``--reacher.cam-fov`` given, on the same random tip positions (inside the balls' region, at the
-env's heights) of random training tasks:
+For each camera given (``--views EYE@TARGET@FOV``: ``--reacher.cam-eye``, ``--reacher.cam-target`` and
+``--reacher.cam-fov``), on the same random tip positions (inside the balls' region, at the env's heights)
+of random training tasks:
 
 - **drawn**: the fraction of balls with at least one pixel of their colour in the frame, and their mean
   pixel count;
 - **probe**: how well the cpu preset's encoder (the Nature CNN) learns, from that one frame, the teacher's
   move towards the red ball (:func:`failmem.envs.ur5_reacher.oracle_moves` with only ball 0 a candidate,
-  one of 27 moves), held out, against always answering the most frequent move.
+  one of 27 moves), held out, against always answering the most frequent move; **xy**: the same
+  answers scored on the move's part in the table's plane only (one of 9: is the tip shown where it is
+  against the ball), against its most frequent part.
 
-    python benchmarks/arm_view.py [--fovs 50 35] [--px 48] [--frames 6000] [--epochs 6]
+    python benchmarks/arm_view.py [--views 1.2,0,0.9@0.4,0,0@50 0.45,0,1.25@0.45,0,0@40] [--px 48]
+                                  [--frames 6000] [--epochs 6]
 """
 
 from __future__ import annotations
@@ -59,30 +63,49 @@ def labels(cfg: ReacherConfig, pairs, tips: np.ndarray) -> np.ndarray:
     return np.array([int(oracle_moves(layout(cfg, t)["balls"], tip, red)) for (t, _), tip in zip(pairs, tips)])
 
 
+def camera(view: str) -> dict:
+    """``EYE@TARGET@FOV`` (``x,y,z@x,y,z@degrees``) -> ReacherConfig's camera fields."""
+    try:
+        eye, target, fov = view.split("@")
+        return {
+            "cam_eye": tuple(float(v) for v in eye.split(",")),
+            "cam_target": tuple(float(v) for v in target.split(",")),
+            "cam_fov": float(fov),
+        }
+    except ValueError:
+        raise SystemExit(f"--views: each is EYE@TARGET@FOV, e.g. 1.2,0,0.9@0.4,0,0@50 (got {view!r})") from None
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--fovs", type=float, nargs="+", default=[50.0, 35.0])
+    p.add_argument("--views", nargs="+", default=["1.2,0,0.9@0.4,0,0@50", "1.2,0,0.9@0.4,0,0@35"])
     args = parse_view_args(p)
     rows = []
-    for fov in args.fovs:
+    for view in args.views:
         t0 = time.perf_counter()
-        cfg = ReacherConfig(obs_px=args.px, cam_fov=fov)
+        cfg = ReacherConfig(obs_px=args.px, **camera(view))
         env = URReacherEnv(cfg=cfg)
         train_p, test_p = samples(cfg, args.frames, 1), samples(cfg, max(args.frames // 6, 1), 2)
         (xtr, ttr), (xte, tte) = frames(env, train_p), frames(env, test_p)
         env.close()
-        fit = fit_probe(xtr, labels(cfg, train_p, ttr), xte, labels(cfg, test_p, tte), len(ACTIONS), args.epochs)
-        row = {"cam_fov": fov, "px": args.px, **drawn(cfg, xte), **fit}
+        yte = labels(cfg, test_p, tte)
+        fit = fit_probe(xtr, labels(cfg, train_p, ttr), xte, yte, len(ACTIONS), args.epochs, predictions=True)
+        xy = yte // 3  # ACTIONS is the product of (-, 0, +) over x, y, z: z is the last digit
+        fit |= {
+            "xy_accuracy": float((fit.pop("predictions") // 3 == xy).mean()),
+            "xy_majority": float(np.bincount(xy).max() / len(xy)),
+        }
+        row = {"view": view, "px": args.px, **drawn(cfg, xte), **fit}
         rows.append(row | {"seconds": time.perf_counter() - t0})
     if args.json:
         print(json.dumps(rows, indent=1))
         return
-    print("| field of view (deg) | balls drawn | their pixels | probe accuracy | majority move |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| camera (eye @ target @ fov) | balls drawn | their pixels | move (27) | majority | xy (9) | majority |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(
-            f"| {r['cam_fov']:g} | {r['drawn']:.3f} of {r['balls']} | {r['pixels']:.1f} of {r['px'] ** 2} "
-            f"| {r['probe_accuracy']:.3f} | {r['majority']:.3f} |"
+            f"| {r['view']} | {r['drawn']:.3f} of {r['balls']} | {r['pixels']:.1f} of {r['px'] ** 2} "
+            f"| {r['probe_accuracy']:.3f} | {r['majority']:.3f} | {r['xy_accuracy']:.3f} | {r['xy_majority']:.3f} |"
         )
 
 

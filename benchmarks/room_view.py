@@ -80,9 +80,10 @@ def drawn(cfg: MiniWorldConfig, samples, views: np.ndarray) -> dict:
     }
 
 
-def fit_probe(xtr, ytr, xte, yte, classes: int, epochs: int, seed: int = 0) -> dict:
+def fit_probe(xtr, ytr, xte, yte, classes: int, epochs: int, seed: int = 0, predictions: bool = False) -> dict:
     """Held-out accuracy of the Nature CNN and a linear head trained on (frame uint8 [n, H, W, 3], move int
-    [n]) pairs for ``epochs`` passes (Adam 5e-4, batches of 64), and the majority move's share."""
+    [n]) pairs for ``epochs`` passes (Adam 5e-4, batches of 64), and the majority move's share (and, with
+    ``predictions``, the held-out answers as ``predictions``: int [n])."""
     torch.manual_seed(seed)
     xtr, xte, ytr, yte = (torch.as_tensor(np.asarray(a)) for a in (xtr, xte, ytr, yte))
     enc = make_encoder("nature", tuple(xtr.shape[1:]), 256, False, 0)
@@ -97,8 +98,10 @@ def fit_probe(xtr, ytr, xte, yte, classes: int, epochs: int, seed: int = 0) -> d
             loss.backward()
             opt.step()
     with torch.no_grad():
-        acc = (head(torch.relu(enc(xte))).argmax(-1) == yte).float().mean().item()
-    return {"probe_accuracy": acc, "majority": float(np.bincount(yte.numpy()).max() / len(yte))}
+        pred = head(torch.relu(enc(xte))).argmax(-1)
+    pred, yte = pred.numpy(), yte.numpy()
+    out = {"probe_accuracy": float((pred == yte).mean()), "majority": float(np.bincount(yte).max() / len(yte))}
+    return out | ({"predictions": pred} if predictions else {})
 
 
 def probe(cfg: MiniWorldConfig, train, test, epochs: int, seed: int = 0) -> dict:

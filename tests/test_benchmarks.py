@@ -248,5 +248,6 @@ def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_prob
     room = json.loads(run("benchmarks/room_view.py", "--heights", "1.5", "0.8", *tiny))
     assert [r["cam_height"] for r in room] == [1.5, 0.8]
     assert room[1]["pixels"] > room[0]["pixels"]  # the lower camera draws the boxes in front larger
-    arm = json.loads(run("benchmarks/arm_view.py", "--fovs", "50", *tiny))
-    assert arm[0]["balls"] == 30 and 0 < arm[0]["pixels"] and 0 <= arm[0]["probe_accuracy"] <= 1
+    arm = json.loads(run("benchmarks/arm_view.py", "--views", "1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40", *tiny))
+    assert [r["view"] for r in arm] == ["1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40"]
+    assert all(r["balls"] == 30 and 0 < r["pixels"] and 0 <= r["probe_accuracy"] <= r["xy_accuracy"] <= 1 for r in arm)

@@ -15,6 +15,8 @@ from failmem.envs.base import colour_mask
 from failmem.envs.miniworld_boxes import AGENT_RADIUS, FORWARD, MiniWorldBoxesEnv, MiniWorldConfig, layout
 from failmem.envs.registry import EnvConfig, make_env
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, mesh_ur5_urdf
+from failmem.envs.ur5_reacher import layout as arm_layout
+from failmem.errors import ConfigError
 from failmem.eval.runner import evaluate_scripted_cfg
 
 
@@ -119,6 +121,33 @@ def test_the_arm_field_of_view_draws_its_balls_larger_when_narrower():
         counts[fov] = int(colour_mask(view, 0).sum())  # red
         env.close()
     assert counts[30.0] > 1.5 * counts[50.0] > 0, counts
+
+
+def test_the_cpu_preset_looks_down_on_the_arms_table():
+    """``--reacher.cam-eye`` / ``--reacher.cam-target``: the cpu preset's camera is over the table, the
+    image's top towards the arm's base (-x) and its right +y, so each ball is drawn where its xy says; the
+    frames draw back from their states; a camera the image's up cannot be set for is refused in one line."""
+    from failmem.config import ARM_TOP_CAMERA, preset
+
+    cfg = preset("cpu", "reacher").reacher
+    assert (cfg.cam_eye, cfg.cam_target, cfg.cam_fov) == tuple(ARM_TOP_CAMERA.values())
+    assert preset("paper", "reacher").reacher.cam_eye == ReacherConfig().cam_eye
+    env = URReacherEnv(cfg=cfg)
+    for task in (3, 4, 5):
+        _, info = env.reset(options={"task": task})
+        view = env.render_obs().astype(int)
+        np.testing.assert_array_equal(env.render_states(np.array([task]), info["state"][None])[0], view)
+        balls = arm_layout(cfg, task)["balls"]
+        masks = [colour_mask(view, i) for i in range(3)]
+        rows = [np.flatnonzero(m.any(1)).mean() for m in masks]
+        cols = [np.flatnonzero(m.any(0)).mean() for m in masks]
+        for i, j in [(0, 1), (0, 2), (1, 2)]:  # two balls 5 cm apart or more along an axis are drawn in order
+            dx, dy = balls[j, :2] - balls[i, :2]
+            assert abs(dx) < 0.05 or np.sign(rows[j] - rows[i]) == np.sign(dx), (task, i, j)
+            assert abs(dy) < 0.05 or np.sign(cols[j] - cols[i]) == np.sign(dy), (task, i, j)
+    env.close()
+    with pytest.raises(ConfigError, match="--reacher.cam-eye must not be straight in line"):
+        ReacherConfig(cam_eye=(2.0, 0.0, 0.0), cam_target=(0.0, 0.0, 0.0)).validate()
 
 
 def _action(dx, dy, dz):

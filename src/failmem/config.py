@@ -221,10 +221,16 @@ DEVICES = ("auto", "cpu", "cuda")
 PIXEL_ENVS = ("miniworld", "reacher")
 
 
+#: The cpu preset's camera for the arm: straight down from 1.25 m over the middle of the balls' region, 40
+#: degrees of view (the whole workspace in the frame; ``benchmarks/arm_view.py``, docs/presets.md).
+ARM_TOP_CAMERA = {"cam_eye": (0.45, 0.0, 1.25), "cam_target": (0.45, 0.0, 0.0), "cam_fov": 40.0}
+
+
 def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
 
     cpu: 48x48 views (the paper's are 64x64), the room's camera at 0.8 m (MiniWorld's 1.5 hides the boxes),
+    the arm's camera straight down over the table (from the front the tip leaves the frame),
     the DQN CNN with bf16 (IMPALA is 8x dearer), 32 trials per rollout, 6M steps (measured, docs/presets.md);
     paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
     if cfg.preset == "smoke":
@@ -244,7 +250,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
         cfg,
         env=env,
         miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/room_view.py
-        reacher=dataclasses.replace(cfg.reacher, obs_px=48),
+        reacher=dataclasses.replace(cfg.reacher, obs_px=48, **ARM_TOP_CAMERA),  # benchmarks/arm_view.py
         total_steps=6_000_000,
         ppo=PPOConfig(
             num_trials=32, minibatch_trials=8, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False

@@ -127,8 +127,13 @@ class ReacherConfig:
     """The end effector's position at the start of every episode."""
     obs_px: int = 64
     cam_fov: float = 50.0
-    """The camera's vertical field of view, degrees (it looks at the table from in front of and above the
-    arm; a smaller one draws the balls larger: ``benchmarks/arm_view.py``)."""
+    """The camera's vertical field of view, degrees (a smaller one draws the balls larger:
+    ``benchmarks/arm_view.py``)."""
+    cam_eye: tuple[float, float, float] = (1.2, 0.0, 0.9)
+    """Where the camera is, metres (the arm's base at the origin, the balls' region in +x): by default in
+    front of the table, facing the arm, and above it."""
+    cam_target: tuple[float, float, float] = (0.4, 0.0, 0.0)
+    """The point the camera looks at (the image's top is towards the arm's base, -x)."""
     max_episode_steps: int = 80
     num_train_tasks: int = 1_000
     num_test_tasks: int = 200
@@ -140,6 +145,13 @@ class ReacherConfig:
         if not 1 <= self.num_balls <= len(COLOURS):
             raise ConfigError(f"--reacher.num-balls must be between 1 and {len(COLOURS)} (got {self.num_balls})")
         check_choice("--reacher.arm", self.arm, ("primitive", "mesh"))
+        if len(self.cam_eye) != 3 or len(self.cam_target) != 3:
+            raise ConfigError("--reacher.cam-eye and --reacher.cam-target take 3 numbers each (x y z, metres)")
+        if np.allclose(np.subtract(self.cam_eye, self.cam_target)[1:], 0):
+            raise ConfigError(
+                "--reacher.cam-eye must not be straight in line with --reacher.cam-target along x "
+                "(the image's up is -x)"
+            )
         check_positive_fields(
             self, "reacher", ("obs_px", "cam_fov", "max_episode_steps", "num_train_tasks", "num_test_tasks")
         )
@@ -215,7 +227,7 @@ class URReacherEnv(gym.Env):
             shape = c.createVisualShape(pybullet.GEOM_SPHERE, radius=cfg.ball_radius, rgbaColor=COLOURS[name])
             self.ball_ids.append(c.createMultiBody(0, baseVisualShapeIndex=shape, basePosition=[0, 0, -1]))
         self.view = c.computeViewMatrix(
-            cameraEyePosition=[1.2, 0, 0.9], cameraTargetPosition=[0.4, 0, 0], cameraUpVector=[-1, 0, 0]
+            cameraEyePosition=list(cfg.cam_eye), cameraTargetPosition=list(cfg.cam_target), cameraUpVector=[-1, 0, 0]
         )
         self.proj = c.computeProjectionMatrixFOV(fov=cfg.cam_fov, aspect=1.0, nearVal=0.05, farVal=3.0)
         self.observation_space = spaces.Box(0, 255, (cfg.obs_px, cfg.obs_px, 3), np.uint8)

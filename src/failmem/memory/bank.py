@@ -34,7 +34,7 @@ from typing import Literal
 
 import numpy as np
 
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_non_negative
 
 Admit = Literal["failures", "successes", "all"]
 WhenFull = Literal["evict_oldest", "clear", "clear_successes"]
@@ -225,8 +225,7 @@ class MemoryBank:
         self.capacity, self.length = capacity, length
         self.state_shape, self.state_dtype = tuple(state_shape), np.dtype(state_dtype)
         self.admit, self.when_full = admit, when_full
-        if frames_mb < 0:
-            raise ConfigError(f"--memory.frames-mb must be >= 0 (got {frames_mb})")
+        check_non_negative({"--memory.frames-mb": frames_mb})
         self.frames_bytes = int(frames_mb * 2**20)
         self._banks: dict[int, _TaskBank] = {}
         self._framed_tasks: OrderedDict[int, None] = OrderedDict()  # tasks holding frames, least recent first
