@@ -243,6 +243,12 @@ def test_pixel_loop_and_profile_train_run_at_the_smoke_preset():
     assert len(rows) == 2 and rows[0].split("|")[4].strip() == "1.00x"
 
 
+def test_room_render_times_a_frame_by_msaa_samples():
+    rows = json.loads(run("benchmarks/room_render.py", "--frames", "3", "--samples", "1", "--json"))
+    assert [r["samples"] for r in rows] == ["MiniWorld's (8)", 1] and all(r["ms_per_frame"] > 0 for r in rows)
+    assert 0 <= rows[1]["pixels_differing"] <= 1
+
+
 def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_probe():
     tiny = ("--frames", "60", "--epochs", "1", "--json")
     room = json.loads(run("benchmarks/room_view.py", "--heights", "1.5", "0.8", *tiny))
