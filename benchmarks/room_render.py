@@ -37,6 +37,7 @@ def main() -> None:
     a = p.parse_args()
     env = MiniWorldBoxesEnv(cfg=MiniWorldConfig(obs_px=a.px, cam_height=0.8))
     from miniworld.opengl import FrameBuffer  # after the env: it sets up headless rendering first
+
     env.reset(options={"task": 1})
     ms, own = time_frames(env.world, a.frames)
     rows = [{"samples": "MiniWorld's (8)", "ms_per_frame": ms, "pixels_differing": 0.0}]
