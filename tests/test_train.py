@@ -279,7 +279,8 @@ def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, conte
     assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
     assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate and the path label come with the heads
     assert cfg.ppo.path_target == ("untried" if any(heads) else "goal")
-    assert cfg.ppo.distil_coef == (0.5 if heads[2] else 0.0)  # the distillation comes with the path head
+    arm = cfg.env == "reacher"  # the arm takes all but the distillation (recovery.ENV_EXCEPTIONS)
+    assert cfg.ppo.distil_coef == (0.5 if heads[2] and not arm else 0.0)  # it comes with the path head
 
 
 def test_turning_the_default_path_head_off_alone_names_the_distillation():
@@ -418,6 +419,19 @@ def test_the_recipe_is_one_option(argv, recipe):
     validate(cfg)
     assert cfg.recipe == recipe and cfg.preset in ("cpu", "smoke", "paper")
     assert (cfg.ppo.path_coef, cfg.ppo.lr) == (RULES[recipe]["ppo.path_coef"], RULES[recipe]["ppo.lr"])
+
+
+def test_the_arm_takes_the_recipe_but_the_distillation():
+    """recovery.ENV_EXCEPTIONS: the arm's recipe leaves out the distillation (measured: with it the arm
+    touched no ball in 0.25M steps); the room and the grid take all of it; an option given still wins."""
+    from failmem.recovery import RULES
+
+    arm, room = parse_train_config(["--env", "reacher"]), parse_train_config(["--env", "miniworld"])
+    assert arm.recipe == room.recipe == "recovery" and arm.ppo.distil_coef == 0.0
+    assert room.ppo.distil_coef == parse_train_config([]).ppo.distil_coef == RULES["recovery"]["ppo.distil_coef"] > 0
+    heads = ("path_coef", "goal_coef", "hit_coef")
+    assert [getattr(arm.ppo, h) for h in heads] == [getattr(room.ppo, h) for h in heads]
+    assert parse_train_config(["--env", "reacher", "--ppo.distil-coef", "0.5"]).ppo.distil_coef == 0.5
 
 
 def test_a_bad_recipe_is_one_line():

@@ -16,7 +16,8 @@ budget in docs/presets.md:
   agent was shown does not rule out (the env's teacher, :class:`failmem.envs.base.Teacher`: the gridworld,
   the 3D room and the arm have one, a user's env offers one through ``GymTaskAdapter(..., teacher=fn)``);
 - the path head **distilled into the policy** (KL from the head, held fixed): imitation of the oracle on
-  the agent's own states, through a teacher that sees only what the agent's inputs determine;
+  the agent's own states, through a teacher that sees only what the agent's inputs determine (not on the
+  arm: :data:`ENV_EXCEPTIONS`);
 - Adam's rate twice the paper's (5e-4).
 
 This module holds the recipe (:data:`RULES`, :func:`apply_recipe`), the teacher's labels
@@ -64,6 +65,14 @@ RULES = {
         "ppo.lr": 5e-4,
     },
 }
+
+
+#: Parts of the recovery recipe an env does not take, as RULES fields set to another value, each with the
+#: measurement that says why (docs/results/pixel-recovery.md, "The arm"). The arm: distilled into its policy
+#: from the start, the path head's first guesses (the marginal of the teacher's moves in the plane) became
+#: the policy within 20k steps and the tip stopped going down: no ball touched in 0.25M steps. Without the
+#: distillation the path head still shapes the trunk and PPO finds the balls (touching from 0.05M steps).
+ENV_EXCEPTIONS = {"reacher": {"ppo.distil_coef": 0.0}}
 
 
 def rule_fields(recipe: str, section: str) -> dict:
@@ -139,8 +148,8 @@ def apply_recipe(cfg, recipe: str, spec=None):
     where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else to the paper's.
     The hit head needs a memory reader (stored episodes to label) and writing the bank each episode only
     matters with one; an agent whose bank is the start of its context (snail-cat) keeps the paper's context
-    and bank rule, which it requires (``config.validate``). ``spec`` None (an unknown agent name) takes
-    everything (validate names it)."""
+    and bank rule, which it requires (``config.validate``); an env in :data:`ENV_EXCEPTIONS` leaves out what
+    it lists. ``spec`` None (an unknown agent name) takes everything (validate names it)."""
     check_recipe(recipe, cfg.env)
     reader = spec is None or spec.has_reader
     prefix = spec is not None and spec.memory_input == "concat"
@@ -148,6 +157,8 @@ def apply_recipe(cfg, recipe: str, spec=None):
     if prefix:
         untaken |= {"train_context", "memory.write"}
     values = {k: RULES["paper" if k in untaken else recipe][k] for k in RULES[recipe]}
+    if recipe == "recovery":
+        values |= ENV_EXCEPTIONS.get(cfg.env, {})
     sub = {}
     for key, value in values.items():
         section, _, name = key.rpartition(".")
