@@ -249,6 +249,12 @@ def test_room_render_times_a_frame_by_msaa_samples():
     assert 0 <= rows[1]["pixels_differing"] <= 1
 
 
+def test_bf16_convs_times_both_precisions_and_says_whether_bf16_is_native():
+    out = json.loads(run("benchmarks/bf16_convs.py", "--frames", "4", "--repeats", "1", "--encoders", "nature"))
+    assert set(out["nature_48px_ms"]) == {"fp32", "bf16"} and all(v > 0 for v in out["nature_48px_ms"].values())
+    assert isinstance(out["native_bf16"], bool) and "impala_64px_ms" not in out
+
+
 def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_probe():
     tiny = ("--frames", "60", "--epochs", "1", "--json")
     room = json.loads(run("benchmarks/room_view.py", "--heights", "1.5", "0.8", *tiny))

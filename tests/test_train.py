@@ -116,6 +116,17 @@ def test_resume_refuses_other_settings(tmp_path):
         Trainer(smoke(tmp_path, total_steps=160, ppo=replace(preset("smoke").ppo, lr=1e-3)), quiet=True).run()
 
 
+
+def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
+    """``--model.bf16`` says how the convolutions compute (``auto`` differs by CPU), so a run resumes with
+    another; a field of the model itself (its width) is still refused, naming its sub-config."""
+    Trainer(smoke(tmp_path, total_steps=80), quiet=True).run()
+    model = preset("smoke").model
+    resumed = Trainer(smoke(tmp_path, total_steps=160, model=replace(model, bf16="on")), quiet=True)
+    assert resumed.run()["env_steps"] == 160
+    with pytest.raises(ValueError, match="model"):
+        Trainer(smoke(tmp_path, total_steps=240, model=replace(model, hidden=model.hidden * 2)), quiet=True).run()
+
 def test_save_load_gives_identical_actions(tmp_path):
     trainer = Trainer(smoke(tmp_path, total_steps=80), quiet=True)
     trainer.run()

@@ -231,7 +231,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
 
     cpu: 48x48 views (the paper's are 64x64), the room's camera at 0.8 m (MiniWorld's 1.5 hides the boxes),
     the arm's camera straight down over the table (from the front the tip leaves the frame),
-    the DQN CNN with bf16 (IMPALA is 8x dearer), 32 trials per rollout, 6M steps (measured, docs/presets.md);
+    the DQN CNN (bf16 where native; IMPALA is 8x dearer), 32 trials per rollout, 6M steps (docs/presets.md);
     paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
     if cfg.preset == "smoke":
         tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8)
@@ -255,7 +255,9 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
         ppo=PPOConfig(
             num_trials=32, minibatch_trials=8, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
         ),
-        model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="on"),
+        # bf16 where the CPU computes it natively (AVX-512 BF16, AMX), fp32 elsewhere: on an AVX2 CPU emulated
+        # bf16 made the DQN CNN's forward and backward 7.8x slower (docs/performance.md)
+        model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="auto"),
         eval=EvalConfig(tasks=1000 if env == "miniworld" else 200, episodes=5, context="agent", batch=100),
         eval_during_tasks=100,
         keep_every_steps=1_000_000,

@@ -149,14 +149,27 @@ RESUMABLE_CHANGES = {
     "run_dir",
     "log_every_s",
     "checkpoint_every_s",
+    # how the convolutions compute, as ``device``: ``auto`` is bf16 where the CPU has it natively and fp32
+    # elsewhere, so a run resumed on another machine kind may take the other (emulated bf16 is 8x slower)
+    "model.bf16",
 }
+
+
+def _with_fields_of(cfg: TrainConfig, saved: TrainConfig, keys) -> TrainConfig:
+    """``cfg`` with the fields ``keys`` (dotted for a sub-config's: ``model.bf16``) taken from ``saved``."""
+    top = {k: getattr(saved, k) for k in keys if "." not in k}
+    sub: dict[str, dict] = {}
+    for key in keys:
+        if "." in key:
+            section, _, name = key.partition(".")
+            sub.setdefault(section, {})[name] = getattr(getattr(saved, section), name)
+    return replace(cfg, **top, **{s: replace(getattr(cfg, s), **v) for s, v in sub.items()})
 
 
 def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
     """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES."""
     mine, theirs = (  # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
-        json.loads(json.dumps(to_dict(c)))
-        for c in (replace(cfg, **{k: getattr(saved, k) for k in RESUMABLE_CHANGES}), saved)
+        json.loads(json.dumps(to_dict(c))) for c in (_with_fields_of(cfg, saved, RESUMABLE_CHANGES), saved)
     )
     if mine != theirs:
         diff = sorted(k for k in mine if mine[k] != theirs[k])
