@@ -12,7 +12,8 @@ of random training tasks:
   answers scored on the move's part in the table's plane only (one of 9: is the tip shown where it is
   against the ball), against its most frequent part.
 
-    python benchmarks/arm_view.py [--views 1.2,0,0.9@0.4,0,0@50 0.45,0,1.25@0.45,0,0@40] [--px 48]
+    python benchmarks/arm_view.py [--views 1.2,0,0.9@0.4,0,0@50 0.45,0,1.25@0.45,0,0@40] [--px 48]  (default:
+                                  the paper preset's camera against the cpu preset's, ARM_TOP_CAMERA)
                                   [--frames 6000] [--epochs 6]
 """
 
@@ -25,6 +26,7 @@ import time
 import numpy as np
 from room_view import fit_probe, parse_view_args
 
+from failmem.config import ARM_TOP_CAMERA
 from failmem.envs.base import colour_mask
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
 
@@ -76,9 +78,28 @@ def camera(view: str) -> dict:
         raise SystemExit(f"--views: each is EYE@TARGET@FOV, e.g. 1.2,0,0.9@0.4,0,0@50 (got {view!r})") from None
 
 
+def view_of(cam: dict) -> str:
+    """ReacherConfig's camera fields -> ``EYE@TARGET@FOV`` (the inverse of :func:`camera`)."""
+    return "@".join(
+        [
+            ",".join(f"{v:g}" for v in cam["cam_eye"]),
+            ",".join(f"{v:g}" for v in cam["cam_target"]),
+            f"{cam['cam_fov']:g}",
+        ]
+    )
+
+
+#: The cameras compared by default: the paper preset's (the env's default, in front of the table) and the
+#: cpu preset's (:data:`failmem.config.ARM_TOP_CAMERA`, above it).
+DEFAULT_VIEWS = [
+    view_of({f: getattr(ReacherConfig(), f) for f in ("cam_eye", "cam_target", "cam_fov")}),
+    view_of(ARM_TOP_CAMERA),
+]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--views", nargs="+", default=["1.2,0,0.9@0.4,0,0@50", "1.2,0,0.9@0.4,0,0@35"])
+    p.add_argument("--views", nargs="+", default=DEFAULT_VIEWS)
     args = parse_view_args(p)
     rows = []
     for view in args.views:
