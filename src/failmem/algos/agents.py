@@ -99,15 +99,16 @@ def agent_spec(name: str) -> AgentSpec:
     return AGENTS[name]
 
 
-def bank_sizes(cfg) -> tuple[int, int, float]:
-    """(capacity, length, frames_mb) of a run's banks (``cfg`` a :class:`failmem.config.TrainConfig`)."""
-    return cfg.memory.capacity, cfg.memory.length, cfg.memory.frames_mb
-
-
 def make_banks(spec: AgentSpec, env, capacity: int, length: int, frames_mb: float = 0) -> list[MemoryBank]:
     """The agent's banks on ``env``: N = ``capacity`` episodes of L = ``length`` steps per task, keeping
     ``frames_mb`` of frames where the env draws them (``--memory.frames-mb``)."""
     return [MemoryBank.for_env(env, capacity, length, admit, when_full, frames_mb) for admit, when_full in spec.banks]
+
+
+def banks_for(cfg, spec: AgentSpec, env) -> list[MemoryBank]:
+    """The banks of a run (``cfg`` a :class:`failmem.config.TrainConfig`): :func:`make_banks` with its
+    ``--memory.capacity``, ``--memory.length`` and ``--memory.frames-mb``."""
+    return make_banks(spec, env, cfg.memory.capacity, cfg.memory.length, cfg.memory.frames_mb)
 
 
 def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 import failmem
-from failmem.algos.agents import NetAgent, agent_spec, bank_sizes, make_banks, policy_for, resolve_device
+from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
@@ -54,7 +54,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.spec = agent_spec(cfg.agent)
         self.env = make_env(cfg.env_config, cfg.ppo.num_trials)
-        self.banks = make_banks(self.spec, self.env, *bank_sizes(cfg))
+        self.banks = banks_for(cfg, self.spec, self.env)
         self.net = policy_for(cfg, self.spec, self.env, train_context(cfg)).to(self.device)
         self.ppo = PPO(self.net, cfg.ppo)
         self.sampler = np.random.default_rng([cfg.seed, 1])  # training tasks

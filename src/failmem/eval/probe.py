@@ -171,7 +171,7 @@ def probe_run(run_dir, tasks: int | None = None) -> dict:
     held-out tasks (None: all of them). ConfigError for a run on an env without a teacher."""
     import torch
 
-    from failmem.algos.agents import NetAgent, bank_sizes, make_banks
+    from failmem.algos.agents import NetAgent, banks_for
     from failmem.algos.train import trainer_from_run
     from failmem.envs.base import has_teacher
     from failmem.errors import ConfigError
@@ -193,7 +193,7 @@ def probe_run(run_dir, tasks: int | None = None) -> dict:
     result = failure_probe(
         trainer.env,
         lambda n: NetAgent(trainer.net, n, steps, gen, deterministic=True),
-        lambda: make_banks(trainer.spec, trainer.env, *bank_sizes(cfg)),
+        lambda: banks_for(cfg, trainer.spec, trainer.env),
         pool[:tasks],
         steps,
     )

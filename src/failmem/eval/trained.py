@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from failmem.algos.agents import NetAgent, agent_spec, bank_sizes, make_banks, policy_for, resolve_device
+from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
 from failmem.algos.finetune import FinetuneAgent
 from failmem.config import TrainConfig, eval_context, from_dict, train_context
 from failmem.envs.registry import make_env
@@ -63,7 +63,7 @@ def evaluate_policy(
             lambda n: make_env(cfg.env_config, n),
             make_agent,
             ecfg,
-            lambda: make_banks(spec, probe, *bank_sizes(cfg)),
+            lambda: banks_for(cfg, spec, probe),
             test_tasks,
         )
     finally:
