@@ -150,7 +150,7 @@ RESUMABLE_CHANGES = {
     "log_every_s",
     "checkpoint_every_s",
     # how the convolutions compute, as ``device``: ``auto`` is bf16 where the CPU has it natively and fp32
-    # elsewhere, so a run resumed on another machine kind may take the other (emulated bf16 is 8x slower)
+    # elsewhere, so a run resumed on another machine kind may take the other (emulated bf16: 10.7x slower)
     "model.bf16",
 }
 
