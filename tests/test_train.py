@@ -116,7 +116,6 @@ def test_resume_refuses_other_settings(tmp_path):
         Trainer(smoke(tmp_path, total_steps=160, ppo=replace(preset("smoke").ppo, lr=1e-3)), quiet=True).run()
 
 
-
 def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
     """``--model.bf16`` says how the convolutions compute (``auto`` differs by CPU), so a run resumes with
     another; a field of the model itself (its width) is still refused, naming its sub-config."""
@@ -126,6 +125,7 @@ def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
     assert resumed.run()["env_steps"] == 160
     with pytest.raises(ValueError, match="model"):
         Trainer(smoke(tmp_path, total_steps=240, model=replace(model, hidden=model.hidden * 2)), quiet=True).run()
+
 
 def test_save_load_gives_identical_actions(tmp_path):
     trainer = Trainer(smoke(tmp_path, total_steps=80), quiet=True)
@@ -443,6 +443,20 @@ def test_the_arm_takes_the_recipe_but_the_distillation():
     heads = ("path_coef", "goal_coef", "hit_coef")
     assert [getattr(arm.ppo, h) for h in heads] == [getattr(room.ppo, h) for h in heads]
     assert parse_train_config(["--env", "reacher", "--ppo.distil-coef", "0.5"]).ppo.distil_coef == 0.5
+
+
+def test_with_fields_sets_top_and_dotted_fields_and_leaves_the_rest():
+    """recovery.with_fields, the one writer of dotted fields (the recipe, resumption): a top field and two
+    fields of one sub-config in one call, the input config unchanged, and field_of reads them back."""
+    from failmem.recovery import field_of, with_fields
+
+    cfg = parse_train_config([])
+    out = with_fields(cfg, {"total_steps": 7, "ppo.lr": 1e-3, "ppo.path_coef": 0.0, "model.bf16": "off"})
+    assert [field_of(out, k) for k in ("total_steps", "ppo.lr", "ppo.path_coef", "model.bf16")] == [7, 1e-3, 0.0, "off"]
+    assert (cfg.total_steps, cfg.ppo.lr, cfg.model.bf16) != (7, 1e-3, "off")  # a copy
+    assert (
+        with_fields(out, {k: field_of(cfg, k) for k in ("total_steps", "ppo.lr", "ppo.path_coef", "model.bf16")}) == cfg
+    )
 
 
 def test_a_bad_recipe_is_one_line():

@@ -159,14 +159,29 @@ def apply_recipe(cfg, recipe: str, spec=None):
     values = {k: RULES["paper" if k in untaken else recipe][k] for k in RULES[recipe]}
     if recipe == "recovery":
         values |= ENV_EXCEPTIONS.get(cfg.env, {})
-    sub = {}
+    return with_fields(cfg, {"recipe": recipe, **values})
+
+
+def field_of(cfg, key: str):
+    """The field ``key`` of a config: ``total_steps``, or a sub-config's, dotted (``model.bf16``)."""
+    for name in key.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
+
+
+def with_fields(cfg, values: dict):
+    """A copy of the dataclass ``cfg`` with ``values`` set, by field name (``total_steps``) or, for a field of
+    a sub-config, dotted (``model.bf16``): the one place that writes dotted fields (the recipe, resumption)."""
+    top, sub = {}, {}
     for key, value in values.items():
-        section, _, name = key.rpartition(".")
-        sub.setdefault(section, {})[name] = value
-    top = sub.pop("")
-    return dataclasses.replace(
-        cfg, recipe=recipe, **top, **{k: dataclasses.replace(getattr(cfg, k), **v) for k, v in sub.items()}
-    )
+        section, _, name = key.partition(".")
+        if name:
+            sub.setdefault(section, {})[name] = value
+        else:
+            top[key] = value
+    for section, fields in sub.items():
+        top[section] = with_fields(top.get(section, getattr(cfg, section)), fields)
+    return dataclasses.replace(cfg, **top)
 
 
 def recipe_of(ppo) -> str:

@@ -17,7 +17,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,7 @@ import torch
 from failmem.config import TrainConfig, to_dict
 from failmem.errors import ConfigError
 from failmem.eval.metrics import ERROR_MODES
-from failmem.recovery import NO_TEACHER, env_offers_teacher
+from failmem.recovery import NO_TEACHER, env_offers_teacher, field_of, with_fields
 
 PROGRESS_FIELDS = [
     "env_steps",
@@ -155,22 +154,11 @@ RESUMABLE_CHANGES = {
 }
 
 
-def _with_fields_of(cfg: TrainConfig, saved: TrainConfig, keys) -> TrainConfig:
-    """``cfg`` with the fields ``keys`` (dotted for a sub-config's: ``model.bf16``) taken from ``saved``."""
-    top = {k: getattr(saved, k) for k in keys if "." not in k}
-    sub: dict[str, dict] = {}
-    for key in keys:
-        if "." in key:
-            section, _, name = key.partition(".")
-            sub.setdefault(section, {})[name] = getattr(getattr(saved, section), name)
-    return replace(cfg, **top, **{s: replace(getattr(cfg, s), **v) for s, v in sub.items()})
-
-
 def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
     """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES."""
-    mine, theirs = (  # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
-        json.loads(json.dumps(to_dict(c))) for c in (_with_fields_of(cfg, saved, RESUMABLE_CHANGES), saved)
-    )
+    allowed = with_fields(cfg, {k: field_of(saved, k) for k in RESUMABLE_CHANGES})
+    # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
+    mine, theirs = (json.loads(json.dumps(to_dict(c))) for c in (allowed, saved))
     if mine != theirs:
         diff = sorted(k for k in mine if mine[k] != theirs[k])
         raise ConfigError(
