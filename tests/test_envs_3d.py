@@ -3,8 +3,11 @@ subprocess vector env, and training at smoke size."""
 
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -215,6 +218,25 @@ def test_subprocess_env_equals_the_in_process_env():
         )
     finally:
         remote.close()
+
+
+def test_env_workers_outlive_a_ctrl_c_so_that_the_trainer_can_end_its_iteration():
+    """Ctrl-C reaches the trainer and its env workers (one process group). The trainer stops at the end of
+    its iteration, with a checkpoint (failmem.runs.StopRequests), so a worker must go on stepping until the
+    trainer closes it; it ends when its pipe does."""
+    remote = make_env(EnvConfig(name="reacher", workers=1), 2)
+    workers = list(remote.procs)
+    try:
+        remote.reset(np.array([5, 6]))
+        for proc in workers:
+            os.kill(proc.pid, signal.SIGINT)
+        time.sleep(0.5)
+        assert workers and all(proc.is_alive() for proc in workers)
+        obs, *_ = remote.step(np.array([3, 4]))
+        assert obs.shape[0] == 2
+    finally:
+        remote.close()
+    assert not any(proc.is_alive() for proc in workers)
 
 
 @pytest.mark.parametrize("env", ["miniworld", "reacher"])

@@ -179,6 +179,79 @@ def test_sigkill_resumes_from_the_last_checkpoint(tmp_path):
     assert steps == list(range(80, 4001, 80))  # no gap and no duplicate across the kill
 
 
+def test_sigterm_stops_at_the_iterations_end_with_a_checkpoint_and_resumes_exactly(tmp_path):
+    """SIGTERM (a scheduler's preemption) during an iteration: the run ends that iteration, writes its
+    checkpoint there and stops (RunStopped); resumed, it ends with the weights, banks and log of a run that
+    was never stopped."""
+    from failmem.errors import RunStopped
+
+    whole = Trainer(smoke(tmp_path, "whole", total_steps=320), quiet=True)
+    whole.run()
+    stopped = Trainer(smoke(tmp_path, "split", total_steps=320), quiet=True)
+    iterate = stopped.iterate
+
+    def iterate_then_signal():
+        row = iterate()
+        if stopped.rollouts == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # handled between bytecodes, before the loop goes on
+        return row
+
+    stopped.iterate, sigterm = iterate_then_signal, signal.getsignal(signal.SIGTERM)
+    with pytest.raises(RunStopped, match="stopped at env step 160 of 320") as err:
+        stopped.run()
+    assert err.value.signum == signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is sigterm  # the handler is restored
+    assert load_checkpoint(tmp_path / "split" / "checkpoints" / "latest.pt")["env_steps"] == 160
+    assert not (tmp_path / "split" / "eval.json").exists()  # stopped before the final evaluation
+    resumed = Trainer(smoke(tmp_path, "split", total_steps=320), quiet=True)
+    resumed.run()
+    a, b = whole.state_dict(), resumed.state_dict()
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    for bank_a, bank_b in zip(a["banks"], b["banks"]):
+        np.testing.assert_array_equal(bank_a["states"], bank_b["states"])
+    rows = [list(csv.DictReader(open(tmp_path / n / "progress.csv"))) for n in ("whole", "split")]
+    assert [r["policy_loss"] for r in rows[0]] == [r["policy_loss"] for r in rows[1]]
+
+
+def test_a_second_ctrl_c_stops_at_once_but_sigterm_never_does():
+    from failmem.runs import StopRequests
+
+    said, before = [], (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+    with StopRequests(say=said.append) as stop:
+        stop.handle(signal.SIGTERM)
+        stop.handle(signal.SIGTERM)  # a scheduler (or failmem compare) repeating itself
+        assert stop.signum == signal.SIGTERM and len(said) == 1 and "end of this iteration" in said[0]
+        with pytest.raises(KeyboardInterrupt):
+            stop.handle(signal.SIGINT)
+    with StopRequests(say=said.append) as stop:
+        stop.handle(signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            stop.handle(signal.SIGINT)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_failmem_train_stopped_by_sigterm_exits_143_with_its_checkpoint(tmp_path):
+    run_dir = tmp_path / "stopped"
+    args = ["train", "--preset", "smoke", "--run-dir", str(run_dir), "--total-steps", "40000", "--threads", "1"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "failmem.cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    progress = run_dir / "progress.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (progress.exists() and len(progress.read_text().splitlines()) > 2):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    steps = [int(r["env_steps"]) for r in csv.DictReader(open(progress))]
+    at_stop = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["env_steps"]
+    assert at_stop == steps[-1] < 40000  # nothing trained after the checkpoint
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"failmem train: stopped at env step {at_stop:,} of 40,000") and "resumes" in last
+
+
 def test_nan_loss_stops_with_a_checkpoint_and_the_step(tmp_path):
     cfg = smoke(tmp_path, ppo=replace(preset("smoke").ppo, reward_scale=float("nan")))
     with pytest.raises(TrainingDiverged, match="env step 0") as err:

@@ -17,7 +17,7 @@ from typing import Annotated
 import tyro
 
 from failmem.console import emit_json, json_stdout
-from failmem.errors import ConfigError, RunsFailed, TrainingDiverged, check_choice
+from failmem.errors import ConfigError, RunsFailed, RunStopped, TrainingDiverged, check_choice
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
 
@@ -507,6 +507,9 @@ def main(argv: list[str] | None = None) -> int:
     except (TrainingDiverged, RunsFailed) as err:
         print(f"failmem {name}: {err}", file=sys.stderr)
         return 1
+    except RunStopped as err:
+        print(f"failmem {name}: {err}", file=sys.stderr)
+        return 128 + err.signum
     except KeyboardInterrupt:
         print(f"failmem {name}: interrupted", file=sys.stderr)
         return 130

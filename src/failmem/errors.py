@@ -10,6 +10,16 @@ class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite; the message names the step and the checkpoint written."""
 
 
+class RunStopped(KeyboardInterrupt):
+    """A run stopped on request (SIGTERM, Ctrl-C) at the end of an iteration, its checkpoint written: the
+    message names the step and how to resume; ``signum`` is the signal (the CLI exits with 128 + it). A
+    KeyboardInterrupt, so that whatever stops on Ctrl-C stops on it too."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
 class RunsFailed(RuntimeError):
     """Some runs of a comparison exited with an error; the message names them and their logs."""
 

@@ -15,7 +15,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -165,6 +167,43 @@ def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
             f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); "
             "resume it with the same options"
         )
+
+
+class StopRequests:
+    """While training: SIGTERM (a cluster's preemption, ``failmem compare`` stopping its runs) or Ctrl-C asks
+    the run to stop at the end of its current iteration, where it writes its checkpoint, so that nothing is
+    lost; a second Ctrl-C stops it at once (KeyboardInterrupt; it then resumes from its last checkpoint).
+    SIGTERM never stops at once: a scheduler that sends it again (or ``failmem compare`` after its Ctrl-C)
+    still gets the checkpoint, and SIGKILL remains. Use as a context manager around the training loop; it
+    restores the previous handlers on exit and changes nothing outside the main thread (where Python runs
+    signal handlers)."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self, say=None):
+        self.signum: int | None = None
+        self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+        self._previous: dict = {}
+
+    def handle(self, signum, frame=None) -> None:
+        if signum == signal.SIGINT and self.signum is not None:
+            raise KeyboardInterrupt
+        if self.signum is None:
+            self._say(
+                f"{signal.Signals(signum).name}: stopping at the end of this iteration, with a checkpoint "
+                "(Ctrl-C again to stop now, losing what was trained since the last one)"
+            )
+        self.signum = self.signum or signum
+
+    def __enter__(self) -> StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self.handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, previous in self._previous.items():
+            signal.signal(s, previous)
+        self._previous = {}
 
 
 def lock_run_dir(run_dir: Path):

@@ -23,13 +23,14 @@ from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
 from failmem.envs.registry import make_env
-from failmem.errors import ConfigError, TrainingDiverged
+from failmem.errors import ConfigError, RunStopped, TrainingDiverged
 from failmem.eval.trained import evaluate_policy
 from failmem.recovery import path_labels
 from failmem.runs import (
     PROGRESS_FIELDS,
     DamagedCheckpoint,
     RunLog,
+    StopRequests,
     atomic_save,
     check_resumable,
     find_checkpoint,
@@ -263,21 +264,29 @@ class Trainer:
         log = RunLog(self.run_dir, cfg, quiet=self.quiet, resumed=resumed, start_steps=self.env_steps)
         last_ckpt = time.monotonic()
         try:
-            while self.env_steps < cfg.total_steps:
-                row = self.iterate()
-                log.progress(row)
-                if self.tuner is not None:
-                    self.tuner.observe(row["env_steps_per_s"])
-                if cfg.eval_every_steps and self.env_steps - self._last_eval >= cfg.eval_every_steps:
-                    self._last_eval = self.env_steps
-                    log.eval_during(self.env_steps, self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes))
-                if cfg.keep_every_steps and self.env_steps - self._last_kept >= cfg.keep_every_steps:
-                    self._last_kept = self.env_steps
-                    self.save(f"step_{self.env_steps:010d}.pt")
-                if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
-                    self.save()
-                    last_ckpt = time.monotonic()
-            self.save()
+            with StopRequests() as stop:
+                while self.env_steps < cfg.total_steps:
+                    row = self.iterate()
+                    log.progress(row)
+                    if self.tuner is not None:
+                        self.tuner.observe(row["env_steps_per_s"])
+                    if cfg.eval_every_steps and self.env_steps - self._last_eval >= cfg.eval_every_steps:
+                        self._last_eval = self.env_steps
+                        log.eval_during(self.env_steps, self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes))
+                    if cfg.keep_every_steps and self.env_steps - self._last_kept >= cfg.keep_every_steps:
+                        self._last_kept = self.env_steps
+                        self.save(f"step_{self.env_steps:010d}.pt")
+                    if stop.signum is not None:  # where a periodic checkpoint would be: resuming is exact
+                        path = self.save()
+                        raise RunStopped(
+                            f"stopped at env step {self.env_steps:,} of {cfg.total_steps:,}, checkpoint written "
+                            f"to {path}; the same command resumes it",
+                            stop.signum,
+                        )
+                    if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
+                        self.save()
+                        last_ckpt = time.monotonic()
+                self.save()
         finally:
             log.close()
         summary = self.evaluate(cfg.eval.tasks, cfg.eval.episodes)

@@ -11,6 +11,7 @@ difference. ``render_states`` (the memory bank's reads) is split across the work
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 from collections.abc import Callable
 from multiprocessing import shared_memory
 
@@ -18,6 +19,9 @@ import numpy as np
 
 
 def _worker(make_adapter, lo: int, hi: int, shm_name: str, shape, conn) -> None:
+    # Ctrl-C reaches the whole process group: the trainer decides when to stop (after its iteration, with a
+    # checkpoint: failmem.runs.StopRequests) and closes its workers; a worker ends when its pipe does
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     adapter = make_adapter(hi - lo)
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
