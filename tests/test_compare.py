@@ -232,6 +232,11 @@ def test_a_stopped_comparison_says_which_runs_it_stopped(tmp_path):
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
     assert "started long-s0" in out and "stopped long-s0 after" in out
     assert not Path(f"/proc/{child}").exists()  # run_local waited for it
+    from failmem.runs import load_checkpoint  # the run ended its iteration and wrote its checkpoint there
+
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    assert rows and load_checkpoint(run_dir / "checkpoints" / "latest.pt")["env_steps"] == int(rows[-1]["env_steps"])
+    assert "failmem train: stopped at env step" in (tmp_path / "long.log").read_text()
 
 
 def test_sigterm_as_interrupt_raises_inside_and_restores_the_handler_after():
