@@ -100,6 +100,17 @@ def test_seed_numbers_stop_at_the_horizon_and_count_the_final_evaluation_once():
     assert n["final_env_steps"] == 200
 
 
+def test_a_final_evaluation_past_the_horizon_still_counts_in_c4():
+    """Runs cross the spec's budget at different steps (6,000,036 and 6,000,640 on the grid, trials of 5
+    episodes pad their rollouts): the shortest run's end cuts the progress rows and evaluations during
+    training of the others, not their final evaluations."""
+    during = [{"env_steps": 100, "EndDiff": 0.4, "EndSame": 0.2}, {"env_steps": 210, "EndDiff": 0.0, "EndSame": 0.0}]
+    final = {"env_steps": 210, "success_by_episode": [0.3, 0.5], "error_modes": {"Success": 0.7, "EndDiff": 0.2,
+             "EndSame": 0.0, "NoHit": 0.1}}  # fmt: skip
+    n = seed_numbers([{"env_steps": 100, "train_success": 0.5}], during, final, horizon=200)
+    assert n["EndDiff_during"] == pytest.approx(0.3) and n["EndSame_during"] == pytest.approx(0.1)
+
+
 def test_evaluations_add_the_final_one_only_past_the_last_during_training_one():
     final = {"env_steps": 200, "error_modes": {"Success": 0.7, "EndDiff": 0.2, "EndSame": 0.0, "NoHit": 0.1}}
     during = [{"env_steps": 100, "EndSame": 0.2}]

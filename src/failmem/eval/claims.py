@@ -15,7 +15,8 @@ The claims (the paper's section 5.1, gridworld):
   and the spread over seeds of the held-out Success, lower (the variance ratio and its 95% interval from
   the F distribution of the two seed counts).
 - **C4**, fewer EndDiff and EndSame during training (Figures 3c, 3d): each mode's share of the held-out
-  tasks averaged over the evaluations during training and the final one, lower.
+  tasks averaged over the evaluations during training (up to the shortest compared run's end) and the
+  final one, lower.
 
 Per-seed inputs are each run's ``progress.csv`` rows, ``eval_during.csv`` rows and ``eval.json``.
 """
@@ -95,7 +96,8 @@ def variance_part(claim: str, part: str, ours, base) -> Part:
 
 
 def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon: int) -> dict[str, float]:
-    """The per-seed numbers the claims compare, over env steps up to ``horizon`` (the shortest compared run).
+    """The per-seed numbers the claims compare, over env steps up to ``horizon`` (the shortest compared run),
+    and the final evaluation.
 
     Args:
         progress: ``progress.csv`` rows (``env_steps``, ``train_success``).
@@ -103,7 +105,10 @@ def seed_numbers(progress: list[dict], during: list[dict], final: dict, horizon:
         final: ``eval.json`` (``env_steps``, ``success_by_episode``, ``error_modes``).
     """
     train = [float(r["train_success"]) for r in progress if int(r["env_steps"]) <= horizon]
-    evals = [r for r in evaluations(during, final) if int(r["env_steps"]) <= horizon]
+    # the final evaluation always counts: every finished run's is at the end of the spec's budget, which
+    # runs cross at different steps (a trial of K episodes pads its rollout), so the shortest one's end
+    # must not drop the others' final evaluations from C4 as it drops their later progress rows
+    evals = evaluations([r for r in during if int(r["env_steps"]) <= horizon], final)
     later = final["success_by_episode"][1:]
     return {
         "final_env_steps": int(final["env_steps"]),  # C3's numbers are from this final evaluation
