@@ -516,6 +516,9 @@ def test_the_arm_takes_the_recipe_but_the_distillation():
     heads = ("path_coef", "goal_coef", "hit_coef")
     assert [getattr(arm.ppo, h) for h in heads] == [getattr(room.ppo, h) for h in heads]
     assert parse_train_config(["--env", "reacher", "--ppo.distil-coef", "0.5"]).ppo.distil_coef == 0.5
+    # 10,000 training tasks for the arm at the cpu preset (the paper's 1,000 are learnt by heart), 1,000 at paper
+    assert (arm.reacher.num_train_tasks, arm.reacher.num_test_tasks) == (10_000, 200)
+    assert parse_train_config(["--env", "reacher", "--preset", "paper"]).reacher.num_train_tasks == 1_000
 
 
 def test_with_fields_sets_top_and_dotted_fields_and_leaves_the_rest():

@@ -230,7 +230,8 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
 
     cpu: 48x48 views (the paper's are 64x64), the room's camera at 0.8 m (MiniWorld's 1.5 hides the boxes),
-    the arm's camera straight down over the table (from the front the tip leaves the frame),
+    the arm's camera straight down over the table (from the front the tip leaves the frame) and 10,000
+    training tasks for it (the paper's 1,000 are learnt by heart),
     the DQN CNN (bf16 where native; IMPALA is 8x dearer), 32 trials per rollout, 6M steps (docs/presets.md);
     paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
     if cfg.preset == "smoke":
@@ -250,13 +251,15 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
         cfg,
         env=env,
         miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/room_view.py
-        reacher=dataclasses.replace(cfg.reacher, obs_px=48, **ARM_TOP_CAMERA),  # benchmarks/arm_view.py
+        # the arm from above (benchmarks/arm_view.py), on 10,000 training tasks (the paper's 1,000 are learnt by
+        # heart: held out, 0.66 against 0.80 by the fifth episode at 2M steps; docs/results/pixel-recovery.md)
+        reacher=dataclasses.replace(cfg.reacher, obs_px=48, num_train_tasks=10_000, **ARM_TOP_CAMERA),
         total_steps=6_000_000,
         ppo=PPOConfig(
             num_trials=32, minibatch_trials=8, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
         ),
         # bf16 where the CPU computes it natively (AVX-512 BF16, AMX), fp32 elsewhere: on an AVX2 CPU emulated
-        # bf16 made the DQN CNN's forward and backward 7.8x slower (docs/performance.md)
+        # bf16 made the DQN CNN's forward and backward 10.7x slower (docs/performance.md)
         model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="auto"),
         eval=EvalConfig(tasks=1000 if env == "miniworld" else 200, episodes=5, context="agent", batch=100),
         eval_during_tasks=100,
