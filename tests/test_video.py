@@ -112,6 +112,20 @@ def test_the_trace_and_the_video_have_one_entry_per_step(smoke_run, tmp_path):
     assert proc.returncode == 0 and mp4.stat().st_size > 1000, proc.stderr[-2000:]
 
 
+def test_video_and_probe_take_one_checkpoint_file_as_eval_does(smoke_run):
+    """``RUN/checkpoints/step_*.pt``: the agent at that step (its config the checkpoint's); the video goes to
+    the run's videos/ by default."""
+    import json
+
+    first = sorted((smoke_run / "checkpoints").glob("step_*.pt"))[0]
+    proc = cli("video", str(first), "--tasks", "1", "--episodes", "1", "--threads", "1")
+    assert proc.returncode == 0 and (smoke_run / "videos" / "test.mp4").stat().st_size > 1000, proc.stderr[-2000:]
+    probes = [cli("probe", str(target), "--tasks", "2", "--json") for target in (first, smoke_run)]
+    assert all(p.returncode == 0 for p in probes), probes[0].stderr[-2000:]
+    at_first, at_last = (json.loads(p.stdout.splitlines()[-1]) for p in probes)
+    assert at_first["agent"] == at_last["agent"] == "memory" and set(at_first) == set(at_last)
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

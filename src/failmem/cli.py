@@ -218,7 +218,7 @@ def video_command(
     """Videos of a trained agent's test episodes: its view, its memory bank and its attention on it.
 
     Args:
-        run_dir: a training run directory.
+        run_dir: a training run directory (its latest checkpoint) or one checkpoint file of it.
         tasks: tasks to film (one video each).
         episodes: test episodes per task (K).
         split: test (the held-out tasks) or train.
@@ -236,15 +236,15 @@ def video_command(
     from failmem.eval.trace import Tracer
     from failmem.eval.trained import evaluate_checkpoint
     from failmem.eval.video import FrameComposer, task_video, write_video
-    from failmem.runs import find_checkpoint
+    from failmem.runs import find_checkpoint, run_dir_of
 
     set_threads(threads)
     if fps < 1:
         raise ConfigError(f"--fps must be positive (got {fps})")
     find_checkpoint(run_dir)  # a bad run directory is one line before anything is written into it
     if out is None:
-        (Path(run_dir) / "videos").mkdir(exist_ok=True)
-        out = Path(run_dir) / "videos" / f"{split}.mp4"
+        (run_dir_of(run_dir) / "videos").mkdir(exist_ok=True)
+        out = run_dir_of(run_dir) / "videos" / f"{split}.mp4"
     out = check_output_path(out, (".mp4", ".gif"), "--out")
     tracer = Tracer(episodes, frames=True)
     summary = evaluate_checkpoint(
@@ -292,7 +292,8 @@ def probe_command(
     ones on the goal.
 
     Args:
-        run_dir: a training run directory, on an env with a teacher (the gridworld, the room, the arm).
+        run_dir: a training run directory (its latest checkpoint) or one checkpoint file of it, on an env
+            with a teacher (the gridworld, the room, the arm).
         tasks: held-out tasks to probe (default: all of the run's).
         threads: torch CPU threads (0: all cores; 1 beside a training run).
         json_out: print one JSON object instead of a table.

@@ -139,6 +139,15 @@ def find_checkpoint(target: Path) -> Path:
     raise ConfigError(f"{target} is not a run directory with checkpoints/latest.pt, nor a checkpoint file")
 
 
+def run_dir_of(target: Path) -> Path:
+    """The run directory of ``target``: itself, or a checkpoint file's (``RUN/checkpoints/step_*.pt``, or a
+    shipped agent's ``AGENT/latest.pt``)."""
+    target = Path(target)
+    if not target.is_file():
+        return target
+    return target.parent.parent if target.parent.name == "checkpoints" else target.parent
+
+
 #: Fields that may differ between a run and its resumption.
 RESUMABLE_CHANGES = {
     "preset",  # labels: the fields decide (the cpu preset of before 2026-12-17 is now cpu with recipe paper)

@@ -306,13 +306,14 @@ class Trainer:
 
 
 def trainer_from_run(run_dir: Path) -> Trainer:
-    """A Trainer in the state of a run's latest checkpoint, writing nowhere near the run (for diagnostics
-    that roll out a trained agent as training would: ``failmem probe``, benchmarks/)."""
+    """A Trainer in the state of a run's latest checkpoint, or of one checkpoint file of it, writing nowhere
+    near the run (for diagnostics that roll out a trained agent as training would: ``failmem probe``,
+    benchmarks/). The config is the checkpoint's own."""
     import tempfile
     from dataclasses import replace
 
-    cfg = from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+    state = load_checkpoint(find_checkpoint(Path(run_dir)))
     scratch = Path(tempfile.mkdtemp()) / "run"
-    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
-    trainer.load_state_dict(load_checkpoint(find_checkpoint(Path(run_dir))))
+    trainer = Trainer(replace(from_dict(state["config"]), run_dir=scratch, resume="never"), quiet=True)
+    trainer.load_state_dict(state)
     return trainer

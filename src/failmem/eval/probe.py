@@ -167,8 +167,9 @@ def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
 
 
 def probe_run(run_dir, tasks: int | None = None) -> dict:
-    """``failmem probe RUN_DIR``: the probe with a run's latest weights, frozen, greedy, on its first ``tasks``
-    held-out tasks (None: all of them). ConfigError for a run on an env without a teacher."""
+    """``failmem probe RUN_DIR``: the probe with a run's latest weights (or a checkpoint file's), frozen,
+    greedy, on its first ``tasks`` held-out tasks (None: all of them). ConfigError for a run on an env without
+    a teacher."""
     import torch
 
     from failmem.algos.agents import NetAgent, banks_for
