@@ -230,6 +230,13 @@ def test_a_second_ctrl_c_stops_at_once_but_sigterm_never_does():
         with pytest.raises(KeyboardInterrupt):
             stop.handle(signal.SIGINT)
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as for a job started with & by a shell without job control
+    try:
+        with StopRequests(say=said.append):
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is not before[1]
+    finally:
+        signal.signal(signal.SIGINT, before[0])
 
 
 def test_failmem_train_stopped_by_sigterm_exits_143_with_its_checkpoint(tmp_path):

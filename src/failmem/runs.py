@@ -184,8 +184,9 @@ class StopRequests:
     lost; a second Ctrl-C stops it at once (KeyboardInterrupt; it then resumes from its last checkpoint).
     SIGTERM never stops at once: a scheduler that sends it again (or ``failmem compare`` after its Ctrl-C)
     still gets the checkpoint, and SIGKILL remains. Use as a context manager around the training loop; it
-    restores the previous handlers on exit and changes nothing outside the main thread (where Python runs
-    signal handlers)."""
+    restores the previous handlers on exit, leaves a signal the parent ignored ignored (as Python does for
+    Ctrl-C: a job started in the background with ``&`` keeps ignoring it) and changes nothing outside the
+    main thread (where Python runs signal handlers)."""
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -205,8 +206,9 @@ class StopRequests:
         self.signum = self.signum or signum
 
     def __enter__(self) -> StopRequests:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self.handle) for s in self.SIGNALS}
+        if threading.current_thread() is threading.main_thread():  # a signal the parent ignored stays ignored
+            kept = [s for s in self.SIGNALS if signal.getsignal(s) is not signal.SIG_IGN]
+            self._previous = {s: signal.signal(s, self.handle) for s in kept}
         return self
 
     def __exit__(self, *exc) -> None:
