@@ -29,3 +29,22 @@ def test_the_shipped_agent_recovers_on_held_out_tasks():
     assert out["error_modes"]["EndSame"] < 0.15
     shipped = json.loads((SHIPPED / "shipped.json").read_text())
     assert shipped["env_steps"] == out["env_steps"]
+
+
+def _tracked(*patterns: str) -> list[str]:
+    proc = subprocess.run(["git", "ls-files", *patterns], capture_output=True, text=True, cwd=ROOT)
+    if proc.returncode != 0:
+        pytest.skip("not a git checkout")
+    return proc.stdout.split()
+
+
+def test_every_committed_exported_agent_has_its_weights_committed():
+    """An exported agent (its shipped.json) is its weights: a results page's `failmem eval FOLDER` must run on a
+    fresh clone. Three exported in December 2026 lost theirs to a .gitignore rule; they say so."""
+    folders = [Path(p).parent for p in _tracked("*shipped.json")]
+    assert folders, "no exported agent is tracked"
+    tracked = set(_tracked(*(str(f / "checkpoints" / "latest.pt") for f in folders)))
+    for folder in folders:
+        if str(folder / "checkpoints" / "latest.pt") not in tracked:
+            note = json.loads((ROOT / folder / "shipped.json").read_text()).get("weights", "")
+            assert note.startswith("lost"), f"{folder}: checkpoints/latest.pt is not committed"
