@@ -127,6 +127,19 @@ def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
         Trainer(smoke(tmp_path, total_steps=240, model=replace(model, hidden=model.hidden * 2)), quiet=True).run()
 
 
+def test_resume_ignores_the_settings_of_envs_the_run_does_not_use():
+    """A room run resumes after the arm's preset changed (its config holds every built-in env's settings),
+    and after moving its envs into workers; a change of the room's own settings is refused."""
+    from failmem.recovery import with_fields
+    from failmem.runs import check_resumable
+
+    room = parse_train_config(["--env", "miniworld"])
+    for change in ({"reacher.num_train_tasks": 1_000, "reacher.cam_fov": 50.0}, {"env_workers": 2}):
+        check_resumable(room, with_fields(room, change), Path("run"))
+    with pytest.raises(ConfigError, match=r"other settings \(miniworld\)"):
+        check_resumable(room, with_fields(room, {"miniworld.num_train_tasks": 1_000}), Path("run"))
+
+
 def test_save_load_gives_identical_actions(tmp_path):
     trainer = Trainer(smoke(tmp_path, total_steps=80), quiet=True)
     trainer.run()

@@ -162,14 +162,21 @@ RESUMABLE_CHANGES = {
     # how the convolutions compute, as ``device``: ``auto`` is bf16 where the CPU has it natively and fp32
     # elsewhere, so a run resumed on another machine kind may take the other (emulated bf16: 10.7x slower)
     "model.bf16",
+    # where the envs step (in-process or in workers): the same observations either way (tests/test_envs_3d.py)
+    "env_workers",
 }
 
 
 def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
-    """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES."""
+    """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES or
+    in the settings of envs the run does not use (the room's run resumes after the arm's preset changed)."""
+    from failmem.envs.registry import ENVS
+
     allowed = with_fields(cfg, {k: field_of(saved, k) for k in RESUMABLE_CHANGES})
     # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
     mine, theirs = (json.loads(json.dumps(to_dict(c))) for c in (allowed, saved))
+    for other in (name for name in ENVS if name != saved.env):  # another env's settings: never read by the run
+        mine.pop(other, None), theirs.pop(other, None)
     if mine != theirs:
         diff = sorted(k for k in mine if mine[k] != theirs[k])
         raise ConfigError(
