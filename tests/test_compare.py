@@ -309,10 +309,14 @@ def test_a_stopped_ray_comparison_says_which_runs_it_stopped(tmp_path):
     assert not Path(f"/proc/{child}").exists()
 
 
+@pytest.mark.slow
 def test_ray_backend_finishes_a_run_whose_worker_was_killed(tmp_path):
     """On a local Ray instance with 2 CPUs: the Ray worker training memory-s0 is killed mid-way. The command
     reports that run (and finishes the other); run again, it resumes memory-s0 from its checkpoint, and the
-    result equals an uninterrupted run's (trained by the local backend)."""
+    result equals an uninterrupted run's (trained by the local backend).
+
+    Slow (about 90 s on 2 cores, the suite's longest): CI keeps the Ray backend's SIGTERM test above and the
+    local SIGKILL-resume test of test_train.py; this one runs with `pytest -m slow`."""
     import os
     import signal
     import time
