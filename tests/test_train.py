@@ -118,12 +118,12 @@ def test_resume_refuses_other_settings(tmp_path):
 
 def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
     """``--model.bf16`` says how the convolutions compute (``auto`` differs by CPU), so a run resumes with
-    another; a field of the model itself (its width) is still refused, naming its sub-config."""
+    another; a field of the model itself (its width) is still refused, naming the field."""
     Trainer(smoke(tmp_path, total_steps=80), quiet=True).run()
     model = preset("smoke").model
     resumed = Trainer(smoke(tmp_path, total_steps=160, model=replace(model, bf16="on")), quiet=True)
     assert resumed.run()["env_steps"] == 160
-    with pytest.raises(ValueError, match="model"):
+    with pytest.raises(ValueError, match=r"model\.hidden"):
         Trainer(smoke(tmp_path, total_steps=240, model=replace(model, hidden=model.hidden * 2)), quiet=True).run()
 
 
@@ -136,7 +136,7 @@ def test_resume_ignores_the_settings_of_envs_the_run_does_not_use():
     room = parse_train_config(["--env", "miniworld"])
     for change in ({"reacher.num_train_tasks": 1_000, "reacher.cam_fov": 50.0}, {"env_workers": 2}):
         check_resumable(room, with_fields(room, change), Path("run"))
-    with pytest.raises(ConfigError, match=r"other settings \(miniworld\)"):
+    with pytest.raises(ConfigError, match=r"other settings \(miniworld\.num_train_tasks\)"):
         check_resumable(room, with_fields(room, {"miniworld.num_train_tasks": 1_000}), Path("run"))
 
 

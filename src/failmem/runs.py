@@ -176,13 +176,26 @@ def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
     # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
     mine, theirs = (json.loads(json.dumps(to_dict(c))) for c in (allowed, saved))
     for other in (name for name in ENVS if name != saved.env):  # another env's settings: never read by the run
-        mine.pop(other, None), theirs.pop(other, None)
+        mine.pop(other, None)
+        theirs.pop(other, None)
     if mine != theirs:
-        diff = sorted(k for k in mine if mine[k] != theirs[k])
+        diff = _differing_fields(mine, theirs)
         raise ConfigError(
             f"--resume: the run in {target} was started with other settings ({', '.join(diff)}); "
             "resume it with the same options"
         )
+
+
+def _differing_fields(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The dotted names of the fields where two config dicts differ (``model.hidden``, not ``model``)."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += _differing_fields(x, y, f"{prefix}{k}.")
+        elif x != y:
+            out.append(prefix + k)
+    return out
 
 
 class StopRequests:
