@@ -127,6 +127,27 @@ def test_resume_takes_another_bf16_but_not_another_model(tmp_path):
         Trainer(smoke(tmp_path, total_steps=240, model=replace(model, hidden=model.hidden * 2)), quiet=True).run()
 
 
+def test_eval_takes_another_bf16_and_says_when_the_runs_own_is_emulated(tmp_path, monkeypatch, capsys):
+    """``failmem eval / video / probe --bf16``: how a trained run's convolutions compute here, as ``--device``
+    says where. ``saved`` keeps the run's own ``--model.bf16`` and, where that is ``on`` on a CPU without
+    native bf16 (emulated: about 10x slower), says so on stderr; another mode reaches the network."""
+    from failmem.cli import main
+    from failmem.eval.trained import load_run
+    from failmem.models import encoders
+
+    model = replace(preset("smoke").model, bf16="on")
+    Trainer(smoke(tmp_path, total_steps=80, model=model), quiet=True).run()
+    monkeypatch.setattr(encoders, "_native_bf16", lambda *device: False)
+    cfg, net, *_ = load_run(tmp_path / "run", "cpu")
+    assert cfg.model.bf16 == "on" and net.encoder.bf16 is True
+    assert "this CPU emulates" in capsys.readouterr().err
+    cfg, net, *_ = load_run(tmp_path / "run", "cpu", bf16="off")
+    assert cfg.model.bf16 == "off" and net.encoder.bf16 is False
+    assert "emulates" not in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "run"), "--bf16", "fp8"]) == 2
+    assert "--bf16 must be one of saved, auto, on, off (got 'fp8')" in capsys.readouterr().err
+
+
 def test_resume_ignores_the_settings_of_envs_the_run_does_not_use():
     """A room run resumes after the arm's preset changed (its config holds every built-in env's settings),
     and after moving its envs into workers; a change of the room's own settings is refused."""

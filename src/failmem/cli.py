@@ -127,6 +127,7 @@ def eval_command(
     threads: int = 0,
     offset: int = 0,
     trace: Path | None = None,
+    bf16: str = "saved",
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -150,6 +151,8 @@ def eval_command(
         trace: save every step to this .npz file: actions, action probabilities, the memory readers'
             attention over the bank's slots and which slots were filled (trained runs;
             ``failmem.eval.trace`` describes the arrays).
+        bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
+            --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
     """
 
     from failmem.eval.report import print_table
@@ -177,6 +180,7 @@ def eval_command(
             split=split,
             offset=offset,
             tracer=tracer,
+            bf16=bf16,
         )
         if tracer is not None:
             tracer.save(trace, tracer.result)
@@ -214,6 +218,7 @@ def video_command(
     seed: int = 0,
     device: str = "auto",
     threads: int = 0,
+    bf16: str = "saved",
 ) -> dict:
     """Videos of a trained agent's test episodes: its view, its memory bank and its attention on it.
 
@@ -231,6 +236,8 @@ def video_command(
         seed: seed of the agent's randomness.
         device: auto, cpu or cuda.
         threads: torch CPU threads (0: all cores).
+        bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
+            --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
     """
     from failmem.algos.agents import agent_spec
     from failmem.eval.trace import Tracer
@@ -249,7 +256,7 @@ def video_command(
     tracer = Tracer(episodes, frames=True)
     summary = evaluate_checkpoint(
         run_dir, tasks=tasks, episodes=episodes, context=context, device=device, seed=seed, greedy=not sample,
-        split=split, offset=offset, tracer=tracer,
+        split=split, offset=offset, tracer=tracer, bf16=bf16,
     )  # fmt: skip
     # Each bank's name, N and L, from the snapshots the trace recorded (the first is the start's).
     reads = tracer.segments[0].banks[0][2]
@@ -282,6 +289,7 @@ def probe_command(
     tasks: int | None = None,
     threads: int = 0,
     json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    bf16: str = "saved",
 ) -> dict:
     """The failure probe: does a trained agent avoid the object its stored failure ended on?
 
@@ -297,11 +305,13 @@ def probe_command(
         tasks: held-out tasks to probe (default: all of the run's).
         threads: torch CPU threads (0: all cores; 1 beside a training run).
         json_out: print one JSON object instead of a table.
+        bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
+            --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
     """
     from failmem.eval.probe import probe_run
 
     set_threads(threads)
-    result = probe_run(run_dir, tasks)
+    result = probe_run(run_dir, tasks, bf16)
     if json_out:
         emit_json(result)
     else:

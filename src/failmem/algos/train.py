@@ -305,15 +305,21 @@ class Trainer:
         return summary
 
 
-def trainer_from_run(run_dir: Path) -> Trainer:
+def trainer_from_run(run_dir: Path, bf16: str = "saved") -> Trainer:
     """A Trainer in the state of a run's latest checkpoint, or of one checkpoint file of it, writing nowhere
     near the run (for diagnostics that roll out a trained agent as training would: ``failmem probe``,
-    benchmarks/). The config is the checkpoint's own."""
+    benchmarks/). The config is the checkpoint's own, with ``bf16`` as
+    :func:`failmem.eval.trained.with_bf16`."""
     import tempfile
     from dataclasses import replace
 
+    from failmem.algos.agents import resolve_device
+    from failmem.eval.trained import with_bf16
+
     state = load_checkpoint(find_checkpoint(Path(run_dir)))
     scratch = Path(tempfile.mkdtemp()) / "run"
-    trainer = Trainer(replace(from_dict(state["config"]), run_dir=scratch, resume="never"), quiet=True)
+    cfg = from_dict(state["config"])
+    cfg = with_bf16(cfg, bf16, resolve_device(cfg.device))
+    trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
     trainer.load_state_dict(state)
     return trainer

@@ -17,9 +17,34 @@ from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, re
 from failmem.algos.finetune import FinetuneAgent
 from failmem.config import TrainConfig, eval_context, from_dict, train_context
 from failmem.envs.registry import make_env
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_choice
 from failmem.eval.protocol import EvalConfig, evaluate
 from failmem.runs import DamagedCheckpoint, find_checkpoint, load_checkpoint, numbered_checkpoints
+
+#: ``--bf16`` of eval, video and probe: how a trained run's convolutions compute here, as ``--device`` says
+#: where: ``saved`` (the run's own ``--model.bf16``) or one of its modes for this evaluation only.
+BF16_CHOICES = ("saved", "auto", "on", "off")
+
+
+def with_bf16(cfg: TrainConfig, bf16: str, device: torch.device) -> TrainConfig:
+    """The checkpoint's config with ``--bf16`` applied; ConfigError for another value. Says on stderr when
+    the run's own setting (``on``) would emulate bf16 on this CPU, about 10x slower than fp32
+    (docs/performance.md), and how to compute in fp32 instead."""
+    import sys
+
+    from failmem.models.encoders import native_bf16
+    from failmem.recovery import with_fields
+
+    check_choice("--bf16", bf16, BF16_CHOICES)
+    if bf16 != "saved":
+        return with_fields(cfg, {"model.bf16": bf16})
+    if cfg.model.bf16 == "on" and device.type == "cpu" and not native_bf16(device):
+        print(
+            "note: this run computes its convolutions in bf16 (--model.bf16 on), which this CPU emulates "
+            "(about 10x slower than fp32); --bf16 auto computes them in fp32 here",
+            file=sys.stderr,
+        )
+    return cfg
 
 
 def evaluate_policy(
@@ -73,9 +98,10 @@ def evaluate_policy(
     return result.summary() | {"wall_s": round(time.perf_counter() - start, 1)}
 
 
-def load_run(run_dir: Path, device: str = "auto"):
+def load_run(run_dir: Path, device: str = "auto", bf16: str = "saved"):
     """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
-    checkpoint's state, its path). ConfigError for a directory without a checkpoint."""
+    checkpoint's state, its path); ``bf16`` as :func:`with_bf16`. ConfigError for a directory without a
+    checkpoint."""
     path = find_checkpoint(run_dir)
     try:
         state = load_checkpoint(path)
@@ -83,8 +109,8 @@ def load_run(run_dir: Path, device: str = "auto"):
         older = numbered_checkpoints(path.parent.parent) if path.name == "latest.pt" else []
         hint = f"; evaluate a numbered checkpoint instead, e.g. failmem eval {older[0]}" if older else ""
         raise DamagedCheckpoint(f"{err}{hint}") from None
-    cfg = from_dict(state["config"])
     dev = resolve_device(device)
+    cfg = with_bf16(from_dict(state["config"]), bf16, dev)
     env = make_env(cfg.env_config, 1)
     net = policy_for(cfg, agent_spec(cfg.agent), env, train_context(cfg)).to(dev)
     net.load_state_dict(state["model"])
@@ -102,10 +128,12 @@ def evaluate_checkpoint(
     split: str = "test",
     offset: int = 0,
     tracer=None,
+    bf16: str = "saved",
 ) -> dict:
     """``failmem eval RUN_DIR``: the protocol on the run's latest checkpoint, on ``tasks`` tasks of the
-    split from its ``offset``-th on (None: all of them; ``tracer``: see :func:`evaluate_policy`)."""
-    cfg, net, env, state, path = load_run(run_dir, device)
+    split from its ``offset``-th on (None: all of them; ``tracer``: see :func:`evaluate_policy`; ``bf16``: see
+    :func:`with_bf16`)."""
+    cfg, net, env, state, path = load_run(run_dir, device, bf16)
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):
         raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
