@@ -1,6 +1,7 @@
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -686,6 +687,15 @@ def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_
     proc = cli("train", "--preset", "smoke", *again, check=False)
     assert proc.returncode == 2 and "weights only: it evaluates, but cannot be resumed" in proc.stderr
     assert cli("export", str(run), str(shipped), check=False).returncode == 2  # not into a non-empty folder
+    # a checkpoint file in a flat folder (docs/results/*/unfinished/NAME/latest.pt): that folder's small files
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    for name in ("config.json", "progress.csv"):
+        shutil.copy2(run / name, flat / name)
+    shutil.copy2(run / "checkpoints" / "latest.pt", flat / "latest.pt")
+    cli("export", str(flat / "latest.pt"), str(tmp_path / "from-flat"))
+    assert (tmp_path / "from-flat" / "progress.csv").read_text() == (run / "progress.csv").read_text()
+    assert json.loads((tmp_path / "from-flat" / "shipped.json").read_text())["source"] == str(flat)
 
 
 def test_every_committed_run_config_reads_back_and_validates():

@@ -100,8 +100,7 @@ def export_agent(run_dir: Path, out: Path) -> Path:
 
     run_dir, out = Path(run_dir), Path(out)
     state = load_checkpoint(find_checkpoint(run_dir))
-    if run_dir.is_file():  # one checkpoint of a run: RUN/checkpoints/step_*.pt
-        run_dir = run_dir.parent.parent
+    run_dir = run_dir_of(run_dir)  # a checkpoint file's: RUN/checkpoints/step_*.pt, or FOLDER/latest.pt
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"{out} exists and is not empty; export into a new folder")
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
