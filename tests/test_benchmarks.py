@@ -6,8 +6,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The benchmarks that train a smoke run or time something (20-60 s each on 2 cores): outside CI's 10
+#: minutes, run with ``pytest -m slow``; the CLI commands they also call have their own tests in CI.
+slow = pytest.mark.slow
 
 
 def run(*args):
@@ -16,6 +20,7 @@ def run(*args):
     return proc.stdout
 
 
+@slow
 def test_bank_ablation_runs_every_condition_on_a_two_bank_agent(tmp_path):
     run_dir = tmp_path / "sf"
     run("-m", "failmem.cli", "train", "--preset", "smoke", "--agent", "memory-sf", "--run-dir", str(run_dir))
@@ -30,6 +35,7 @@ def test_bank_ablation_runs_every_condition_on_a_two_bank_agent(tmp_path):
     assert again == out
 
 
+@slow
 def test_profile_eval_splits_a_finetune_evaluation_into_fine_tuning_and_acting(tmp_path):
     run_dir = tmp_path / "ft"
     run("-m", "failmem.cli", "train", "--preset", "smoke", "--agent", "ppo-finetune", "--run-dir", str(run_dir))
@@ -39,6 +45,7 @@ def test_profile_eval_splits_a_finetune_evaluation_into_fine_tuning_and_acting(t
     assert 0 < fine_tune < 1 and 0 < act < 1 and fine_tune + act <= 1.01
 
 
+@slow
 def test_speedup_times_another_commit_beside_this_tree():
     out = json.loads(
         run("benchmarks/speedup.py", "--base", "HEAD", "--configs", "memory:smoke", "--repeats", "1", "--rollouts", "1")
@@ -50,6 +57,7 @@ def test_speedup_times_another_commit_beside_this_tree():
     assert len(row["base_runs"]) == len(row["new_runs"]) == 1 and row["speedup"] > 0
 
 
+@slow
 def test_contention_trains_alone_and_beside_a_busy_process():
     out = json.loads(
         run("benchmarks/contention.py", "--threads", "1", "--steps", "320", "--extra", "--preset smoke")
@@ -77,6 +85,7 @@ def test_learning_check_reads_two_comparison_folders(tmp_path):
     assert md.read_text().count("| memory |") == 6
 
 
+@slow
 def test_device_check_runs_its_checks_on_the_cpu():
     out = json.loads(
         run("benchmarks/device_check.py", "--device", "cpu", "--configs", "memory:smoke", "--rollouts", "1",
@@ -86,6 +95,7 @@ def test_device_check_runs_its_checks_on_the_cpu():
     assert check["first_ratio_dev"] < 1e-5 and check["grad_rel_diff"] < 1e-3 and len(out["speed"]) == 1
 
 
+@slow
 def test_failure_probe_and_episode_breakdown_run_on_a_trained_memory_agent(tmp_path):
     run_dir = tmp_path / "mem"
     heads = ("--ppo.hit-coef", "0.5", "--ppo.goal-coef", "0.5", "--ppo.path-coef", "0.5")
@@ -234,6 +244,7 @@ def test_episode_breakdown_groups_the_repeat_by_the_failed_traps_distance():
     assert "repeat_by_trap_distance" not in breakdown(trace, goal, dist[:, 2], traps=2)
 
 
+@slow
 def test_pixel_loop_and_profile_train_run_at_the_smoke_preset():
     out = run("benchmarks/profile_train.py", "--preset", "smoke", "--iterations", "1", "--top", "5")
     assert "rollout_s" in out and "cumulative" in out

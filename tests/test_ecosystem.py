@@ -212,6 +212,7 @@ def test_json_output_of_a_trained_run(tmp_path):
     json.loads(cli("eval", str(tmp_path / "run"), "--tasks", "8", "--json").stdout)
 
 
+@pytest.mark.slow  # 30 s on 2 cores: outside CI's 10 minutes (pytest -m slow)
 def test_peers_benchmark_trains_and_evaluates_a_peer_with_the_protocol(tmp_path):
     pytest.importorskip("sb3_contrib")
     proc = subprocess.run(

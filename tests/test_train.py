@@ -682,6 +682,7 @@ def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_
     cli("video", str(shipped), "--tasks", "1", "--threads", "1")
     assert (shipped / "videos" / "test.mp4").is_file()
     probe = json.loads(cli("probe", str(shipped), "--tasks", "2", "--json").stdout)
+    assert "one failure, on trap k" in cli("probe", str(shipped), "--tasks", "2").stdout  # the table
     assert probe["shown"]["episodes"] + probe["walks_missed"] == 4  # walks longer than the 20 steps are left out
     again = ("--run-dir", str(tmp_path / "again"), "--resume", str(shipped))
     proc = cli("train", "--preset", "smoke", *again, check=False)
