@@ -19,11 +19,12 @@ from failmem.config import TrainConfig, eval_context, from_dict, train_context
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, check_choice
 from failmem.eval.protocol import EvalConfig, evaluate
+from failmem.models.policy import BF16_MODES
 from failmem.runs import DamagedCheckpoint, find_checkpoint, load_checkpoint, numbered_checkpoints
 
 #: ``--bf16`` of eval, video and probe: how a trained run's convolutions compute here, as ``--device`` says
 #: where: ``saved`` (the run's own ``--model.bf16``) or one of its modes for this evaluation only.
-BF16_CHOICES = ("saved", "auto", "on", "off")
+BF16_CHOICES = ("saved", *BF16_MODES)
 
 
 def with_bf16(cfg: TrainConfig, bf16: str, device: torch.device) -> TrainConfig:
