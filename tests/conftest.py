@@ -1,4 +1,7 @@
+import contextlib
+import io
 import os
+import subprocess
 
 import pytest
 
@@ -42,3 +45,22 @@ def plain_and_traced():
         return tuple(batches)
 
     return run
+
+
+def run_cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """``failmem ARGS`` in this process (``failmem.cli.main``): the same parsing, errors and exit codes as the
+    installed command, without a second interpreter importing torch (3 s each on 2 cores). Returns what
+    ``subprocess.run(..., capture_output=True, text=True)`` would; ``check`` asserts the exit code is 0. The
+    tests of the entry point itself and of a killed process keep a real subprocess."""
+    from failmem.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exit_:  # --help, or a parser that exits itself
+            code = exit_.code if isinstance(exit_.code, int) else 1
+    proc = subprocess.CompletedProcess(["failmem", *map(str, args)], code, out.getvalue(), err.getvalue())
+    if check:
+        assert code == 0, proc.stderr[-2000:]
+    return proc

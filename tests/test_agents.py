@@ -2,13 +2,12 @@
 PPO-finetune agents' test-time fine-tuning."""
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 
 from failmem.algos.agents import AGENTS, NetAgent
 from failmem.algos.finetune import FinetuneAgent, FinetuneConfig, episode_tensors
@@ -18,11 +17,7 @@ from failmem.envs.registry import make_env
 from failmem.eval.protocol import EvalConfig, evaluate
 from failmem.eval.trained import evaluate_policy
 
-
-def cli(*args):
-    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc
+cli = run_cli
 
 
 @pytest.mark.parametrize("agent", [a for a in AGENTS if a != "memory"])  # memory: tests/test_train.py

@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from failmem.errors import ConfigError
 from failmem.eval.metrics import mean_ci
@@ -16,7 +17,7 @@ from failmem.experiments.specs import SPECS
 
 
 def cli(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=300)
+    proc = run_cli(*args, check=False)
     if check:
         assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
     return proc

@@ -12,6 +12,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import run_cli
 
 import failmem.envs  # noqa: F401  (registers the gymnasium ids)
 from failmem.envs.base import colour_mask
@@ -22,11 +23,7 @@ from failmem.envs.ur5_reacher import layout as arm_layout
 from failmem.errors import ConfigError
 from failmem.eval.runner import evaluate_scripted_cfg
 
-
-def cli(*args):
-    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
+cli = run_cli
 
 
 @pytest.mark.parametrize("name", ["miniworld", "reacher"])

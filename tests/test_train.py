@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 
 from failmem.algos.agents import NetAgent
 from failmem.algos.train import Trainer
@@ -26,17 +27,21 @@ def smoke(tmp_path, name="run", **overrides):
     return replace(cfg, **overrides)
 
 
-def cli(*args, check=True, timeout=300):
+def cli_process(*args, check=True, timeout=300):
+    """``python -m failmem.cli ARGS`` in a new process: the entry point itself, signals, exit codes."""
     proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=timeout)
     if check:
         assert proc.returncode == 0, proc.stderr[-2000:]
     return proc
 
 
+cli = run_cli  # in this process: the same parsing, output and exit codes, without importing torch again
+
+
 def test_smoke_train_then_eval_through_the_cli(tmp_path):
     run_dir = tmp_path / "smoke"
     started = time.monotonic()
-    out = cli("train", "--preset", "smoke", "--run-dir", str(run_dir), "--threads", "1")
+    out = cli_process("train", "--preset", "smoke", "--run-dir", str(run_dir), "--threads", "1")
     elapsed = time.monotonic() - started
     print(f"failmem train --preset smoke took {elapsed:.1f} s")  # recorded, not asserted (see docs/performance.md)
     assert "held-out tasks" in out.stdout
@@ -189,7 +194,7 @@ def test_sigkill_resumes_from_the_last_checkpoint(tmp_path):
         "--run-dir",
         str(run_dir),
         "--total-steps",
-        "4000",
+        "2400",
         "--threads",
         "1",
         "--keep-every-steps",
@@ -205,13 +210,13 @@ def test_sigkill_resumes_from_the_last_checkpoint(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     at_kill = load_checkpoint(latest)["env_steps"]
-    assert 320 <= at_kill < 4000
-    cli(*args)
+    assert 320 <= at_kill < 2400
+    cli(*args)  # resumed in this process
     assert not list((run_dir / "checkpoints").glob(".*.tmp*"))  # a torn temporary file is cleaned up on resume
     final = load_checkpoint(latest)
-    assert final["env_steps"] == 4000
+    assert final["env_steps"] == 2400
     steps = [int(r["env_steps"]) for r in csv.DictReader(open(run_dir / "progress.csv"))]
-    assert steps == list(range(80, 4001, 80))  # no gap and no duplicate across the kill
+    assert steps == list(range(80, 2401, 80))  # no gap and no duplicate across the kill
 
 
 def test_sigterm_stops_at_the_iterations_end_with_a_checkpoint_and_resumes_exactly(tmp_path):

@@ -1,12 +1,10 @@
 """Traces and videos of test episodes (failmem eval --trace, failmem video), and the attention they show."""
 
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 from PIL import Image
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
@@ -15,14 +13,11 @@ from failmem.models.memory_reader import MemoryReader
 from failmem.models.policy import ModelConfig
 from failmem.trials import run_trials, write_trials
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
 
 
 def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600, cwd=ROOT
-    )
+    return run_cli(*args, check=False)
 
 
 def test_attention_weights_are_the_reads_own_and_zero_on_empty_slots():
