@@ -121,6 +121,28 @@ def test_video_and_probe_take_one_checkpoint_file_as_eval_does(smoke_run):
     assert at_first["agent"] == at_last["agent"] == "memory" and set(at_first) == set(at_last)
 
 
+def test_probe_runs_where_its_device_says_not_where_the_run_trained(smoke_run, tmp_path):
+    """A run trained with --device cuda is probed on a machine without one: ``--device`` (auto by default)
+    is the probe's own, as eval's and video's."""
+    import shutil
+
+    from failmem.algos.agents import resolve_device
+    from failmem.algos.train import trainer_from_run
+    from failmem.runs import atomic_save, load_checkpoint
+
+    state = load_checkpoint(smoke_run / "checkpoints" / "latest.pt")
+    state["config"]["device"] = "cuda"
+    flat = tmp_path / "on-gpu"
+    flat.mkdir()
+    shutil.copy2(smoke_run / "config.json", flat / "config.json")
+    atomic_save(state, flat / "latest.pt")
+    trainer = trainer_from_run(flat / "latest.pt")
+    assert trainer.device == resolve_device("auto") and trainer.cfg.device == "auto"
+    assert trainer_from_run(flat / "latest.pt", device="cpu").device == torch.device("cpu")
+    proc = cli("probe", str(flat / "latest.pt"), "--tasks", "1", "--device", "cpu", "--json")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -131,6 +153,9 @@ def test_video_and_probe_take_one_checkpoint_file_as_eval_does(smoke_run):
         (["video", "RUN", "--out", "v.avi"], "--out must end in .mp4 or .gif"),
         (["eval", "RUN", "--trace", "t.txt"], "--trace must end in .npz"),
         (["eval", "--trace", "t.npz"], "--trace needs a RUN_DIR"),
+        (["eval", "RUN", "--device", "tpu"], "--device must be one of auto, cpu, cuda (got 'tpu')"),
+        (["video", "RUN", "--device", "tpu"], "--device must be one of auto, cpu, cuda (got 'tpu')"),
+        (["probe", "RUN", "--device", "tpu"], "--device must be one of auto, cpu, cuda (got 'tpu')"),
     ],
 )
 def test_bad_video_and_trace_input_is_one_line(smoke_run, args, message):

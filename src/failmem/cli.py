@@ -289,6 +289,7 @@ def probe_command(
     tasks: int | None = None,
     threads: int = 0,
     json_out: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    device: str = "auto",
     bf16: str = "saved",
 ) -> dict:
     """The failure probe: does a trained agent avoid the object its stored failure ended on?
@@ -305,13 +306,14 @@ def probe_command(
         tasks: held-out tasks to probe (default: all of the run's).
         threads: torch CPU threads (0: all cores; 1 beside a training run).
         json_out: print one JSON object instead of a table.
+        device: auto, cpu or cuda (where the probe runs, not where the run trained).
         bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
             --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
     """
     from failmem.eval.probe import probe_run
 
     set_threads(threads)
-    result = probe_run(run_dir, tasks, bf16)
+    result = probe_run(run_dir, tasks, bf16, device)
     if json_out:
         emit_json(result)
     else:

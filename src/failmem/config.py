@@ -23,6 +23,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from failmem.algos.agents import DEVICES
 from failmem.algos.finetune import FinetuneConfig
 from failmem.algos.ppo import PPOConfig
 from failmem.envs.gridworld import GridworldConfig
@@ -215,7 +216,6 @@ PRESET_ALIASES = {"cpu-paper-rule": ("cpu", "paper")}
 TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
 #: The evaluation's context rules at training time (``agent``: the agent's own).
 EVAL_CONTEXTS = ("agent", "episode", "trial")
-DEVICES = ("auto", "cpu", "cuda")
 
 #: Python-stepped envs (64x64 first-person or camera images, milliseconds per step).
 PIXEL_ENVS = ("miniworld", "reacher")

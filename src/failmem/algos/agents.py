@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from failmem.errors import ConfigError
+from failmem.errors import ConfigError, check_choice
 from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
 from failmem.recovery import check_heads
@@ -126,8 +126,14 @@ def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
     )  # fmt: skip
 
 
+#: ``--device`` of train, eval, video and probe.
+DEVICES = ("auto", "cpu", "cuda")
+
+
 def resolve_device(name: str) -> torch.device:
-    """``--device``: auto (cuda where torch sees one), cpu or cuda (ConfigError where there is none)."""
+    """``--device``: auto (cuda where torch sees one), cpu or cuda (ConfigError for another name, or for
+    cuda where there is none)."""
+    check_choice("--device", name, DEVICES)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():

@@ -305,10 +305,11 @@ class Trainer:
         return summary
 
 
-def trainer_from_run(run_dir: Path, bf16: str = "saved") -> Trainer:
+def trainer_from_run(run_dir: Path, bf16: str = "saved", device: str = "auto") -> Trainer:
     """A Trainer in the state of a run's latest checkpoint, or of one checkpoint file of it, writing nowhere
     near the run (for diagnostics that roll out a trained agent as training would: ``failmem probe``,
-    benchmarks/). The config is the checkpoint's own, with ``bf16`` as
+    benchmarks/). The config is the checkpoint's own, on ``device`` here (``--device``: auto, cpu or cuda;
+    not the run's own, so a run trained on a GPU is probed on a laptop) with ``bf16`` as
     :func:`failmem.eval.trained.with_bf16`."""
     import tempfile
     from dataclasses import replace
@@ -318,8 +319,8 @@ def trainer_from_run(run_dir: Path, bf16: str = "saved") -> Trainer:
 
     state = load_checkpoint(find_checkpoint(Path(run_dir)))
     scratch = Path(tempfile.mkdtemp()) / "run"
-    cfg = from_dict(state["config"])
-    cfg = with_bf16(cfg, bf16, resolve_device(cfg.device))
+    cfg = replace(from_dict(state["config"]), device=device)
+    cfg = with_bf16(cfg, bf16, resolve_device(device))
     trainer = Trainer(replace(cfg, run_dir=scratch, resume="never"), quiet=True)
     trainer.load_state_dict(state)
     return trainer
