@@ -52,14 +52,18 @@ def run_cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     installed command, without a second interpreter importing torch (3 s each on 2 cores). Returns what
     ``subprocess.run(..., capture_output=True, text=True)`` would; ``check`` asserts the exit code is 0. The
     tests of the entry point itself and of a killed process keep a real subprocess."""
+    import torch
+
     from failmem.cli import main
 
-    out, err = io.StringIO(), io.StringIO()
+    out, err, threads = io.StringIO(), io.StringIO(), torch.get_num_threads()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main([str(a) for a in args])
         except SystemExit as exit_:  # --help, or a parser that exits itself
             code = exit_.code if isinstance(exit_.code, int) else 1
+        finally:
+            torch.set_num_threads(threads)  # --threads of one command does not outlive it
     proc = subprocess.CompletedProcess(["failmem", *map(str, args)], code, out.getvalue(), err.getvalue())
     if check:
         assert code == 0, proc.stderr[-2000:]
