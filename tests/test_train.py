@@ -610,7 +610,8 @@ def test_an_old_config_json_maps_onto_the_recipe(tmp_path):
 
 def test_a_damaged_latest_checkpoint_is_one_line_and_resume_takes_the_newest_numbered_one(tmp_path):
     """A truncated checkpoints/latest.pt (a disk that filled up, a copy cut short): failmem eval says so in one
-    line naming a numbered checkpoint to evaluate; --resume auto says so in one line and resumes from the
+    line naming a numbered checkpoint to give instead (as do failmem probe and export, which load it the same
+    way); --resume auto says so in one line and resumes from the
     newest numbered checkpoint that loads, and the run ends as an uninterrupted one would."""
     run = tmp_path / "run"
     args = ("--preset", "smoke", "--run-dir", str(run), "--threads", "1", "--keep-every-steps", "80")
@@ -620,7 +621,10 @@ def test_a_damaged_latest_checkpoint_is_one_line_and_resume_takes_the_newest_num
     proc = cli("eval", str(run), check=False)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "latest.pt is damaged" in proc.stderr
-    assert f"failmem eval {run}/checkpoints/step_0000000160.pt" in proc.stderr  # the newest numbered one
+    assert proc.stderr.strip().endswith(f"e.g. {run}/checkpoints/step_0000000160.pt")  # the newest numbered one
+    for command in (("probe", str(run), "--tasks", "2"), ("export", str(run), str(tmp_path / "out"))):
+        proc = cli(*command, check=False)
+        assert proc.returncode == 2 and proc.stderr.strip().endswith("step_0000000160.pt"), proc.stderr
     proc = cli("train", *args, "--total-steps", "240", check=False)
     assert proc.returncode == 0, proc.stderr
     (line,) = proc.stderr.strip().splitlines()
@@ -671,10 +675,14 @@ def test_a_config_json_with_a_removed_option_is_refused():
 
 def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_resume(tmp_path):
     """failmem export: weights and config only (no optimiser, banks or RNG state), and failmem eval gives the
-    same figures as on the run itself; video and probe take it; --resume refuses it in one line."""
+    same figures as on the run itself, and it keeps the run's reports of these weights, not of others; video
+    and probe take it; --resume refuses it in one line."""
     run, shipped = tmp_path / "run", tmp_path / "shipped"
     cli("train", "--preset", "smoke", "--run-dir", str(run), "--threads", "1")
+    (run / "eval4.json").write_text(cli("eval", str(run), "--json", "--tasks", "4", "--threads", "1").stdout)
+    (run / "failure_probe.json").write_text(json.dumps({"env_steps": 80}))  # of an earlier checkpoint
     cli("export", str(run), str(shipped))
+    assert sorted(p.name for p in shipped.glob("*.json")) == ["config.json", "eval.json", "eval4.json", "shipped.json"]
     state = load_checkpoint(shipped / "checkpoints" / "latest.pt")
     assert set(state) == {"version", "config", "model", "env_steps", "rollouts", "wall_s"}
     assert (shipped / "config.json").read_text() == (run / "config.json").read_text()

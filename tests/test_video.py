@@ -1,6 +1,5 @@
 """Traces and videos of test episodes (failmem eval --trace, failmem video), and the attention they show."""
 
-
 import numpy as np
 import pytest
 import torch

@@ -334,8 +334,9 @@ def probe_command(
 
 # -- export ------------------------------------------------------------------------------------------
 def export_command(run_dir: tyro.conf.Positional[Path], out: tyro.conf.Positional[Path]) -> dict:
-    """A trained run as a shipped agent: its latest weights and config, and its small files, in a new run
-    directory that failmem eval, video and probe take (no optimiser state or banks: it does not resume).
+    """A trained run as a shipped agent: its latest weights and config, its small files and its reports of
+    those weights (eval*.json, failure_probe*.json), in a new run directory that failmem eval, video and
+    probe take (no optimiser state or banks: it does not resume).
 
     Args:
         run_dir: a training run directory (or one checkpoint file of it).

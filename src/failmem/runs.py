@@ -85,21 +85,36 @@ def load_checkpoint(path: Path) -> dict:
         raise DamagedCheckpoint(f"{path} is damaged and cannot be loaded ({type(err).__name__}: {why})") from None
 
 
+def load_run_checkpoint(target: Path) -> tuple[Path, dict]:
+    """A run directory's latest checkpoint, or one checkpoint file: (its path, its state). ConfigError for
+    neither; DamagedCheckpoint, one line, for a file that cannot be read, naming the run's newest numbered
+    checkpoint to use instead where its ``latest.pt`` is the damaged one."""
+    path = find_checkpoint(target)
+    try:
+        return path, load_checkpoint(path)
+    except DamagedCheckpoint as err:
+        older = numbered_checkpoints(path.parent.parent) if path.name == "latest.pt" else []
+        hint = f"; give a numbered checkpoint of the run instead, e.g. {older[0]}" if older else ""
+        raise DamagedCheckpoint(f"{err}{hint}") from None
+
+
 #: What a shipped agent keeps of a checkpoint: enough to act and be evaluated (no optimiser, banks, RNGs).
 SHIPPED_KEYS = ("version", "config", "model", "env_steps", "rollouts", "wall_s")
-#: The small files of a run directory a shipped agent keeps beside its weights.
-SHIPPED_FILES = ("config.json", "eval.json", "progress.csv", "eval_during.csv", "learning_curve.png")
+#: The small files of a run directory a shipped agent keeps beside its weights; also every JSON report of
+#: the run (``eval*.json``, ``failure_probe*.json``) made of the exported weights (its ``env_steps`` theirs).
+SHIPPED_FILES = ("config.json", "progress.csv", "eval_during.csv", "learning_curve.png")
+SHIPPED_REPORTS = ("eval*.json", "failure_probe*.json")
 
 
 def export_agent(run_dir: Path, out: Path) -> Path:
     """``failmem export RUN_DIR OUT``: a run directory at ``out`` with the run's latest weights and config
     (checkpoints/latest.pt without the optimiser's state, the banks or the RNGs) and its small files, which
-    ``failmem eval``, ``failmem video`` and ``failmem probe`` take as they take the run. Returns the
-    checkpoint's path."""
+    ``failmem eval``, ``failmem video`` and ``failmem probe`` take as they take the run, and the run's
+    reports of these weights (:data:`SHIPPED_REPORTS`). Returns the checkpoint's path."""
     import shutil
 
     run_dir, out = Path(run_dir), Path(out)
-    state = load_checkpoint(find_checkpoint(run_dir))
+    _, state = load_run_checkpoint(run_dir)
     run_dir = run_dir_of(run_dir)  # a checkpoint file's: RUN/checkpoints/step_*.pt, or FOLDER/latest.pt
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"{out} exists and is not empty; export into a new folder")
@@ -109,8 +124,9 @@ def export_agent(run_dir: Path, out: Path) -> Path:
             shutil.copy2(run_dir / name, out / name)
             if name.endswith(".csv"):  # a run still training has logged past its latest checkpoint
                 _truncate_csv(out / name, state["env_steps"])
-    if (out / "eval.json").is_file() and json.loads((out / "eval.json").read_text())["env_steps"] != state["env_steps"]:
-        (out / "eval.json").unlink()  # not these weights' evaluation
+    for report in sorted({p for pattern in SHIPPED_REPORTS for p in run_dir.glob(pattern)}):
+        if _report_steps(report) == state["env_steps"]:  # else not these weights' report
+            shutil.copy2(report, out / report.name)
     path = out / "checkpoints" / "latest.pt"
     atomic_save({k: state[k] for k in SHIPPED_KEYS if k in state}, path)
     source = {
@@ -120,6 +136,15 @@ def export_agent(run_dir: Path, out: Path) -> Path:
     }
     (out / "shipped.json").write_text(json.dumps(source, indent=2))
     return path
+
+
+def _report_steps(path: Path) -> int | None:
+    """The ``env_steps`` a JSON report of a run names (None for a file that is not such a report)."""
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return report.get("env_steps") if isinstance(report, dict) else None
 
 
 def numbered_checkpoints(run_dir: Path) -> list[Path]:

@@ -35,6 +35,7 @@ from failmem.runs import (
     check_resumable,
     find_checkpoint,
     load_checkpoint,
+    load_run_checkpoint,
     lock_run_dir,
     numbered_checkpoints,
 )
@@ -317,7 +318,7 @@ def trainer_from_run(run_dir: Path, bf16: str = "saved", device: str = "auto") -
     from failmem.algos.agents import resolve_device
     from failmem.eval.trained import with_bf16
 
-    state = load_checkpoint(find_checkpoint(Path(run_dir)))
+    _, state = load_run_checkpoint(Path(run_dir))
     scratch = Path(tempfile.mkdtemp()) / "run"
     cfg = replace(from_dict(state["config"]), device=device)
     cfg = with_bf16(cfg, bf16, resolve_device(device))

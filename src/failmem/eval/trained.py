@@ -20,7 +20,7 @@ from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, check_choice
 from failmem.eval.protocol import EvalConfig, evaluate
 from failmem.models.policy import BF16_MODES
-from failmem.runs import DamagedCheckpoint, find_checkpoint, load_checkpoint, numbered_checkpoints
+from failmem.runs import load_run_checkpoint
 
 #: ``--bf16`` of eval, video and probe: how a trained run's convolutions compute here, as ``--device`` says
 #: where: ``saved`` (the run's own ``--model.bf16``) or one of its modes for this evaluation only.
@@ -103,13 +103,7 @@ def load_run(run_dir: Path, device: str = "auto", bf16: str = "saved"):
     """A run's latest checkpoint, ready to act: (config, network on the device, a 1-slot env, the
     checkpoint's state, its path); ``bf16`` as :func:`with_bf16`. ConfigError for a directory without a
     checkpoint."""
-    path = find_checkpoint(run_dir)
-    try:
-        state = load_checkpoint(path)
-    except DamagedCheckpoint as err:
-        older = numbered_checkpoints(path.parent.parent) if path.name == "latest.pt" else []
-        hint = f"; evaluate a numbered checkpoint instead, e.g. failmem eval {older[0]}" if older else ""
-        raise DamagedCheckpoint(f"{err}{hint}") from None
+    path, state = load_run_checkpoint(run_dir)
     dev = resolve_device(device)
     cfg = with_bf16(from_dict(state["config"]), bf16, dev)
     env = make_env(cfg.env_config, 1)
