@@ -58,6 +58,22 @@ def test_speedup_times_another_commit_beside_this_tree():
 
 
 @slow
+def test_resume_speed_times_a_trained_runs_loop_of_another_commit_beside_this_tree(tmp_path):
+    run_dir = tmp_path / "k"
+    opts = ("--preset", "smoke", "--agent", "snail", "--ppo.trial-episodes", "2", "--run-dir", str(run_dir))
+    run("-m", "failmem.cli", "train", *opts)
+    before = {p: p.read_bytes() for p in (run_dir / "checkpoints").iterdir()}
+    args = ("benchmarks/resume_speed.py", str(run_dir), "--base", "HEAD", "--rollouts", "1", "--repeats", "1")
+    out = json.loads(run(*args).strip().splitlines()[-1])
+    assert len(out["base_runs"]) == len(out["new_runs"]) == 1 and out["speedup"] > 0 and out["speedup_cpu"] > 0
+    for side in ("base", "new"):
+        (row,) = out[f"{side}_runs"]
+        assert row["env_steps"] > 0 and row["rollout_s"] > 0 and row["update_s"] > 0
+    # It trains a copy: the run's own checkpoints are left as they were.
+    assert {p: p.read_bytes() for p in (run_dir / "checkpoints").iterdir()} == before
+
+
+@slow
 def test_contention_trains_alone_and_beside_a_busy_process():
     out = json.loads(
         run("benchmarks/contention.py", "--threads", "1", "--steps", "320", "--extra", "--preset smoke")

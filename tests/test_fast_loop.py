@@ -218,3 +218,72 @@ def test_thread_tuner_leaves_a_contended_core_and_comes_back():
 def test_a_fixed_thread_count_has_no_tuner(tmp_path):
     trainer = Trainer(replace(preset("smoke"), run_dir=tmp_path / "run", threads=1), quiet=True)
     assert trainer.tuner is None
+
+
+@pytest.mark.parametrize("agent", ["snail", "rl2"])
+def test_a_minibatch_of_k_episode_trials_runs_over_its_longest_trial_only(agent):
+    """Trials of K episodes (--ppo.trial-episodes) are padded to the rollout's longest; a minibatch's loss
+    over its own longest trial's steps equals the loss over all of them, gradients included, and the
+    update takes that shortcut."""
+    torch.manual_seed(0)
+    env = GridworldBatch(
+        GridworldConfig(cell_px=1, size=6, num_train_tasks=40, num_test_tasks=8, max_episode_steps=8), 6
+    )
+    net = make_policy(agent_spec(agent), env, replace(KEYPOINTS, bf16="off"), 40, 6, 3)
+    gen = torch.Generator().manual_seed(0)
+    batch = run_trials(env, NetAgent(net, 6, 40, gen), np.arange(6), 40, [], max_episodes=2)
+    cfg = PPOConfig(epochs=1, minibatch_trials=3, goal_coef=0.5, path_coef=0.0, distil_coef=0.0)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu")
+    lengths = data.valid.sum(0)
+    idx = torch.argsort(lengths)[:3]  # the three shortest trials
+    steps = int(lengths[idx].max())
+    assert steps < data.valid.shape[0]  # something to cut
+    grads = []
+    for n in (steps, None):
+        net.zero_grad()
+        loss, _ = PPO(net, cfg).loss(data, idx, n)
+        loss.backward()
+        grads.append((loss.detach(), [p.grad.clone() if p.grad is not None else None for p in net.parameters()]))
+    (l1, g1), (l2, g2) = grads
+    assert torch.allclose(l1, l2, atol=1e-6)
+    for a, b in zip(g1, g2):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert (a - b).abs().max() <= 1e-4 * max(b.abs().max(), 1e-3), (a - b).abs().max()
+    seen = []
+    ppo = PPO(net, cfg)
+    loss_fn = ppo.loss
+    ppo.loss = lambda d, i, n=None: seen.append((sorted(i.tolist()), n)) or loss_fn(d, i, n)
+    ppo.update(data, torch.Generator().manual_seed(1))
+    assert all(n == int(lengths[i].max()) for i, n in seen) and len(seen) == 2
+
+
+@pytest.mark.parametrize("agent", ["snail", "rl2"])
+def test_slots_whose_k_episode_trial_ended_leave_the_batch_and_the_rest_act_the_same(agent):
+    """In trials of K episodes the trial engine retires each slot whose trial ended, and the network
+    computes for the others alone: every step inside the trials gets the same action, log-probability
+    and value as with every slot computed to the end."""
+    torch.manual_seed(0)
+    env = GridworldBatch(
+        GridworldConfig(cell_px=1, size=6, num_train_tasks=40, num_test_tasks=8, max_episode_steps=8), 6
+    )
+    net = make_policy(agent_spec(agent), env, replace(KEYPOINTS, bf16="off"), 40, 6, 3)
+    retired = []
+
+    class Full(NetAgent):
+        def retire(self, mask):
+            retired.append(int(mask.sum()))
+
+    tasks = np.arange(6)
+    batches = []
+    for cls in (NetAgent, Full):
+        agent_ = cls(net, 6, 40, deterministic=True)
+        batches.append(run_trials(env, agent_, tasks, 40, [], max_episodes=2))
+    fast, full = batches
+    assert 0 < retired[0] and retired == sorted(retired)  # slots did retire, one trial after another
+    assert np.array_equal(fast.valid, full.valid) and not fast.valid.all()
+    v = fast.valid
+    assert np.array_equal(fast.actions[v], full.actions[v])
+    for key in ("logprob", "value"):
+        np.testing.assert_allclose(fast.extras[key][v], full.extras[key][v], atol=1e-5)
+    assert (fast.extras["value"][-1][~v[-1]] == 0).any()  # a slot gone from the batch by the last step

@@ -42,6 +42,9 @@ class Agent(Protocol):
         """Actions int [B] for obs uint8 [B, H, W, C], and per-slot extras to record (log-probs, values)."""
         ...
 
+    # Optional: ``retire(mask)``, where the agent has it: the slots where mask (bool [B]) have ended their
+    # trial (trials of K episodes) and need no more actions; ``act`` may return anything for them.
+
     def observe(self, reward: np.ndarray, done: np.ndarray) -> None:
         """The reward float [B] that the last actions earned and whether they ended the episode (bool [B]).
         Called by the evaluation after every step; most agents ignore it (the PPO-finetune ones learn)."""

@@ -172,8 +172,9 @@ def run_trials(
 
     With ``max_episodes`` K > 0 a trial ends after its K-th episode (or after ``num_steps`` steps): the
     slot's later steps are padding (``valid`` False, no reward, no outcome), and the record stops at the step
-    where the last trial ended. Trials shaped like the test (K episodes) for an agent whose test context spans
-    them; the banks are then not written inside the trial (``episode_banks`` must be None).
+    where the last trial ended; an agent with ``retire`` is told of each slot whose trial ended (it then
+    computes for the others alone). Trials shaped like the test (K episodes) for an agent whose test context
+    spans them; the banks are then not written inside the trial (``episode_banks`` must be None).
 
     The agent starts with the given bank snapshots (one per bank it reads) and keeps its context for the
     whole trial. With ``episode_banks`` (the banks those snapshots were read from), every episode that ends
@@ -238,10 +239,13 @@ def run_trials(
             rec.rewards[t, ~inside] = 0.0
             rec.outcome[t, ~inside] = Outcome.NONE
             rec.hit[t, ~inside] = -1
-            inside &= episode_index < max_episodes
+            ended = inside & (episode_index >= max_episodes)
+            inside &= ~ended
             if not inside.any():  # every trial has ended: the record stops here
                 _truncate(rec, t + 1)
                 break
+            if ended.any() and hasattr(agent, "retire"):  # it computes for the trials still running alone
+                agent.retire(~inside)
     last = rec.num_steps - 1
     running = (rec.outcome[last] == Outcome.NONE) & (rec.valid[last] if rec.valid is not None else True)
     rec.outcome[last, running] = Outcome.CUT

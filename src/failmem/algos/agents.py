@@ -199,6 +199,7 @@ class NetAgent:
         self.device = next(net.parameters()).device
         self.state = None
         self._held: list[MemoryRead] = []  # the snapshot each slot's state embeds, per bank
+        self._live: np.ndarray | None = None  # the slots still acting, where some retired (None: all)
         self.trace = False
         """Also return, per step, the action probabilities (``probs`` [B, A]) and each memory reader's
         attention over its bank's slots (``attention{i}`` [B, heads, N], ``slot_mask{i}`` [B, N])."""
@@ -220,10 +221,28 @@ class NetAgent:
     @torch.no_grad()
     def start(self, task_ids, memory):
         self.state = self.net.start(self.num_envs, self._tensors(memory), self.max_len)
+        self._live = None
         self._held = [replace(read, obs=None).copy() for read in memory]  # compared by state, not by frame
+
+    def retire(self, mask) -> None:
+        """The slots where mask (bool [B]) have ended their trial (trials of K episodes): they leave the
+        batch, so that the network computes for the slots still acting alone (each keeps its context
+        exactly) once a quarter of them has ended; ``act`` returns action 0, log-probability 0 and value 0
+        for the slots gone. Until the next ``start``; not with banks (trials of K episodes do not write
+        them)."""
+        if self._held:
+            raise ValueError("an agent reading memory banks cannot retire slots")
+        live = np.arange(self.num_envs) if self._live is None else self._live
+        stay = ~np.asarray(mask, bool)[live]
+        if (~stay).sum() < max(1, len(live) // 4) and stay.any():
+            return  # not yet: each compaction copies the caches, so the batch shrinks by a quarter at a time
+        self.state.keep(torch.as_tensor(np.flatnonzero(stay), device=self.device))
+        self._live = live[stay]
 
     @torch.no_grad()
     def restart(self, mask, memory, keep_context):
+        if self._live is not None:
+            raise ValueError("restart after retire: the trial engine retires slots only in trials of K episodes")
         mask_t = torch.as_tensor(mask, device=self.device)
         if self.net.memory.in_context:  # the snapshot is the start of the context: a new one starts a new one
             if not keep_context:
@@ -281,6 +300,21 @@ class NetAgent:
 
     @torch.no_grad()
     def act(self, obs, prev_action, prev_reward, episode_start, info):
+        live = self._live
+        if live is not None:
+            if len(live) == 0:
+                return np.zeros(self.num_envs, np.int64), {}
+            action, extras = self._act(obs[live], prev_action[live], prev_reward[live], episode_start[live])
+            full = lambda v: np.zeros((self.num_envs, *v.shape[1:]), v.dtype)  # noqa: E731
+            out = {key: full(v) for key, v in extras.items()}
+            for key, v in extras.items():
+                out[key][live] = v
+            actions = np.zeros(self.num_envs, np.int64)
+            actions[live] = action
+            return actions, out
+        return self._act(obs, prev_action, prev_reward, episode_start)
+
+    def _act(self, obs, prev_action, prev_reward, episode_start):
         d = self.device
         trace = {} if self.trace else None
         logits, value = self.net.step(

@@ -332,17 +332,20 @@ class PPO:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
-    def loss(self, data: RolloutTensors, idx: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """PPO loss on the trials idx (columns of the [T, B] arrays)."""
+    def loss(self, data: RolloutTensors, idx: torch.Tensor, steps: int | None = None) -> tuple[torch.Tensor, dict]:
+        """PPO loss on the trials idx (columns of the [T, B] arrays), over their first ``steps`` steps (None:
+        all T). Where trials end after K episodes, ``steps`` = the longest of these trials is the same loss
+        as all T: the rest is padding for all of them, and nothing in the network looks ahead in time."""
         cfg = self.cfg
+        ts = slice(None, steps)
         memory = [m.index(idx) for m in data.memory]
-        mask = None if data.valid is None else data.valid[:, idx]
+        mask = None if data.valid is None else data.valid[ts, idx]
         aux = uses_heads(cfg)
         out = self.net(
-            data.obs[:, idx],
-            data.prev_actions[:, idx],
-            data.prev_rewards[:, idx],
-            data.episode_start[:, idx],
+            data.obs[ts, idx],
+            data.prev_actions[ts, idx],
+            data.prev_rewards[ts, idx],
+            data.episode_start[ts, idx],
             memory,
             frames=data.frames,
             aux=aux,
@@ -351,11 +354,11 @@ class PPO:
         loss, stats = ppo_loss(
             logits,
             values,
-            data.actions[:, idx],
-            data.logprobs[:, idx],
-            data.advantages[:, idx],
-            data.returns[:, idx],
-            data.values[:, idx] if cfg.clip_vloss else None,
+            data.actions[ts, idx],
+            data.logprobs[ts, idx],
+            data.advantages[ts, idx],
+            data.returns[ts, idx],
+            data.values[ts, idx] if cfg.clip_vloss else None,
             clip=cfg.clip,
             vf_coef=cfg.vf_coef,
             ent_coef=cfg.ent_coef,
@@ -364,7 +367,7 @@ class PPO:
         )
         if aux:
             goal = None if data.goal is None else data.goal[idx]
-            moves = None if data.path_moves is None else data.path_moves[:, idx]
+            moves = None if data.path_moves is None else data.path_moves[ts, idx]
             loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask)
             stats.update(extra)
         return loss, stats
@@ -375,16 +378,21 @@ class PPO:
 
         The statistics stay on the device until the end (one host sync per update, none per minibatch).
         A non-finite loss anywhere restores the weights and the optimizer to their state before the update
-        and raises FloatingPointError."""
+        and raises FloatingPointError. Where trials end after K episodes, each minibatch runs over its
+        longest trial's steps only, not the rollout's (the padding after a trial's end is most of a
+        rollout: a few trials of 5 timeouts set its length)."""
         cfg = self.cfg
         b = data.actions.shape[1]
         mb = min(cfg.minibatch_trials, b)
         before = _snapshot(self.net, self.optimizer)
         rows, finite = [], torch.ones((), dtype=torch.bool, device=data.actions.device)
+        lengths = None if data.valid is None else data.valid.sum(0).cpu()  # each trial's steps (a prefix)
         for _ in range(cfg.epochs):
             order = torch.randperm(b, generator=gen)
             for start in range(0, b, mb):
-                loss, stats = self.loss(data, order[start : start + mb].to(data.actions.device))
+                idx = order[start : start + mb]
+                steps = None if lengths is None else int(lengths[idx].max())
+                loss, stats = self.loss(data, idx.to(data.actions.device), steps)
                 finite &= torch.isfinite(loss)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -31,6 +31,10 @@ class GRUCache:
     def reset(self, mask: torch.Tensor) -> None:
         self.h[:, mask] = 0
 
+    def keep(self, idx: torch.Tensor) -> None:
+        """Keep the slots idx (int [B']) alone, in that order."""
+        self.h = self.h[:, idx]
+
 
 class GRUCore(nn.Module):
     def __init__(self, in_dim: int, hidden: int):
@@ -60,6 +64,9 @@ class GRUCore(nn.Module):
 
 class NullCache:
     def reset(self, mask: torch.Tensor) -> None:
+        pass
+
+    def keep(self, idx: torch.Tensor) -> None:
         pass
 
 

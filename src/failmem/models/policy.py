@@ -178,6 +178,13 @@ class RolloutState:
     traj: list[torch.Tensor]
     slot_mask: list[torch.Tensor]
 
+    def keep(self, idx: torch.Tensor) -> None:
+        """Keep the slots idx (int [B']) alone, in that order (a trial engine's slots whose trials ended
+        leave the batch)."""
+        self.cache.keep(idx)
+        self.traj = [v[:, idx] for v in self.traj]
+        self.slot_mask = [m[idx] for m in self.slot_mask]
+
 
 #: Module names of earlier checkpoints: failmem 0.1 called the core ``snail``, and before the memory inputs
 #: were one component the reader's parts sat on the policy itself.

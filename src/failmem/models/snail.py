@@ -296,6 +296,17 @@ class SnailCache:
         if self.prefix_valid is not None:
             self.prefix_valid[:, mask] = False
 
+    def keep(self, idx: torch.Tensor) -> None:
+        """Keep the slots idx (int [B']) alone, in that order: each keeps its context exactly."""
+        self.conv = [buf[:, idx] for buf in self.conv]
+        self.keys = [k[:, idx] for k in self.keys]
+        self.values = [v[:, idx] for v in self.values]
+        self.start = self.start[idx]
+        if self.prefix is not None:
+            self.prefix = [(k[:, idx], v[:, idx]) for k, v in self.prefix]
+            self.prefix_valid = self.prefix_valid[:, idx]
+        self.batch = len(idx)
+
     def grow(self) -> None:
         """Double the key/value capacity (contexts longer than planned, e.g. SNAIL over K test episodes)."""
         self.keys = [torch.cat([k, torch.zeros_like(k)]) for k in self.keys]
