@@ -90,10 +90,15 @@ def test_each_distinct_frame_once_gives_the_same_loss_and_gradients(agent):
     assert shared.frames is not None and plain.frames is None
     assert len(shared.frames) < batch.obs.shape[0] * batch.obs.shape[1]  # there was something to share
     idx = torch.tensor([3, 0, 1])
+    _same_loss_and_gradients(net, *(lambda data=data: PPO(net, cfg).loss(data, idx)[0] for data in (shared, plain)))
+
+
+def _same_loss_and_gradients(net, first, second):
+    """The two losses (callables) are equal, and so are their gradients, up to summation order."""
     grads = []
-    for data in (shared, plain):
+    for fn in (first, second):
         net.zero_grad()
-        loss, _ = PPO(net, cfg).loss(data, idx)
+        loss = fn()
         loss.backward()
         grads.append((loss.detach(), [p.grad.clone() if p.grad is not None else None for p in net.parameters()]))
     (l1, g1), (l2, g2) = grads
@@ -238,18 +243,7 @@ def test_a_minibatch_of_k_episode_trials_runs_over_its_longest_trial_only(agent)
     idx = torch.argsort(lengths)[:3]  # the three shortest trials
     steps = int(lengths[idx].max())
     assert steps < data.valid.shape[0]  # something to cut
-    grads = []
-    for n in (steps, None):
-        net.zero_grad()
-        loss, _ = PPO(net, cfg).loss(data, idx, n)
-        loss.backward()
-        grads.append((loss.detach(), [p.grad.clone() if p.grad is not None else None for p in net.parameters()]))
-    (l1, g1), (l2, g2) = grads
-    assert torch.allclose(l1, l2, atol=1e-6)
-    for a, b in zip(g1, g2):
-        assert (a is None) == (b is None)
-        if a is not None:
-            assert (a - b).abs().max() <= 1e-4 * max(b.abs().max(), 1e-3), (a - b).abs().max()
+    _same_loss_and_gradients(net, *(lambda n=n: PPO(net, cfg).loss(data, idx, n)[0] for n in (steps, None)))
     seen = []
     ppo = PPO(net, cfg)
     loss_fn = ppo.loss
