@@ -394,3 +394,33 @@ def test_every_variant_of_a_comparison_gets_its_own_colour(n):
 
     colours = distinct_colours(n)
     assert len(colours) == n and len({tuple(round(c, 3) for c in colour) for colour in colours}) == n
+
+
+def test_a_run_stopped_from_outside_is_told_from_a_failed_one(tmp_path, monkeypatch, capsys):
+    """A run sent SIGTERM by someone else (a scheduler, a user) exits 143 at a checkpoint: the comparison
+    says it stopped and that the same command resumes it, apart from the runs that failed."""
+    import signal
+
+    from failmem.cli import compare_command
+    from failmem.errors import RunsFailed
+    from failmem.experiments import compare
+    from failmem.experiments.backends import Failure, exit_reason
+
+    assert exit_reason(0) is None and exit_reason(2) == "exit 2"
+    assert exit_reason(128 + signal.SIGTERM) == "stopped by SIGTERM at a checkpoint; the same command resumes it"
+    assert exit_reason(-signal.SIGINT).startswith("stopped by SIGINT; the same command resumes it")
+    assert exit_reason(-signal.SIGKILL).startswith("killed by SIGKILL")
+    runs = [Failure("a-s0", exit_reason(143), "stopped at env step 320"), Failure("b-s0", exit_reason(1), "boom")]
+    assert [r.stopped for r in runs] == [True, False]
+    assert runs[0].report().startswith("STOPPED a-s0 (stopped by SIGTERM")
+    assert runs[1].report().startswith("FAILED b-s0 (exit 1); the end of its log:\n    boom")
+    monkeypatch.setattr(compare, "run_all", lambda *a, **k: runs)
+    with pytest.raises(RunsFailed) as err:
+        compare_command("smoke", out=tmp_path / "cmp", quiet=True)
+    assert str(err.value) == (
+        "1 runs failed: b-s0 (their train.log says why); "
+        "1 runs stopped from outside: a-s0 (the same command resumes them)"
+    )
+    monkeypatch.setattr(compare, "run_all", lambda *a, **k: runs[:1])
+    with pytest.raises(RunsFailed, match=r"^1 runs stopped from outside: a-s0 \(the same command resumes them\)$"):
+        compare_command("smoke", out=tmp_path / "cmp", quiet=True)

@@ -437,7 +437,13 @@ def compare_command(
         print_comparison(result["summary"], result["k"])
         print(f"results: {out} ({result['runs']} of {result['planned']} runs finished)")
     if failed:
-        raise RunsFailed(f"{len(failed)} runs failed: {', '.join(r.name for r in failed)} (their train.log says why)")
+        stopped = [r.name for r in failed if r.stopped]
+        broken = [r.name for r in failed if not r.stopped]
+        parts = [f"{len(broken)} runs failed: {', '.join(broken)} (their train.log says why)"] if broken else []
+        if stopped:
+            names = ", ".join(stopped)
+            parts.append(f"{len(stopped)} runs stopped from outside: {names} (the same command resumes them)")
+        raise RunsFailed("; ".join(parts))
     return result
 
 

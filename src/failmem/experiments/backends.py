@@ -49,13 +49,35 @@ class Job:
 class Failure:
     name: str
     why: str
-    """``exit N`` or the worker's death."""
+    """``exit N``, the signal that stopped it (``exit_reason``) or the worker's death."""
     tail: str
     """The last lines of the run's log."""
 
+    @property
+    def stopped(self) -> bool:
+        """Stopped by a signal from outside the comparison (SIGTERM, Ctrl-C): it resumes, nothing is wrong."""
+        return self.why.startswith("stopped by")
+
     def report(self) -> str:
         body = "\n".join("    " + line for line in self.tail.splitlines()) or "    (the log is empty)"
-        return f"FAILED {self.name} ({self.why}); the end of its log:\n{body}"
+        return f"{'STOPPED' if self.stopped else 'FAILED'} {self.name} ({self.why}); the end of its log:\n{body}"
+
+
+def exit_reason(code: int) -> str | None:
+    """Why a ``failmem train`` process with exit status ``code`` ended: None where it finished. A run sent
+    SIGTERM or Ctrl-C stops at the end of its iteration with a checkpoint and exits 128 + the signal; one
+    killed by a signal (status -N from Popen) resumes from its last checkpoint, and is a failure unless the
+    signal was SIGTERM or SIGINT (SIGKILL: the kernel's out-of-memory killer, most often)."""
+    if code == 0:
+        return None
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        if code == 128 + sig:
+            return f"stopped by {sig.name} at a checkpoint; the same command resumes it"
+        if code == -sig:
+            return f"stopped by {sig.name}; the same command resumes it from its last checkpoint"
+    if code < 0 and -code in signal.valid_signals():
+        return f"killed by {signal.Signals(-code).name}; the same command resumes it from its last checkpoint"
+    return f"exit {code}"
 
 
 def log_tail(path: Path, lines: int = 10) -> str:
@@ -98,7 +120,8 @@ def start_training(args: Sequence[str], log: Path, niceness: int | None = None) 
 
 
 def _ended(job: Job, began: float, why: str | None, failed: list[Failure], say) -> None:
-    """Report a job that ended: finished (``why`` None), or failed, with the end of its log."""
+    """Report a job that ended: finished (``why`` None), or failed or stopped from outside, with the end of its
+    log."""
     if why is None:
         say(f"finished {job.name} in {time.monotonic() - began:.0f} s")
     else:
@@ -148,7 +171,7 @@ def run_local(jobs: list[Job], parallel: int, say: Callable[..., None]) -> list[
                 if proc.poll() is None:
                     continue
                 active.remove(item)
-                _ended(job, began, None if proc.returncode == 0 else f"exit {proc.returncode}", failed, say)
+                _ended(job, began, exit_reason(proc.returncode), failed, say)
     except KeyboardInterrupt:
         for _, proc, _ in active:
             proc.terminate()
@@ -205,7 +228,7 @@ def run_ray(
                     job, began = pending.pop(ref)
                     try:
                         code = ray.get(ref)
-                        why = None if code == 0 else f"exit {code}"
+                        why = exit_reason(code)
                     except ray.exceptions.RayError as err:  # the worker died, or the task could not run
                         why = f"{type(err).__name__}: {str(err).strip().splitlines()[0][:200]}"
                     _ended(job, began, why, failed, say)

@@ -41,6 +41,7 @@ import os
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +50,9 @@ from failmem.eval.claims import write_claims
 from failmem.eval.metrics import ERROR_MODES, evaluations, flat_scores, mean_ci, summary_columns
 from failmem.eval.report import results_table, runs_markdown, summary_markdown, training_end
 from failmem.experiments.specs import CompareSpec, Variant
+
+if TYPE_CHECKING:
+    from failmem.experiments.backends import Failure
 
 
 @dataclass
@@ -166,9 +170,9 @@ def run_all(
     address: str | None = None,
     cpus_per_run: float = 1.0,
     gpus_per_run: float = 0.0,
-) -> list[Run]:
+) -> list[Failure]:
     """Train every unfinished run on the backend (``parallel`` at a time locally). Returns the runs that
-    failed, each reported with the end of its log."""
+    did not finish (failed, or stopped from outside), each reported with the end of its log."""
     from failmem.experiments.backends import Job, run_local, run_ray, sigterm_as_interrupt
 
     planned = plan(spec, out)
@@ -189,8 +193,7 @@ def run_all(
             failures = run_local(jobs, parallel, say)
         else:
             failures = run_ray(jobs, parallel, say, address, cpus_per_run, gpus_per_run)
-    by_name = {r.name: r for r in runs}
-    return [by_name[f.name] for f in failures]
+    return failures
 
 
 # -- aggregation ---------------------------------------------------------------------------------------
