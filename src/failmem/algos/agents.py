@@ -305,13 +305,13 @@ class NetAgent:
             if len(live) == 0:
                 return np.zeros(self.num_envs, np.int64), {}
             action, extras = self._act(obs[live], prev_action[live], prev_reward[live], episode_start[live])
-            full = lambda v: np.zeros((self.num_envs, *v.shape[1:]), v.dtype)  # noqa: E731
-            out = {key: full(v) for key, v in extras.items()}
-            for key, v in extras.items():
-                out[key][live] = v
-            actions = np.zeros(self.num_envs, np.int64)
-            actions[live] = action
-            return actions, out
+
+            def scatter(v: np.ndarray) -> np.ndarray:  # the live slots' values, zeros for the others
+                full = np.zeros((self.num_envs, *v.shape[1:]), v.dtype)
+                full[live] = v
+                return full
+
+            return scatter(action), {key: scatter(v) for key, v in extras.items()}
         return self._act(obs, prev_action, prev_reward, episode_start)
 
     def _act(self, obs, prev_action, prev_reward, episode_start):
