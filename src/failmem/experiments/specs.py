@@ -275,7 +275,7 @@ SPECS: dict[str, CompareSpec] = {
         "per-episode bank writes would cut) and has no hit head (no reader); memory-nogoal is the default without "
         "the goal head, the only label computed from hidden state; snail-k5 and rl2-k5 are snail and rl2 trained "
         "on trials shaped like their test, 5 episodes of up to 80 steps each (--ppo.trial-episodes 5)",
-        claims_against=("snail", "rl2", "rl2-k5", "snail-k5"),
+        claims_against=("snail", "rl2", "rl2-k5", "snail-k5", "snail-cat"),
     ),
     "smoke": CompareSpec(
         (
