@@ -528,3 +528,33 @@ def test_the_oracles_moves_are_untried_moves():
         assert valid.mean() > 0.9
         assert labels[valid, batch.actions[valid]].all()
         assert (batch.outcome == Outcome.TRAP).any() if trial == 0 else batch.memory[0].hits.max() >= 0
+
+
+def test_the_hindsight_goal_is_the_object_of_the_trials_first_success_and_needs_no_hidden_label():
+    """``--ppo.goal-label hindsight``: the label is what the trial showed (the object its first successful
+    episode ended on), which is the env's goal wherever a trial succeeded, and -1 where none did."""
+    env, net, batch = _rollout("episode")
+    found = batch.found_goal()
+    won = (batch.outcome == Outcome.SUCCESS).any(0)
+    assert won.any() and (~won).any()  # the rollout holds both kinds of trial
+    assert (found[won] == batch.goal[won]).all()
+    assert (found[~won] == -1).all()
+    # From the record alone: the env's goal is never read.
+    batch.goal = None
+    assert batch.found_goal().tolist() == found.tolist()
+    data = RolloutTensors.from_batch(batch, PPOConfig(goal_label="hindsight"), "cpu")
+    assert data.goal.tolist() == found.tolist()
+
+
+def test_the_goal_loss_skips_the_trials_without_a_label():
+    t, x = 4, 3
+    logits = torch.randn(t, 3, x, generator=torch.Generator().manual_seed(1))
+    goal = torch.tensor([2, -1, 0])
+    mask = torch.ones(t, 3, dtype=torch.bool)
+    mask[3, 2] = False
+    out = aux_losses({"goal": logits}, goal, [], mask=mask)
+    kept = torch.cat([logits[:, 0], logits[:3, 2]])
+    target = torch.tensor([2] * 4 + [0] * 3)
+    torch.testing.assert_close(out["goal_loss"], F.cross_entropy(kept, target))
+    none = aux_losses({"goal": logits}, torch.tensor([-1, -1, -1]), [])
+    assert none["goal_loss"].item() == 0.0 and none["goal_acc"].item() == 0.0

@@ -39,7 +39,7 @@ from torch.nn import functional as F
 from failmem.errors import ConfigError
 
 #: The training rules of ``--recipe``.
-RECIPES = ("paper", "recovery")
+RECIPES = ("paper", "recovery", "label-free")
 
 #: Each training rule as the config fields it sets (dotted: sub-config.field). ``paper`` is the paper's rule
 #: (every option beyond it off); ``recovery`` is the recovery recipe.
@@ -48,6 +48,7 @@ RULES = {
         "train_context": "agent",
         "memory.write": "trial",
         "ppo.goal_coef": 0.0,
+        "ppo.goal_label": "env",
         "ppo.hit_coef": 0.0,
         "ppo.path_coef": 0.0,
         "ppo.path_target": "goal",
@@ -58,10 +59,22 @@ RULES = {
         "train_context": "test",
         "memory.write": "episode",
         "ppo.goal_coef": 0.5,
+        "ppo.goal_label": "env",
         "ppo.hit_coef": 0.5,
         "ppo.path_coef": 0.5,
         "ppo.path_target": "untried",
         "ppo.distil_coef": 0.5,
+        "ppo.lr": 5e-4,
+    },
+    "label-free": {
+        "train_context": "test",
+        "memory.write": "episode",
+        "ppo.goal_coef": 0.5,
+        "ppo.goal_label": "hindsight",
+        "ppo.hit_coef": 0.5,
+        "ppo.path_coef": 0.0,
+        "ppo.path_target": "goal",
+        "ppo.distil_coef": 0.0,
         "ppo.lr": 5e-4,
     },
 }
@@ -85,6 +98,10 @@ def rule_fields(recipe: str, section: str) -> dict:
 #: shown the goal), or the scripted oracle's move given what the agent was shown. Both come from the env's
 #: teacher, its method :data:`TEACHER_METHOD` (:class:`failmem.envs.base.Teacher`).
 PATH_TARGETS = ("goal", "untried")
+
+#: The goal head's labels (``--ppo.goal-label``): the env's (the task's goal: hidden state) or in hindsight
+#: (the object the trial's success ended on: :meth:`failmem.trials.TrialBatch.found_goal`).
+GOAL_LABELS = ("env", "hindsight")
 TEACHER_METHOD = "untried_moves"
 
 #: Built-in envs, each of which offers a teacher (any other env is asked: :func:`env_offers_teacher`).
@@ -273,7 +290,7 @@ def aux_losses(
 
     Args:
         heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
-        goal: int64 [B], each trial's goal object.
+        goal: int64 [B], each trial's goal object (-1: none, no loss on that trial's steps).
         memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
             labels each slot (-1: none, class X).
         path_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
@@ -289,10 +306,13 @@ def aux_losses(
             raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
         logits = heads["goal"].float()
         target = goal.expand(logits.shape[0], -1)
+        keep = target >= 0  # a hindsight label is -1 in a trial that found no goal
         if mask is not None:
-            logits, target = logits[mask], target[mask]
-        out["goal_loss"] = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1))
-        out["goal_acc"] = (logits.argmax(-1) == target).float().mean()
+            keep = keep & mask
+        logits, target = logits[keep], target[keep]
+        n = max(int(target.numel()), 1)
+        out["goal_loss"] = F.cross_entropy(logits, target, reduction="sum") / n
+        out["goal_acc"] = (logits.argmax(-1) == target).float().sum() / n
     if "hit" in heads:
         losses, right, count = [], [], []
         for logits, mem in zip(heads["hit"], memory):

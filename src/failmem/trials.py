@@ -128,6 +128,18 @@ class TrialBatch:
         is_goal = objects == self.goal[:, None]  # [B, X]
         return np.where(shown, np.where(is_goal, 2, 1), 0).astype(np.int8)
 
+    def found_goal(self) -> np.ndarray:
+        """int64 [B]: the object each trial's first successful episode ended on (its ``hit``), -1 where no
+        episode of the trial succeeded on an object. The task's goal in hindsight, from what every env with a
+        ``hit`` reports (success and the object hit), no hidden label: ``--ppo.goal-label hindsight``."""
+        found = np.full(self.num_trials, -1, np.int64)
+        won = (self.outcome == Outcome.SUCCESS) & (self.hit >= 0)  # [T, B]
+        any_won = won.any(0)
+        first = won.argmax(0)  # the first success's step where there is one
+        cols = np.flatnonzero(any_won)
+        found[cols] = self.hit[first[cols], cols]
+        return found
+
     def success_rate(self) -> float:
         """Fraction of ended (not cut) episodes that succeeded."""
         ended = (self.outcome != Outcome.NONE) & (self.outcome != Outcome.CUT)

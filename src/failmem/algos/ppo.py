@@ -20,7 +20,7 @@ from torch.nn import functional as F
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
-from failmem.recovery import PATH_TARGETS, add_recovery_losses, uses_heads
+from failmem.recovery import GOAL_LABELS, PATH_TARGETS, add_recovery_losses, uses_heads
 from failmem.trials import TrialBatch
 
 
@@ -67,7 +67,12 @@ class PPOConfig:
     """Rewards are multiplied by this for the value and advantage targets (the policy sees raw rewards)."""
     goal_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, at every step, which object is the task's goal
-    from the policy's trunk (privileged: the env's ``goal`` label, training only; 0: off, the paper)."""
+    from the policy's trunk (training only; its label: --ppo.goal-label; 0: off, the paper)."""
+    goal_label: str = "env"
+    """The goal head's label: ``env``, the task's goal as the env reports it (privileged: hidden state);
+    ``hindsight``, the object the trial's first successful episode ended on (its ``hit``: what every env
+    with a hit reports, no hidden label), trials that found none giving no label. Predicting it at a step is
+    predicting where the goal lies given the trial so far: a belief that what was shown must shape."""
     hit_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, from each stored episode's trajectory vector
     v_tau, which object that episode ended on (or none), so that the memory reader learns to read which
@@ -121,6 +126,7 @@ class PPOConfig:
                 "head: set --ppo.path-coef above 0 (or --ppo.distil-coef 0)"
             )
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
+        check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
                 f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"
@@ -179,7 +185,8 @@ class RolloutTensors:
     memory: list[MemoryTensors]
     frames: torch.Tensor | None = None
     goal: torch.Tensor | None = None
-    """int64 [B], each trial's goal object (the auxiliary goal head's label), where the env reports it."""
+    """int64 [B], each trial's goal object (the auxiliary goal head's label: ``--ppo.goal-label``; -1: none),
+    where there is one."""
     path_moves: torch.Tensor | None = None
     """bool [T, B, A], the moves from each step's cell that start a shortest walk to the goal (the path
     head's label; ``--ppo.path-coef``)."""
@@ -222,10 +229,17 @@ class RolloutTensors:
             returns=ret,
             memory=[MemoryTensors.from_read(r, device, vis) for r, vis in zip(reads, visible)],
             frames=None if frames is None else t(frames),
-            goal=None if batch.goal is None else t(batch.goal),
+            goal=_goal_label(batch, cfg.goal_label, t),
             path_moves=None if path_moves is None else t(path_moves),
             valid=valid,
         )
+
+
+def _goal_label(batch: TrialBatch, label: str, t):
+    """The goal head's label int64 [B] (-1: none) by ``--ppo.goal-label``, or None where there is none."""
+    if label == "hindsight":
+        return t(batch.found_goal())
+    return None if batch.goal is None else t(batch.goal)
 
 
 def _share_frames(obs: np.ndarray, reads: list[MemoryRead]):

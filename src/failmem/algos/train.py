@@ -127,8 +127,9 @@ class Trainer:
             self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None,
             max_episodes=cfg.ppo.trial_episodes,
         )  # fmt: skip
-        if (cfg.ppo.goal_coef > 0 or cfg.ppo.path_coef > 0) and batch.goal is None:
-            flag = "--ppo.goal-coef" if cfg.ppo.goal_coef > 0 else "--ppo.path-coef"
+        env_goal = cfg.ppo.goal_coef > 0 and cfg.ppo.goal_label == "env"
+        if (env_goal or cfg.ppo.path_coef > 0) and batch.goal is None:
+            flag = "--ppo.goal-coef (with --ppo.goal-label env)" if env_goal else "--ppo.path-coef"
             raise ConfigError(
                 f"{flag} needs the env to report each task's goal object (info 'goal' or 'priv_goal' of reset, "
                 f"a training label the policy never sees); {cfg.env} does not (docs/tasks.md)"

@@ -277,6 +277,26 @@ SPECS: dict[str, CompareSpec] = {
         "on trials shaped like their test, 5 episodes of up to 80 steps each (--ppo.trial-episodes 5)",
         claims_against=("snail", "rl2", "rl2-k5", "snail-k5", "snail-cat"),
     ),
+    "label-free": CompareSpec(
+        (
+            Variant("memory", "memory"),
+            Variant("snail", "snail"),
+            Variant("rl2", "rl2"),
+            Variant("snail-k5", "snail", K5),
+            Variant("rl2-k5", "rl2", K5),
+            # The label-free rule less its one new part, the goal head on the hindsight label.
+            Variant("snail-k5-nogoal", "snail", (*K5, "--ppo.goal-coef", "0")),
+        ),
+        recipe="label-free",
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        description="issue 53: who recovers on the 16x16 grid at 6M steps when nothing is labelled by a teacher "
+        "or by hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with "
+        "a reader), the goal head on its hindsight label (the object the trial's success ended on), lr 5e-4; "
+        "snail-k5 and rl2-k5 on trials shaped like their test (5 episodes); snail-k5-nogoal is snail-k5 without "
+        "the goal head",
+        claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
+    ),
     "smoke": CompareSpec(
         (
             Variant("memory", "memory"),
