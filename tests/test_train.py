@@ -19,6 +19,7 @@ from failmem.algos.train import Trainer
 from failmem.config import TrainConfig, parse_train_config, preset
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.runs import load_checkpoint
+from failmem.trials import Outcome
 
 
 def smoke(tmp_path, name="run", **overrides):
@@ -584,7 +585,7 @@ def test_with_fields_sets_top_and_dotted_fields_and_leaves_the_rest():
 
 def test_a_bad_recipe_is_one_line():
     for args, needle in (
-        (("--recipe", "imitation"), "--recipe must be one of paper, recovery (got 'imitation')"),
+        (("--recipe", "imitation"), "--recipe must be one of paper, recovery, label-free (got 'imitation')"),
         (("--env", "my_pkg_xyz.envs:make", "--recipe", "recovery"), "cannot load my_pkg_xyz.envs:make"),
     ):
         proc = cli("train", *args, check=False)
@@ -745,5 +746,41 @@ def test_trials_of_k_episodes_train_end_to_end(tmp_path, agent):
     batch = trainer.collect()
     ended = ((batch.outcome >= 0) & (batch.outcome != 3)).sum(0)
     assert (ended <= 3).all() and batch.valid is not None and batch.num_valid_steps == int(batch.valid.sum())
-    with pytest.raises(ConfigError, match="--ppo.trial-episodes is for agents without a memory bank"):
-        Trainer(replace(preset("smoke"), ppo=replace(cfg.ppo)), quiet=True)
+    with pytest.raises(ConfigError, match="--ppo.trial-episodes with --agent memory .* needs --memory.write episode"):
+        Trainer(replace(preset("smoke", recipe="paper"), ppo=replace(cfg.ppo)), quiet=True)
+    with pytest.raises(ConfigError, match="--ppo.trial-episodes is not supported by --agent snail-cat"):
+        Trainer(replace(preset("smoke", agent="snail-cat"), agent="snail-cat", ppo=replace(cfg.ppo)), quiet=True)
+
+
+def test_the_memory_agent_trains_on_trials_shaped_like_its_test(tmp_path):
+    """--ppo.trial-episodes K with a bank: each trial's bank starts empty, as at test; episode k reads the
+    failures of the trial's episodes 1..k-1 and nothing else; the padding after the K-th episode enters no bank
+    and is out of the loss; the run's own banks stay empty."""
+    cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1, total_steps=200)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, num_trials=8, minibatch_trials=4, trial_episodes=3, trial_steps=60))
+    trainer = Trainer(cfg, quiet=True)
+    trainer.run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
+    assert all(len(bank) == 0 for bank in trainer.banks)
+    batch = trainer.collect()
+    assert len(set(batch.task_ids.tolist())) == len(batch.task_ids)  # one trial per task: a bank each
+    assert not batch.memory[0].slot_mask.any()  # empty at the trial's start
+    failures = {b: [] for b in range(batch.num_trials)}  # each trial's failures inside it, in order
+    for b, _first, last, outcome in batch.episodes():
+        if outcome == Outcome.TRAP or outcome == Outcome.TIMEOUT:
+            failures[b].append((int(batch.episode_index[last, b]), int(batch.hit[last, b])))
+    seen = 0
+    for k, reads in enumerate(batch.memory_by_episode):
+        read = reads[0]
+        for b in range(batch.num_trials):
+            if not (batch.episode_index[batch.valid[:, b], b] == k).any():
+                continue  # the trial never reached episode k
+            want = sorted(h for j, h in failures[b] if j < k)
+            assert sorted(read.hits[b, read.slot_mask[b]].tolist()) == want
+            seen += len(want)
+    assert seen > 0
+    pad = ~batch.valid
+    assert pad.any() and (batch.rewards[pad] == 0).all() and (batch.outcome[pad] == Outcome.NONE).all()
+    data = trainer.rollout_tensors(batch)
+    assert data.valid is not None and data.valid.sum().item() == batch.num_valid_steps

@@ -331,10 +331,15 @@ def validate(cfg: TrainConfig) -> None:
     check_choice("--device", cfg.device, DEVICES)
     check_choice("--train-context", cfg.train_context, TRAIN_CONTEXTS)
     check_choice("--eval.context", cfg.eval.context, EVAL_CONTEXTS)
-    if cfg.ppo.trial_episodes and spec.banks:
+    if cfg.ppo.trial_episodes and spec.banks and spec.memory_input == "concat":
         raise ConfigError(
-            f"--ppo.trial-episodes is for agents without a memory bank (snail, rl2, ppo-finetune, ...); --agent "
-            f"{cfg.agent} has one, whose episodes are written inside trials of T steps"
+            f"--ppo.trial-episodes is not supported by --agent {cfg.agent} (its bank is the start of its context, "
+            "written at a trial's end); the memory agents and the agents without a bank take it"
+        )
+    if cfg.ppo.trial_episodes and spec.banks and cfg.memory.write != "episode":
+        raise ConfigError(
+            f"--ppo.trial-episodes with --agent {cfg.agent} starts each trial's bank empty and writes it as each "
+            "episode ends, as at test: it needs --memory.write episode (the recipes recovery and label-free set it)"
         )
     if cfg.model.read_film and not spec.has_reader:
         raise ConfigError(f"--model.read-film needs an agent with a memory reader (--agent {cfg.agent} has none)")

@@ -185,8 +185,9 @@ def run_trials(
     With ``max_episodes`` K > 0 a trial ends after its K-th episode (or after ``num_steps`` steps): the
     slot's later steps are padding (``valid`` False, no reward, no outcome), and the record stops at the step
     where the last trial ended; an agent with ``retire`` is told of each slot whose trial ended (it then
-    computes for the others alone). Trials shaped like the test (K episodes) for an agent whose test context
-    spans them; the banks are then not written inside the trial (``episode_banks`` must be None).
+    computes for the others alone; not with ``episode_banks``). Trials shaped like the test (K episodes):
+    for an agent whose test context spans them, or, with ``episode_banks`` (each trial's own, empty at its
+    start, as at test), for an agent that reads a bank; the padding's episodes never enter a bank.
 
     The agent starts with the given bank snapshots (one per bank it reads) and keeps its context for the
     whole trial. With ``episode_banks`` (the banks those snapshots were read from), every episode that ends
@@ -220,8 +221,6 @@ def run_trials(
     episode_index = np.zeros(b, np.int16)
     episode_first = np.zeros(b, np.int64)  # first step of each slot's running episode
     if episode_banks is not None:
-        if max_episodes:
-            raise ValueError("trials of K episodes do not write the banks inside the trial")
         rec.memory_by_episode = [list(memory)]
     inside = np.ones(b, bool)  # the slot's trial has not ended (trials of K episodes)
     if max_episodes:
@@ -243,8 +242,9 @@ def run_trials(
         episode_start = terminated | truncated
         episode_index = episode_index + episode_start
         prev_action, prev_reward = np.asarray(actions, np.int64), reward.astype(np.float32)
-        if episode_banks is not None and episode_start.any():
-            _write_and_reread(env, agent, rec, episode_banks, t, episode_first, episode_start, episode_index, info)
+        ended_inside = episode_start & inside  # a finished trial's padding episodes enter no bank
+        if episode_banks is not None and ended_inside.any():
+            _write_and_reread(env, agent, rec, episode_banks, t, episode_first, ended_inside, episode_index, info)
         episode_first[episode_start] = t + 1
         if max_episodes:
             rec.valid[t] = inside
@@ -256,7 +256,7 @@ def run_trials(
             if not inside.any():  # every trial has ended: the record stops here
                 _truncate(rec, t + 1)
                 break
-            if ended.any() and hasattr(agent, "retire"):  # it computes for the trials still running alone
+            if ended.any() and episode_banks is None and hasattr(agent, "retire"):  # the others alone
                 agent.retire(~inside)
     last = rec.num_steps - 1
     running = (rec.outcome[last] == Outcome.NONE) & (rec.valid[last] if rec.valid is not None else True)

@@ -105,9 +105,18 @@ class Trainer:
         return path
 
     # -- one iteration --------------------------------------------------------------------------------
+    @property
+    def trial_banks(self) -> bool:
+        """Whether each trial has banks of its own, empty at its start, written as each episode ends (trials
+        of K episodes for an agent with a bank: trained as tested); else the run's banks, kept across trials."""
+        return bool(self.cfg.ppo.trial_episodes and self.banks)
+
     def draw_tasks(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """A rollout's B training tasks, and which of them start with an emptied bank (--memory.forget)."""
-        tasks = rng.choice(self.env.train_tasks, self.cfg.ppo.num_trials)
+        """A rollout's B training tasks, and which of them start with an emptied bank (--memory.forget).
+        With banks per trial the B tasks are distinct (a bank is a task's: two trials of one task would
+        read each other's failures)."""
+        distinct = self.trial_banks and self.cfg.ppo.num_trials <= len(self.env.train_tasks)
+        tasks = rng.choice(self.env.train_tasks, self.cfg.ppo.num_trials, replace=not distinct)
         if self.cfg.memory.forget > 0 and self.banks:
             return tasks, rng.random(len(tasks)) < self.cfg.memory.forget
         return tasks, np.zeros(len(tasks), bool)
@@ -120,11 +129,12 @@ class Trainer:
         for task in tasks[forget]:
             for bank in self.banks:
                 bank.clear(task)
-        memory = [bank.read(tasks, self.env.render_states) for bank in self.banks]
+        banks = banks_for(cfg, self.spec, self.env) if self.trial_banks else self.banks  # per trial: empty
+        memory = [bank.read(tasks, self.env.render_states) for bank in banks]
         agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
-        each_episode = cfg.memory.write == "episode" and bool(self.banks)
+        each_episode = cfg.memory.write == "episode" and bool(banks)
         batch = run_trials(
-            self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=self.banks if each_episode else None,
+            self.env, agent, tasks, cfg.ppo.trial_steps, memory, episode_banks=banks if each_episode else None,
             max_episodes=cfg.ppo.trial_episodes,
         )  # fmt: skip
         env_goal = cfg.ppo.goal_coef > 0 and cfg.ppo.goal_label == "env"
@@ -134,8 +144,9 @@ class Trainer:
                 f"{flag} needs the env to report each task's goal object (info 'goal' or 'priv_goal' of reset, "
                 f"a training label the policy never sees); {cfg.env} does not (docs/tasks.md)"
             )
-        for bank in self.banks:
-            write_trials(bank, batch, ended=not each_episode)
+        if not self.trial_banks:
+            for bank in self.banks:
+                write_trials(bank, batch, ended=not each_episode)
         return batch
 
     def lr_now(self) -> float:

@@ -261,6 +261,8 @@ SPECS: dict[str, CompareSpec] = {
             # Trained on trials shaped like their test: 5 episodes (up to 400 steps) instead of 80 steps.
             Variant("snail-k5", "snail", K5),
             Variant("rl2-k5", "rl2", K5),
+            # issue 54: the memory agent on trials shaped like its test (each trial's bank empty at its start).
+            Variant("memory-k5", "memory", K5),
         ),
         recipe="recovery",
         total_steps=6_000_000,
@@ -274,7 +276,8 @@ SPECS: dict[str, CompareSpec] = {
         "the paper's context and bank rule (its bank is the start of its context, which a per-episode context or "
         "per-episode bank writes would cut) and has no hit head (no reader); memory-nogoal is the default without "
         "the goal head, the only label computed from hidden state; snail-k5 and rl2-k5 are snail and rl2 trained "
-        "on trials shaped like their test, 5 episodes of up to 80 steps each (--ppo.trial-episodes 5)",
+        "on trials shaped like their test, 5 episodes of up to 80 steps each (--ppo.trial-episodes 5); memory-k5 "
+        "is the memory agent so (issue 54): each trial's bank starts empty and takes the trial's failures",
         claims_against=("snail", "rl2", "rl2-k5", "snail-k5", "snail-cat"),
     ),
     "label-free": CompareSpec(
@@ -284,6 +287,7 @@ SPECS: dict[str, CompareSpec] = {
             Variant("rl2", "rl2"),
             Variant("snail-k5", "snail", K5),
             Variant("rl2-k5", "rl2", K5),
+            Variant("memory-k5", "memory", K5),
             # The label-free rule less its one new part, the goal head on the hindsight label.
             Variant("snail-k5-nogoal", "snail", (*K5, "--ppo.goal-coef", "0")),
         ),
@@ -293,7 +297,8 @@ SPECS: dict[str, CompareSpec] = {
         description="issue 53: who recovers on the 16x16 grid at 6M steps when nothing is labelled by a teacher "
         "or by hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with "
         "a reader), the goal head on its hindsight label (the object the trial's success ended on), lr 5e-4; "
-        "snail-k5 and rl2-k5 on trials shaped like their test (5 episodes); snail-k5-nogoal is snail-k5 without "
+        "snail-k5, rl2-k5 and memory-k5 on trials shaped like their test (5 episodes; memory-k5's bank empty at "
+        "each trial's start); snail-k5-nogoal is snail-k5 without "
         "the goal head",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
