@@ -77,7 +77,7 @@ def _memory_rollout(agent="memory", model=KEYPOINTS):
     for _ in range(2):
         batch = run_trials(env, NetAgent(net, 4, 24, gen), tasks, 24, [b.read(tasks, env.render_states) for b in banks])
         for bank in banks:
-            write_trials(bank, batch, cut_is_failure=True)
+            write_trials(bank, batch)
     return net, batch
 
 

@@ -192,8 +192,11 @@ def test_state_dict_round_trip():
 
 
 def test_bad_settings_name_the_option():
-    with pytest.raises(ConfigError, match="--memory.admit"):
+    # admit and when_full are an agent's (AgentSpec.banks), not flags: a programming error names the argument.
+    with pytest.raises(ValueError, match="MemoryBank's admit must be one of failures, successes, all"):
         MemoryBank(8, 6, (2,), np.int16, admit="some")
+    with pytest.raises(ValueError, match="MemoryBank's when_full must be one of"):
+        MemoryBank(8, 6, (2,), np.int16, when_full="keep")
     with pytest.raises(ConfigError, match="--memory.capacity"):
         MemoryBank(0, 6, (2,), np.int16)
     with pytest.raises(ConfigError, match="--memory.frames-mb"):

@@ -784,3 +784,46 @@ def test_the_memory_agent_trains_on_trials_shaped_like_its_test(tmp_path):
     assert pad.any() and (batch.rewards[pad] == 0).all() and (batch.outcome[pad] == Outcome.NONE).all()
     data = trainer.rollout_tensors(batch)
     assert data.valid is not None and data.valid.sum().item() == batch.num_valid_steps
+
+
+def _full_disk_run(run_dir: Path):
+    proc = run_cli("train", "--preset", "smoke", "--run-dir", str(run_dir), "--threads", "1", check=False)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr[-2000:]
+    assert "No space left on device" in lines[0] and f"the run directory {run_dir} keeps its last good" in lines[0]
+    assert not list(run_dir.rglob("*.tmp*"))  # no temporary file left behind
+    good = lines[0].rsplit(", ", 1)[1]
+    assert Path(good).exists() and load_checkpoint(Path(good))["env_steps"] > 0
+
+
+def test_a_full_disk_is_one_line_naming_the_last_good_checkpoint(tmp_path, monkeypatch):
+    """A checkpoint write that fails for want of space (here: every write of latest.pt after the first
+    numbered checkpoint) is one line naming the run directory and its last good checkpoint, and leaves no
+    temporary file behind."""
+    import errno
+
+    import failmem.runs as runs
+
+    real = runs.torch.save
+
+    def save(obj, f, *args, **kwargs):
+        if ".latest.pt" in getattr(f, "name", ""):
+            f.write(b"x" * 100)  # a partial file, as a disk that fills up leaves one
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(runs.torch, "save", save)
+    _full_disk_run(tmp_path / "run")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or os.geteuid() != 0, reason="mounting a tmpfs needs root")
+def test_a_real_full_disk_is_one_line_too(tmp_path):
+    """The same on a 1 MB tmpfs as the run directory (root can mount one; CI runs as root)."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("this machine does not let root mount a tmpfs")
+    try:
+        _full_disk_run(mnt / "run")
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)

@@ -74,9 +74,7 @@ def test_trial_records_episodes_inside_a_trial(small_cfg, small_tasks):
     read = bank.read([0])
     assert read.slot_mask[0].sum() == 1
     assert read.states[-2:, 0, 0].tolist() == [[5, 5], [5, 4]] and read.rewards[-1, 0, 0] == -1
-    cut = MemoryBank(8, 6, (2,), np.int16)
-    write_trials(cut, batch, cut_is_failure=True)
-    assert cut.count(0) == 2
+    assert any(o == Outcome.CUT for *_, o in batch.episodes())  # the cut episode is not a failure: not offered
 
 
 def test_banks_written_at_each_episode_end_feed_the_next_episode(small_cfg, small_tasks):

@@ -171,3 +171,19 @@ def test_agents_without_a_bank_get_videos_of_their_view_and_probabilities(agent,
     proc = cli("video", str(run_dir), "--tasks", "1", "--episodes", "2", "--out", str(out), "--threads", "1")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert Image.open(out).n_frames >= 2
+
+
+def test_the_quickstarts_video_of_the_shipped_agent_leaves_its_folder_untouched(tmp_path, monkeypatch):
+    """``failmem video pretrained/memory-gridworld16`` (the README's second command) writes under runs/ of
+    the working directory, not into the shipped folder of the checkout."""
+    import shutil
+    from pathlib import Path
+
+    shipped = tmp_path / "pretrained" / "memory-gridworld16"
+    shutil.copytree(Path(__file__).parents[1] / "pretrained" / "memory-gridworld16", shipped)
+    before = sorted(p.relative_to(shipped) for p in shipped.rglob("*"))
+    monkeypatch.chdir(tmp_path)
+    proc = run_cli("video", str(shipped), "--tasks", "1", "--episodes", "2", "--threads", "1")
+    assert sorted(p.relative_to(shipped) for p in shipped.rglob("*")) == before
+    video = tmp_path / "runs" / "videos" / "memory-gridworld16-test.mp4"
+    assert video.stat().st_size > 1000 and proc.stdout.strip().splitlines()[-1] == str(video.relative_to(tmp_path))

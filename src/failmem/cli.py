@@ -17,7 +17,7 @@ from typing import Annotated
 import tyro
 
 from failmem.console import emit_json, json_stdout
-from failmem.errors import ConfigError, RunsFailed, RunStopped, TrainingDiverged, check_choice
+from failmem.errors import CheckpointNotWritten, ConfigError, RunsFailed, RunStopped, TrainingDiverged, check_choice
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
 
@@ -205,6 +205,15 @@ def eval_command(
 
 
 # -- video -------------------------------------------------------------------------------------------
+def default_video_path(run: Path, split: str) -> Path:
+    """RUN/videos/SPLIT.mp4; for a shipped agent (``shipped.json``, written by ``failmem export``: the
+    folder may be part of a checkout, like pretrained/), runs/videos/NAME-SPLIT.mp4 under the working
+    directory, where runs go."""
+    if (run / "shipped.json").exists():
+        return Path("runs") / "videos" / f"{run.resolve().name}-{split}.mp4"
+    return run / "videos" / f"{split}.mp4"
+
+
 def video_command(
     run_dir: tyro.conf.Positional[Path],
     tasks: int = 4,
@@ -228,8 +237,9 @@ def video_command(
         episodes: test episodes per task (K).
         split: test (the held-out tasks) or train.
         offset: start at this task of the split.
-        out: the video, .mp4 or .gif (default RUN_DIR/videos/SPLIT.mp4); with several tasks each gets
-            ``-task{ID}`` before the suffix.
+        out: the video, .mp4 or .gif (default RUN_DIR/videos/SPLIT.mp4; for a shipped agent, a folder of
+            ``failmem export``, runs/videos/NAME-SPLIT.mp4, so that a checkout stays clean); with several tasks
+            each gets ``-task{ID}`` before the suffix.
         fps: frames (env steps) per second.
         context: episode or trial; default: the agent's rule.
         sample: sample the actions (seeded by --seed) instead of taking the most probable one.
@@ -250,8 +260,8 @@ def video_command(
         raise ConfigError(f"--fps must be positive (got {fps})")
     find_checkpoint(run_dir)  # a bad run directory is one line before anything is written into it
     if out is None:
-        (run_dir_of(run_dir) / "videos").mkdir(exist_ok=True)
-        out = run_dir_of(run_dir) / "videos" / f"{split}.mp4"
+        out = default_video_path(run_dir_of(run_dir), split)
+        out.parent.mkdir(parents=True, exist_ok=True)
     out = check_output_path(out, (".mp4", ".gif"), "--out")
     tracer = Tracer(episodes, frames=True)
     summary = evaluate_checkpoint(
@@ -524,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"failmem {name}: error: {err}", file=sys.stderr)
         return 2
-    except (TrainingDiverged, RunsFailed) as err:
+    except (TrainingDiverged, RunsFailed, CheckpointNotWritten) as err:
         print(f"failmem {name}: {err}", file=sys.stderr)
         return 1
     except RunStopped as err:

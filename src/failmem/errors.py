@@ -20,6 +20,12 @@ class RunStopped(KeyboardInterrupt):
         self.signum = signum
 
 
+class CheckpointNotWritten(RuntimeError):
+    """A checkpoint could not be written (a full disk, a read-only folder): the message names the file, the
+    reason, the run directory and its last good checkpoint; no temporary file is left behind. The CLI prints
+    it as one line and exits with status 1."""
+
+
 class RunsFailed(RuntimeError):
     """Some runs of a comparison exited with an error; the message names them and their logs."""
 

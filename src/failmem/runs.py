@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from failmem.config import TrainConfig, to_dict
-from failmem.errors import ConfigError
+from failmem.errors import CheckpointNotWritten, ConfigError
 from failmem.eval.metrics import ERROR_MODES
 from failmem.recovery import NO_TEACHER, env_offers_teacher, field_of, with_fields
 
@@ -62,14 +62,36 @@ PROGRESS_FIELDS = [
 
 
 def atomic_save(obj, path: Path) -> None:
-    """torch.save to a temporary file beside ``path``, fsync, then rename over it."""
+    """torch.save to a temporary file beside ``path``, fsync, then rename over it. Where the write fails (a
+    full disk: torch says so in a traceback of its own) the temporary file is removed and
+    :class:`CheckpointNotWritten` names the file, the reason and the newest checkpoint left beside it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:  # torch reports a failed write as RuntimeError
+        tmp.unlink(missing_ok=True)
+        why = _write_failure(err)
+        good = sorted((p for p in path.parent.glob("*.pt") if p.is_file()), key=lambda p: p.stat().st_mtime)
+        last = f"keeps its last good checkpoint, {good[-1]}" if good else "holds no checkpoint yet"
+        raise CheckpointNotWritten(
+            f"could not write {path} ({why}); the run directory {path.parent.parent} {last}"
+        ) from None
+
+
+def _write_failure(err: BaseException) -> str:
+    """One line for why a write failed: the OS's words where an errno is known (torch wraps them)."""
+    code = getattr(err, "errno", None)
+    if code is None:  # torch: "PytorchStreamWriter failed writing file data/0: file write failed"
+        cause = err.__cause__ or err.__context__
+        code = getattr(cause, "errno", None)
+    if code:
+        return os.strerror(code)
+    return (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
 
 
 class DamagedCheckpoint(ConfigError):

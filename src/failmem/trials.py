@@ -300,17 +300,14 @@ def _write_and_reread(env, agent, rec, banks, t, episode_first, ended, episode_i
             snapshot.assign(idx[here], read.index(np.flatnonzero(here)))
 
 
-def write_trials(bank: MemoryBank, batch: TrialBatch, cut_is_failure: bool = False, ended: bool = True) -> int:
-    """Offer every episode of the trials to the bank (at the end of a trial); returns how many entered.
-
-    An episode cut by the trial's end is offered as a failure only if ``cut_is_failure``; the episodes that
-    ended inside the trial only if ``ended`` (not when ``run_trials`` wrote them already).
+def write_trials(bank: MemoryBank, batch: TrialBatch, ended: bool = True) -> int:
+    """Offer the episodes that ended inside the trials to the bank (at the end of a trial; ``ended`` False:
+    none, ``run_trials`` wrote them already); returns how many entered. An episode cut by the trial's end
+    is neither a success nor a failure: it is not offered.
     """
     admitted = 0
     for b, first, last, outcome in batch.episodes():
-        if outcome == Outcome.CUT and not cut_is_failure:
-            continue
-        if outcome != Outcome.CUT and not ended:
+        if outcome == Outcome.CUT or not ended:
             continue
         steps = slice(first, last + 1)
         admitted += bank.add(

@@ -219,9 +219,9 @@ class MemoryBank:
         if length < 1:
             raise ConfigError(f"--memory.length must be positive (got {length})")
         if admit not in ADMIT_RULES:
-            raise ConfigError(f"--memory.admit must be one of {', '.join(ADMIT_RULES)} (got {admit!r})")
+            raise ValueError(f"MemoryBank's admit must be one of {', '.join(ADMIT_RULES)} (got {admit!r})")
         if when_full not in WHEN_FULL_RULES:
-            raise ConfigError(f"--memory.when-full must be one of {', '.join(WHEN_FULL_RULES)} (got {when_full!r})")
+            raise ValueError(f"MemoryBank's when_full must be one of {', '.join(WHEN_FULL_RULES)} (got {when_full!r})")
         self.capacity, self.length = capacity, length
         self.state_shape, self.state_dtype = tuple(state_shape), np.dtype(state_dtype)
         self.admit, self.when_full = admit, when_full
