@@ -233,3 +233,54 @@ def test_the_end_of_a_trial_of_k_episodes_is_terminal_for_the_advantages():
     data = RolloutTensors.from_batch(batch, cfg, "cpu", share_frames=False)
     # delta_1 = 5 - 2 (nothing after), delta_0 = 0 + 0.5 * 2 - 1; A_0 = delta_0 + 0.5 * delta_1
     torch.testing.assert_close(data.advantages[:, 0], torch.tensor([0.0 + 0.5 * 3.0, 3.0, 0.0, 0.0]))
+
+
+def _record(outcome, hit, rewards=None):
+    """A TrialBatch of the given outcome and hit columns ([T, B]), the other arrays placeholders."""
+    from failmem.trials import TrialBatch
+
+    outcome, hit = np.array(outcome, np.int8).T, np.array(hit, np.int64).T  # given per trial, stored [T, B]
+    t, b = outcome.shape
+    z = np.zeros((t, b))
+    return TrialBatch(
+        task_ids=np.arange(b), obs=np.zeros((t, b, 1, 1, 3), np.uint8), states=z, actions=z.astype(np.int64),
+        prev_actions=z.astype(np.int64), prev_rewards=z.astype(np.float32),
+        rewards=np.zeros((t, b), np.float32) if rewards is None else np.array(rewards, np.float32).T,
+        episode_start=z.astype(bool), episode_index=z.astype(np.int16), outcome=outcome, hit=hit,
+    )  # fmt: skip
+
+
+def test_avoidable_failures_are_timeouts_repeated_traps_and_failures_after_the_goal_was_found():
+    """What --ppo.avoidable-penalty penalises, from the record's outcomes and hits alone: an optimal trial
+    (trap 0, trap 1, the goal 2, the goal again) has none."""
+    N, S, TR, TO, C = Outcome.NONE, Outcome.SUCCESS, Outcome.TRAP, Outcome.TIMEOUT, Outcome.CUT
+    batch = _record(
+        outcome=[
+            [N, TR, N, TR, N, S, S, C],  # optimal: two traps, then the goal twice
+            [TR, N, TR, N, TO, N, N, C],  # trap 0, trap 0 again, a timeout
+            [S, N, TR, TO, N, TR, N, N],  # the goal, then a trap, a timeout, another trap: all avoidable
+        ],
+        hit=[
+            [-1, 0, -1, 1, -1, 2, 2, -1],
+            [0, -1, 0, -1, -1, -1, -1, -1],
+            [1, -1, 0, -1, -1, 2, -1, -1],
+        ],
+    )
+    got = batch.avoidable_failures().T.astype(int).tolist()
+    assert got[0] == [0] * 8
+    assert got[1] == [0, 0, 1, 0, 1, 0, 0, 0]
+    assert got[2] == [0, 0, 1, 1, 0, 1, 0, 0]
+
+
+def test_the_avoidable_penalty_changes_the_training_returns_only():
+    from failmem.algos.ppo import PPOConfig, RolloutTensors
+
+    N, TR = Outcome.NONE, Outcome.TRAP
+    batch = _record(outcome=[[TR, N, TR, N]], hit=[[0, -1, 0, -1]], rewards=[[-1, 0, -1, 0]])
+    batch.extras = {"value": np.zeros((4, 1), np.float32), "logprob": np.zeros((4, 1), np.float32)}
+    cfg = PPOConfig(avoidable_penalty=2.0, gamma=1.0, gae_lambda=1.0)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu", share_frames=False)
+    assert data.returns[:, 0].tolist() == [-4.0, -3.0, -3.0, 0.0]  # -1 - (1 + 2): the repeat costs 2 more
+    assert batch.rewards[:, 0].tolist() == [-1, 0, -1, 0]  # the record keeps the env's rewards
+    plain = RolloutTensors.from_batch(batch, PPOConfig(gamma=1.0, gae_lambda=1.0), "cpu", share_frames=False)
+    assert plain.returns[:, 0].tolist() == [-2.0, -1.0, -1.0, 0.0]

@@ -140,6 +140,25 @@ class TrialBatch:
         found[cols] = self.hit[first[cols], cols]
         return found
 
+    def avoidable_failures(self) -> np.ndarray:
+        """bool [T, B]: the steps that end a failure the trial's own record shows was avoidable: a timeout,
+        an episode ended on an object an earlier episode of the trial ended on as a trap, or any failure
+        after the trial found the goal. From the env's success and ``hit`` alone (no hidden label); an
+        optimal agent has none (it never times out where an object is in reach, never tries a trap twice and
+        goes back to a found goal), so a penalty on them (``--ppo.avoidable-penalty``) leaves it optimal."""
+        trap = self.outcome == Outcome.TRAP
+        timeout = self.outcome == Outcome.TIMEOUT
+        num_objects = int(self.hit.max()) + 1 if (self.hit >= 0).any() else 0
+        if num_objects:
+            hit_trap = (self.hit[..., None] == np.arange(num_objects)) & trap[..., None]  # [T, B, X]
+            tried = np.cumsum(hit_trap, 0) - hit_trap > 0  # shown a trap by an earlier episode
+            again = trap & np.take_along_axis(tried, np.maximum(self.hit, 0)[..., None], -1)[..., 0]
+        else:
+            again = np.zeros_like(trap)
+        won = self.outcome == Outcome.SUCCESS
+        found = np.cumsum(won, 0) - won > 0  # the trial found the goal at an earlier step
+        return timeout | again | ((trap | timeout) & found)
+
     def success_rate(self) -> float:
         """Fraction of ended (not cut) episodes that succeeded."""
         ended = (self.outcome != Outcome.NONE) & (self.outcome != Outcome.CUT)

@@ -65,6 +65,11 @@ class PPOConfig:
     """Normalise advantages per minibatch."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this for the value and advantage targets (the policy sees raw rewards)."""
+    avoidable_penalty: float = 0.0
+    """P > 0 subtracts P from the training reward of every failure the trial's record shows was avoidable
+    (:meth:`failmem.trials.TrialBatch.avoidable_failures`: a timeout, a trap the trial already showed, a
+    failure after the trial found the goal), at the step that ends it. From the env's success and ``hit``
+    alone; zero on an optimal agent's trials, so the optimum stays the env's (0: off, the paper)."""
     goal_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, at every step, which object is the task's goal
     from the policy's trunk (training only; its label: --ppo.goal-label; 0: off, the paper)."""
@@ -109,6 +114,7 @@ class PPOConfig:
         check_non_negative(
             {
                 "--ppo.trial-episodes": self.trial_episodes,
+                "--ppo.avoidable-penalty": self.avoidable_penalty,
                 "--ppo.goal-coef": self.goal_coef,
                 "--ppo.hit-coef": self.hit_coef,
                 "--ppo.path-coef": self.path_coef,
@@ -205,7 +211,10 @@ class RolloutTensors:
             values = values * valid
             if path_moves is not None:
                 path_moves = path_moves & batch.valid[..., None]
-        adv, ret = gae(t(batch.rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
+        rewards = batch.rewards
+        if cfg.avoidable_penalty > 0:  # training only: the record and its logs keep the env's rewards
+            rewards = rewards - np.float32(cfg.avoidable_penalty) * batch.avoidable_failures()
+        adv, ret = gae(t(rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
         if batch.memory_by_episode:
             reads, visible = [], []
             for i in range(len(batch.memory)):
