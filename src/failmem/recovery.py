@@ -69,8 +69,8 @@ RULES = {
     "label-free": {
         "train_context": "test",
         "memory.write": "episode",
-        "ppo.goal_coef": 0.5,
-        "ppo.goal_label": "hindsight",
+        "ppo.goal_coef": 0.0,  # the hindsight goal head slowed SNAIL on 5-episode trials (docs/results/label-free.md)
+        "ppo.goal_label": "hindsight",  # so that --ppo.goal-coef W here never reads the hidden goal
         "ppo.hit_coef": 0.5,
         "ppo.path_coef": 0.0,
         "ppo.path_target": "goal",

@@ -288,18 +288,21 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5", "snail", K5),
             Variant("rl2-k5", "rl2", K5),
             Variant("memory-k5", "memory", K5),
-            # The label-free rule less its one new part, the goal head on the hindsight label.
-            Variant("snail-k5-nogoal", "snail", (*K5, "--ppo.goal-coef", "0")),
+            # Candidate signals (issue 53 part 3), each the rule plus one part that needs no label:
+            # the goal head on its hindsight label (the object the trial's success ended on) ...
+            Variant("snail-k5-goal", "snail", (*K5, "--ppo.goal-coef", "0.5")),
+            # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
+            Variant("snail-k5-avoid", "snail", (*K5, "--ppo.avoidable-penalty", "1.0")),
         ),
         recipe="label-free",
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
         description="issue 53: who recovers on the 16x16 grid at 6M steps when nothing is labelled by a teacher "
         "or by hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with "
-        "a reader), the goal head on its hindsight label (the object the trial's success ended on), lr 5e-4; "
-        "snail-k5, rl2-k5 and memory-k5 on trials shaped like their test (5 episodes; memory-k5's bank empty at "
-        "each trial's start); snail-k5-nogoal is snail-k5 without "
-        "the goal head",
+        "a reader), lr 5e-4; snail-k5, rl2-k5 and memory-k5 on trials shaped like their test (5 episodes; "
+        "memory-k5's bank empty at each trial's start); snail-k5-goal adds the goal head on its hindsight label "
+        "(the object the trial's success ended on), snail-k5-avoid a penalty of 1 on each failure the trial's "
+        "record shows avoidable (a timeout, a trap shown before, a failure after the goal was found)",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     "smoke": CompareSpec(
