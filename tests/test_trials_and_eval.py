@@ -284,3 +284,100 @@ def test_the_avoidable_penalty_changes_the_training_returns_only():
     assert batch.rewards[:, 0].tolist() == [-1, 0, -1, 0]  # the record keeps the env's rewards
     plain = RolloutTensors.from_batch(batch, PPOConfig(gamma=1.0, gae_lambda=1.0), "cpu", share_frames=False)
     assert plain.returns[:, 0].tolist() == [-2.0, -1.0, -1.0, 0.0]
+
+
+class OneLayout:
+    """The task splits of a gridworld with one hand-made layout (task 0 train, task 1 the same, held out)."""
+
+    def __init__(self, agent, blocks, goal):
+        from failmem.envs.gridworld import Layouts
+
+        self.layouts = Layouts(
+            agent=np.array([agent, agent], np.int16), blocks=np.array([blocks, blocks], np.int16),
+            goal=np.array([goal, goal], np.int16),
+        )  # fmt: skip
+        self.train_tasks, self.test_tasks = np.array([0]), np.array([1])
+
+    def check_task_ids(self, task_ids):
+        return np.asarray(task_ids, np.int64)
+
+
+class EpisodeScript:
+    """Plays one action list per episode (the last action repeats), and records what each episode was given:
+    the bank snapshot its restart brought and, at its first step, the previous action and reward."""
+
+    def __init__(self, episodes):
+        self.episodes, self.k, self.i = episodes, 0, 0
+        self.banks, self.first_steps = [], []
+
+    def start(self, task_ids, memory):
+        self.k, self.i, self.banks = 0, 0, [memory[0].copy()]
+
+    def restart(self, mask, memory, keep_context):
+        self.k, self.i = self.k + 1, 0
+        self.banks.append(memory[0].copy())
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        if self.i == 0:
+            self.first_steps.append((int(prev_action[0]), float(prev_reward[0]), bool(episode_start[0])))
+        moves = self.episodes[min(self.k, len(self.episodes) - 1)]
+        a = moves[min(self.i, len(moves) - 1)]
+        self.i += 1
+        return np.array([a]), {}
+
+    def observe(self, reward, done):
+        pass
+
+
+@pytest.mark.parametrize("context", ["episode", "trial"])
+def test_a_scripted_trial_through_the_protocol(context):
+    """Five scripted test episodes on one hand-made 6x6 layout, checked by hand: each episode's success,
+    length, return and hit; the bank that each episode starts with (empty, then the failures before it,
+    newest last, the success not admitted, the last L steps of each); and the previous action and reward at
+    each episode's first step (wiped with an episode context, carried with a trial context)."""
+    from dataclasses import replace
+
+    from failmem.agent import NO_ACTION
+    from failmem.envs.gridworld import GridworldConfig
+
+    left, right, up, down = 0, 1, 2, 3
+    # The agent starts at (0, 0); block 0 (a trap) at (0, 2), block 1 (a trap) at (2, 0), block 2 (the goal) at (3, 3).
+    tasks = OneLayout(agent=(0, 0), blocks=[(0, 2), (2, 0), (3, 3)], goal=2)
+    cfg = replace(GridworldConfig(), size=6, num_blocks=3, cell_px=1, max_episode_steps=8)
+    env = GridworldBatch(cfg, 1, tasks)
+    script = EpisodeScript(
+        [
+            [right, right],  # trap 0 in 2 steps
+            [down, down],  # trap 1 in 2 steps
+            [left],  # against the wall until the time limit: a timeout of 8 steps
+            [right, down, down, down, right, right],  # the goal in 6 steps
+            [right, right],  # trap 0 again
+        ]
+    )
+    bank = MemoryBank(8, 3, (2,), np.int16)  # L = 3: the last three steps of each failure
+    res = evaluate_batch(env, script, np.array([1]), [bank], episodes=5, context=context)
+    assert res.success[0].tolist() == [False, False, False, True, False]
+    assert res.lengths[0].tolist() == [2, 2, 8, 6, 2]
+    assert res.returns[0].tolist() == [-1.0, -1.0, 0.0, 5.0, -1.0]
+    assert res.hit[0].tolist() == [0, 1, -1, 2, 0]
+    # The bank each episode started with: its stored failures' hits, oldest first.
+    stored = [read.hits[0, read.slot_mask[0]].tolist() for read in script.banks]
+    assert stored == [[], [0], [0, 1], [0, 1, -1], [0, 1, -1]]
+    # Episode 2's snapshot holds episode 1 whole (2 steps < L): the start cell, then (0, 1), and its -1.
+    read = script.banks[1]
+    steps = read.step_mask[:, 0, 0]
+    assert steps.sum() == 2 and read.states[steps, 0, 0].tolist() == [[0, 0], [0, 1]]
+    assert read.rewards[steps, 0, 0].tolist() == [0.0, -1.0]
+    # Episode 4's holds the timeout's last 3 of 8 steps, all at the start cell (a move into the wall stays).
+    read = script.banks[3]
+    slot = int(np.flatnonzero(read.slot_mask[0])[-1])
+    steps = read.step_mask[:, 0, slot]
+    assert steps.sum() == 3 and read.states[steps, 0, slot].tolist() == [[0, 0]] * 3
+    assert bank.count(1) == 4  # four failures in all: the success never entered
+    # The previous action and reward at each episode's first step.
+    if context == "episode":
+        assert script.first_steps == [(NO_ACTION, 0.0, True)] * 5
+    else:
+        assert script.first_steps == [
+            (NO_ACTION, 0.0, True), (right, -1.0, True), (down, -1.0, True), (left, 0.0, True), (right, 5.0, True)
+        ]  # fmt: skip
