@@ -1,19 +1,25 @@
-"""Every command end to end, as a user types it."""
+"""Every command end to end, as a user types it: in this process (``conftest.run_cli``: the same parser,
+errors and exit codes), except one test of the installed entry point itself."""
 
 import json
+import shutil
 import subprocess
 import sys
 
 import pytest
+from conftest import run_cli as run
 
 from failmem.cli import main
 
 
-def run(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "failmem.cli", *args], capture_output=True, text=True, timeout=600)
-    if check:
-        assert proc.returncode == 0, proc.stderr
-    return proc
+def test_the_installed_entry_point_runs():
+    """The one real interpreter: the console script (or ``python -m failmem.cli``) parses and exits 0 / 2."""
+    exe = shutil.which("failmem")
+    cmd = [exe] if exe else [sys.executable, "-m", "failmem.cli"]
+    ok = subprocess.run([*cmd, "--help"], capture_output=True, text=True, timeout=600)
+    assert ok.returncode == 0 and "commands:" in ok.stdout
+    bad = subprocess.run([*cmd, "fly"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "unknown command" in bad.stderr
 
 
 def test_eval_oracle_json_reproduces_the_optimal_curve():

@@ -340,7 +340,7 @@ def test_a_scripted_trial_through_the_protocol(context):
     from failmem.agent import NO_ACTION
     from failmem.envs.gridworld import GridworldConfig
 
-    left, right, up, down = 0, 1, 2, 3
+    left, right, down = 0, 1, 3
     # The agent starts at (0, 0); block 0 (a trap) at (0, 2), block 1 (a trap) at (2, 0), block 2 (the goal) at (3, 3).
     tasks = OneLayout(agent=(0, 0), blocks=[(0, 2), (2, 0), (3, 3)], goal=2)
     cfg = replace(GridworldConfig(), size=6, num_blocks=3, cell_px=1, max_episode_steps=8)
