@@ -24,7 +24,8 @@ import torch
 from run_cli import emit, parse, run_parser
 
 from failmem.config import eval_context
-from failmem.eval.trained import evaluate_policy, load_run
+from failmem.eval.policy import evaluate_policy
+from failmem.report.trained import load_run
 
 MODES = ("policy", "path", "both")
 

@@ -21,8 +21,8 @@ import torch
 from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import trainer_from_run
 from failmem.memory.bank import MemoryRead
+from failmem.train import trainer_from_run
 from failmem.trials import Outcome, run_trials
 
 

@@ -26,9 +26,9 @@ import torch
 
 
 def correctness(device: str, preset: str) -> dict:
-    from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
     from failmem.config import parse_train_config
+    from failmem.train import Trainer
 
     cfg = parse_train_config(["--preset", preset, "--device", device, "--threads", "1"])
     trainer = Trainer(replace(cfg, run_dir=Path(tempfile.mkdtemp()) / "run"), quiet=True)

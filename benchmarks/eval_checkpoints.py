@@ -19,7 +19,7 @@ from pathlib import Path
 from run_cli import emit, parse, run_parser
 
 from failmem.errors import ConfigError
-from failmem.eval.trained import evaluate_checkpoint
+from failmem.report.trained import evaluate_checkpoint
 from failmem.runs import load_checkpoint
 
 KEPT = re.compile(r"step_(\d+)\.pt$")

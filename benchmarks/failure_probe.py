@@ -6,7 +6,7 @@
 With the run's latest weights, frozen, on the first ``--tasks`` held-out gridworld tasks: for each trap k of
 each task, one first episode (greedy, the test-time rule) whose bank holds a single failed walk onto k, and
 the same tasks with a failure on every trap (``all``, the one onto k stored last) and with an empty bank
-(:mod:`failmem.eval.probe`). Prints one JSON object; ``shown.on_shown`` far below ``empty.on_shown`` (and
+(:mod:`failmem.report.probe`). Prints one JSON object; ``shown.on_shown`` far below ``empty.on_shown`` (and
 below 1/3) means the agent avoids the trap its bank shows; ``all.on_goal`` near 1 means it reads every
 stored failure, ``all.on_other`` (the older trap) near ``shown.on_other`` that it reads the latest only.
 ``shown_own`` is ``shown`` on the pairs whose empty-bank episode ended on k: shown the failure its own first
@@ -19,7 +19,7 @@ from __future__ import annotations
 from run_cli import emit, parse, run_parser
 
 from failmem.errors import ConfigError
-from failmem.eval.probe import probe_run
+from failmem.report.probe import probe_run
 
 
 def main():

@@ -13,7 +13,7 @@ from __future__ import annotations
 from run_cli import emit, parse, run_parser
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import trainer_from_run
+from failmem.train import trainer_from_run
 from failmem.trials import run_trials
 
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
 from failmem.config import parse_train_config
+from failmem.train import Trainer
 
 
 def matmul_peak(dtype, n=2048, reps=10) -> float:

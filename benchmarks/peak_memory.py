@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from failmem.algos.train import Trainer
 from failmem.bench import fill_banks
 from failmem.config import parse_train_config
+from failmem.train import Trainer
 
 MB = 1 << 20
 

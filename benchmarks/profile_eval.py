@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from failmem.eval.trained import evaluate_checkpoint
+from failmem.report.trained import evaluate_checkpoint
 
 
 def main() -> None:
@@ -44,7 +44,7 @@ def main() -> None:
             key = f"{Path(path).stem}:{name}"
             ours[key] = max(ours.get(key, 0.0), cumulative)
     if "trained:evaluate_policy" not in ours:  # the profile must hold the evaluation, or the shares mean nothing
-        raise SystemExit("the profile has no failmem.eval.trained.evaluate_policy: was the evaluation renamed?")
+        raise SystemExit("the profile has no failmem.report.trained.evaluate_policy: was the evaluation renamed?")
     total = ours["trained:evaluate_policy"]
     top = sorted(ours.items(), key=lambda item: -item[1])[: args.top]
     print(

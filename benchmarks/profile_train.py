@@ -23,9 +23,9 @@ def main(argv: list[str]) -> None:
             value = int(argv[i + 1])
             argv = argv[:i] + argv[i + 2 :]
             iterations, top = (value, top) if flag == "--iterations" else (iterations, value)
-    from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
     from failmem.config import parse_train_config
+    from failmem.train import Trainer
 
     cfg = parse_train_config(argv, "profile_train.py")
     with tempfile.TemporaryDirectory() as tmp:

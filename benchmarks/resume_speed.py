@@ -34,7 +34,10 @@ from failmem.runs import find_checkpoint
 WORKER = """
 import json, sys, time, torch
 torch.set_num_threads(int(sys.argv[3]))
-from failmem.algos.train import trainer_from_run
+try:
+    from failmem.train import trainer_from_run
+except ImportError:  # a base commit before 2026-12-24, where the loop was failmem.algos.train
+    from failmem.algos.train import trainer_from_run
 trainer = trainer_from_run(sys.argv[1])
 start, cpu = trainer.env_steps, time.process_time()
 rows = [trainer.iterate() for _ in range(int(sys.argv[2]))]

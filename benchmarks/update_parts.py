@@ -44,9 +44,9 @@ def main():
         i = argv.index("--repeats")
         repeats = int(argv[i + 1])
         argv = argv[:i] + argv[i + 2 :]
-    from failmem.algos.train import Trainer
     from failmem.bench import fill_banks
     from failmem.config import parse_train_config
+    from failmem.train import Trainer
 
     cfg = parse_train_config(argv)
     trainer = Trainer(replace(cfg, run_dir=Path(tempfile.mkdtemp()) / "run"), quiet=True)

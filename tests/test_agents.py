@@ -11,11 +11,11 @@ from conftest import run_cli
 
 from failmem.algos.agents import AGENTS, NetAgent
 from failmem.algos.finetune import FinetuneAgent, FinetuneConfig, episode_tensors
-from failmem.algos.train import Trainer
 from failmem.config import preset
 from failmem.envs.registry import make_env
+from failmem.eval.policy import evaluate_policy
 from failmem.eval.protocol import EvalConfig, evaluate
-from failmem.eval.trained import evaluate_policy
+from failmem.train import Trainer
 
 cli = run_cli
 

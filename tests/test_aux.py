@@ -9,14 +9,15 @@ import torch
 from torch.nn import functional as F
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.labels import goal_shown as shown_the_goal
+from failmem.algos.labels import path_labels
+from failmem.algos.losses import aux_losses, distil_loss
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
 from failmem.config import TrainConfig, smoke_preset, validate
 from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, pool_by_episode
 from failmem.models.policy import MemoryTensors, ModelConfig
-from failmem.recovery import aux_losses, distil_loss, path_labels
-from failmem.recovery import goal_shown as shown_the_goal
 from failmem.trials import Outcome, run_trials, write_trials
 
 TINY = ModelConfig(cnn_dim=32, embed_dim=16, tc_filters=4, attn_key=8, attn_value=8, heads=2, hidden=32)
@@ -208,8 +209,8 @@ def test_the_ppo_loss_adds_the_weighted_distillation_and_a_run_logs_it(tmp_path)
     import csv
     from dataclasses import replace
 
-    from failmem.algos.train import Trainer
     from failmem.config import preset
+    from failmem.train import Trainer
 
     cfg = replace(preset("smoke"), run_dir=tmp_path / "run", threads=1)
     cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5, path_target="untried", distil_coef=2.0))
@@ -301,7 +302,7 @@ def test_bad_aux_options_are_one_line_errors():
     cfg = smoke_preset()
     with pytest.raises(ConfigError, match="--ppo.goal-coef"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(goal_coef=-1.0)}))
-    from failmem.algos.train import Trainer
+    from failmem.train import Trainer
 
     ppo = PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, hit_coef=0.5)
     bad = TrainConfig(**{**cfg.__dict__, "agent": "snail", "ppo": ppo})
@@ -329,8 +330,8 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     """The scripted oracle reads its bank: shown a failure on trap k, it never ends its first episode on k;
     shown a failure on every trap, it goes to the goal; with an empty bank it walks to the nearest block,
     which is sometimes k."""
-    from failmem.eval.probe import failure_probe, teacher_walks
     from failmem.eval.scripted import GridworldOracle
+    from failmem.report.probe import failure_probe, teacher_walks
 
     cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=50, num_test_tasks=40)
     env = GridworldBatch(cfg, 16)
@@ -415,8 +416,8 @@ def test_a_run_with_the_path_head_logs_its_loss_and_accuracy(tmp_path, target):
     import csv
     from dataclasses import replace
 
-    from failmem.algos.train import Trainer
     from failmem.config import preset
+    from failmem.train import Trainer
 
     cfg = replace(preset("smoke", recipe="paper"), run_dir=tmp_path / "run", threads=1)
     cfg = replace(cfg, ppo=replace(cfg.ppo, path_coef=0.5, path_target=target))
@@ -432,8 +433,8 @@ def test_the_untried_label_counts_the_trial_only_where_the_agent_sees_it(tmp_pat
     counts the blocks the trial itself showed; with an episode context only the bank's."""
     from dataclasses import replace
 
-    from failmem.algos.train import Trainer
     from failmem.config import preset
+    from failmem.train import Trainer
 
     cfg = preset("smoke")  # a 6x6 grid and 40 steps a trial: the random policy fails and goes on
     cfg = replace(

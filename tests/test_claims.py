@@ -7,7 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from failmem.eval.claims import (
+from failmem.eval.metrics import evaluations, f_quantile, t975
+from failmem.experiments.compare import aggregate
+from failmem.experiments.specs import SPECS, Variant
+from failmem.report.claims import (
     HELD,
     NOT_DECIDED,
     NOT_HELD,
@@ -18,9 +21,6 @@ from failmem.eval.claims import (
     variance_part,
     welch_interval,
 )
-from failmem.eval.metrics import evaluations, f_quantile, t975
-from failmem.experiments.compare import aggregate
-from failmem.experiments.specs import SPECS, Variant
 
 
 def test_welch_interval_is_the_hand_computed_one():

@@ -268,8 +268,8 @@ def test_keeping_the_banks_frames_changes_no_weight_and_saves_draws(tmp_path):
 
     import torch
 
-    from failmem.algos.train import Trainer
     from failmem.config import preset
+    from failmem.train import Trainer
 
     cfg = replace(preset("smoke", env="miniworld"), threads=1, total_steps=3 * 8 * 20)
     runs = {}

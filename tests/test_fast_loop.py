@@ -17,13 +17,13 @@ import torch
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
-from failmem.algos.train import Trainer
 from failmem.bench import fill_banks, upcoming_tasks
 from failmem.config import preset
 from failmem.envs.gridworld import GridworldBatch, GridworldConfig
 from failmem.models.encoders import KeypointCNN, spatial_softmax, spatial_softmax_reference
 from failmem.models.policy import ModelConfig, unique_frames
 from failmem.models.snail import SNAIL, DenseBlock
+from failmem.train import Trainer
 from failmem.trials import run_trials, write_trials
 
 KEYPOINTS = ModelConfig(

@@ -113,7 +113,7 @@ def test_the_failure_probe_walks_onto_each_trap_by_the_teacher(env_name):
     episode on the trap it is shown, and shown every trap it goes to the goal."""
     from failmem.envs.miniworld_boxes import MiniWorldOracle
     from failmem.envs.ur5_reacher import ReacherOracle
-    from failmem.eval.probe import failure_probe
+    from failmem.report.probe import failure_probe
 
     cfg = EnvConfig(name=env_name)
     env = make_env(cfg, 4)

@@ -15,10 +15,10 @@ import torch
 from conftest import run_cli
 
 from failmem.algos.agents import NetAgent
-from failmem.algos.train import Trainer
 from failmem.config import TrainConfig, parse_train_config, preset
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.runs import load_checkpoint
+from failmem.train import Trainer
 from failmem.trials import Outcome
 
 
@@ -139,8 +139,8 @@ def test_eval_takes_another_bf16_and_says_when_the_runs_own_is_emulated(tmp_path
     says where. ``saved`` keeps the run's own ``--model.bf16`` and, where that is ``on`` on a CPU without
     native bf16 (emulated: about 10x slower), says so on stderr; another mode reaches the network."""
     from failmem.cli import main
-    from failmem.eval.trained import load_run
     from failmem.models import encoders
+    from failmem.report.trained import load_run
 
     model = replace(preset("smoke").model, bf16="on")
     Trainer(smoke(tmp_path, total_steps=80, model=model), quiet=True).run()
@@ -674,7 +674,7 @@ def test_a_config_json_with_a_removed_option_is_refused():
         from_dict(old)
 
 
-def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_resume(tmp_path):
+def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_resume(monkeypatch, tmp_path):
     """failmem export: weights and config only (no optimiser, banks or RNG state), and failmem eval gives the
     same figures as on the run itself, and it keeps the run's reports of these weights, not of others; video
     and probe take it; --resume refuses it in one line."""
@@ -693,8 +693,9 @@ def test_an_exported_agent_evaluates_films_and_probes_like_its_run_and_does_not_
     assert {k: v for k, v in on_run.items() if k not in ("wall_s", "checkpoint")} == {
         k: v for k, v in on_shipped.items() if k not in ("wall_s", "checkpoint")
     }
+    monkeypatch.chdir(tmp_path)  # a shipped agent's video goes to runs/videos/ here, not into its folder
     cli("video", str(shipped), "--tasks", "1", "--threads", "1")
-    assert (shipped / "videos" / "test.mp4").is_file()
+    assert (tmp_path / "runs" / "videos" / "shipped-test.mp4").is_file() and not (shipped / "videos").exists()
     probe = json.loads(cli("probe", str(shipped), "--tasks", "2", "--json").stdout)
     assert "one failure, on trap k" in cli("probe", str(shipped), "--tasks", "2").stdout  # the table
     assert probe["shown"]["episodes"] + probe["walks_missed"] == 4  # walks longer than the 20 steps are left out

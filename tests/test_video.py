@@ -126,8 +126,8 @@ def test_probe_runs_where_its_device_says_not_where_the_run_trained(smoke_run, t
     import shutil
 
     from failmem.algos.agents import resolve_device
-    from failmem.algos.train import trainer_from_run
     from failmem.runs import atomic_save, load_checkpoint
+    from failmem.train import trainer_from_run
 
     state = load_checkpoint(smoke_run / "checkpoints" / "latest.pt")
     state["config"]["device"] = "cuda"

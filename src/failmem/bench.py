@@ -98,7 +98,7 @@ def bench_train(cfg, rollouts: int = 5, full_banks: bool = True) -> dict:
     from dataclasses import replace
     from pathlib import Path
 
-    from failmem.algos.train import Trainer
+    from failmem.train import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(replace(cfg, run_dir=Path(tmp)), quiet=True)

@@ -49,9 +49,9 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], option: str) -> Pat
 
 # -- train -------------------------------------------------------------------------------------------
 def train_command(argv: list[str], prog: str = "failmem train") -> dict:
-    from failmem.algos.train import Trainer
     from failmem.config import parse_train_config
     from failmem.eval.report import print_table
+    from failmem.train import Trainer
 
     cfg = parse_train_config(argv, prog)
     trainer = Trainer(cfg)
@@ -157,7 +157,7 @@ def eval_command(
 
     from failmem.eval.report import print_table
     from failmem.eval.runner import evaluate_scripted
-    from failmem.eval.trained import evaluate_checkpoint
+    from failmem.report.trained import evaluate_checkpoint
 
     set_threads(threads)
     if trace is not None and run_dir is None:
@@ -251,8 +251,8 @@ def video_command(
     """
     from failmem.algos.agents import agent_spec
     from failmem.eval.trace import Tracer
-    from failmem.eval.trained import evaluate_checkpoint
-    from failmem.eval.video import FrameComposer, task_video, write_video
+    from failmem.report.trained import evaluate_checkpoint
+    from failmem.report.video import FrameComposer, task_video, write_video
     from failmem.runs import find_checkpoint, run_dir_of
 
     set_threads(threads)
@@ -306,7 +306,7 @@ def probe_command(
 
     With the run's latest weights, frozen and greedy, for each trap k of each held-out task: one first
     episode whose bank holds a single failed walk onto k, acted by the env's teacher (``shown``), the same
-    with a failure on every trap (``all``) and with an empty bank (``empty``) (:mod:`failmem.eval.probe`). An
+    with a failure on every trap (``all``) and with an empty bank (``empty``) (:mod:`failmem.report.probe`). An
     agent that reads its bank ends ``shown`` episodes on k far less often than ``empty`` ones, and ``all``
     ones on the goal.
 
@@ -320,7 +320,7 @@ def probe_command(
         bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
             --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
     """
-    from failmem.eval.probe import probe_run
+    from failmem.report.probe import probe_run
 
     set_threads(threads)
     result = probe_run(run_dir, tasks, bf16, device)

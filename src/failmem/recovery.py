@@ -20,10 +20,9 @@ budget in docs/presets.md:
   arm: :data:`ENV_EXCEPTIONS`);
 - Adam's rate twice the paper's (5e-4).
 
-This module holds the recipe (:data:`RULES`, :func:`apply_recipe`), the teacher's labels
-(:func:`path_labels`), the heads (:class:`RecoveryHeads`) and their losses (:func:`add_recovery_losses`). The
-training loop (:mod:`failmem.algos.train`) and the PPO update (:mod:`failmem.algos.ppo`) call it; the policy
-(:mod:`failmem.models.policy`) holds the heads.
+This module holds the rules (:data:`RULES`, :func:`apply_recipe`): the config layer. The heads are
+:mod:`failmem.models.heads`, their labels :mod:`failmem.algos.labels`, their losses
+:mod:`failmem.algos.losses`.
 """
 
 from __future__ import annotations
@@ -31,11 +30,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import numpy as np
-import torch
-from torch import nn
-from torch.nn import functional as F
-
+from failmem.envs.base import TEACHER_METHOD
 from failmem.errors import ConfigError
 
 #: The training rules of ``--recipe``.
@@ -93,16 +88,6 @@ def rule_fields(recipe: str, section: str) -> dict:
     head = section + "."
     return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
 
-
-#: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged: the teacher
-#: shown the goal), or the scripted oracle's move given what the agent was shown. Both come from the env's
-#: teacher, its method :data:`TEACHER_METHOD` (:class:`failmem.envs.base.Teacher`).
-PATH_TARGETS = ("goal", "untried")
-
-#: The goal head's labels (``--ppo.goal-label``): the env's (the task's goal: hidden state) or in hindsight
-#: (the object the trial's success ended on: :meth:`failmem.trials.TrialBatch.found_goal`).
-GOAL_LABELS = ("env", "hindsight")
-TEACHER_METHOD = "untried_moves"
 
 #: Built-in envs, each of which offers a teacher (any other env is asked: :func:`env_offers_teacher`).
 TEACHER_ENVS = ("gridworld", "miniworld", "reacher")
@@ -205,173 +190,3 @@ def recipe_of(ppo) -> str:
     """The recipe a config's fields amount to, for a config.json written before ``recipe`` existed: the
     path head is the recovery recipe's mark (every earlier run with it trained as tested, with the heads)."""
     return "recovery" if getattr(ppo, "path_coef", 0) > 0 else "paper"
-
-
-# -- the teacher's labels -------------------------------------------------------------------------------
-def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
-    """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""
-    if (ppo.goal_coef > 0 or ppo.hit_coef > 0) and not env.num_objects:
-        raise ConfigError(
-            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
-            f"(num_objects); {env_name} does not"
-        )
-    if ppo.hit_coef > 0 and not spec.has_reader:
-        raise ConfigError(
-            f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {agent} has none "
-            "(use memory, memory-sf or memory-sf-mix)"
-        )
-    if ppo.path_coef > 0 and not callable(getattr(env, TEACHER_METHOD, None)):
-        raise ConfigError(
-            f"--ppo.path-coef needs an env that offers a teacher ({TEACHER_METHOD}: the built-in envs do, a user's env "
-            f"through GymTaskAdapter(..., teacher=fn)); --env {env_name} does not (use --recipe paper)"
-        )
-
-
-def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:
-    """``known`` int8 [B, X] (:meth:`failmem.envs.base.Teacher.untried_moves`) with each task's goal, int
-    [B], shown: the teacher's label is then a shortest walk to the goal (privileged: ``--ppo.path-target
-    goal``)."""
-    return np.where(np.arange(num_objects) == np.asarray(goal)[:, None], 2, 0).astype(np.int8)
-
-
-def path_labels(env, batch, path_target: str, own_record: bool) -> np.ndarray:
-    """The path head's label of a rollout, bool [T, B, A]: the moves that start a shortest walk to the
-    task's goal (``goal``), or to the nearest object not shown to be a trap (``untried``: what the agent was
-    shown is its bank snapshots' stored episodes and, with ``own_record`` (a history that spans the trial),
-    the trial's own earlier episodes: :meth:`failmem.trials.TrialBatch.shown_outcomes`)."""
-    if path_target == "goal":  # the same teacher, shown the goal: the shortest walks to it
-        return env.untried_moves(batch.task_ids, batch.states, goal_shown(batch.goal, env.num_objects))
-    shown = batch.shown_outcomes(env.num_objects, own_record=own_record)
-    return env.untried_moves(batch.task_ids, batch.states, shown)
-
-
-# -- the heads ------------------------------------------------------------------------------------------
-class RecoveryHeads(nn.Module):
-    """The auxiliary heads (training only; the policy and value never read them).
-
-    Args:
-        hidden: width of the trunk h the goal and path heads read.
-        embed: E, the width of the trajectory vectors v_tau the hit head reads.
-        num_actions: A.
-        goal_classes: X > 0 builds the goal head: logits [T, B, X] of which object is the task's goal.
-        hit_classes: X + 1 > 0 builds the hit head: logits of which object each stored episode ended on
-            (class X: none).
-        path_head: builds the path head: logits [T, B, A] of the teacher's move.
-    """
-
-    def __init__(self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False):
-        super().__init__()
-        self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
-        self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
-        self.path = nn.Linear(hidden, num_actions) if path_head else None
-
-    def forward(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
-        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read) and ``path`` [T, B, A], where built,
-        from the trunk h [T, B, hidden] and the banks' trajectory vectors, each [N, B, E]."""
-        out = {}
-        if self.goal is not None:
-            out["goal"] = self.goal(h)
-        if self.hit is not None:
-            out["hit"] = [self.hit(v) for v in trajs]
-        if self.path is not None:
-            out["path"] = self.path(h)
-        return out
-
-
-#: Parameter names of checkpoints written before the heads were one module.
-RENAMED_HEADS = {"goal_head.": "recovery.goal.", "hit_head.": "recovery.hit.", "path_head.": "recovery.path."}
-
-
-# -- the losses -----------------------------------------------------------------------------------------
-def aux_losses(
-    heads: dict, goal: torch.Tensor | None, memory: list, path_moves: torch.Tensor | None = None, mask=None
-) -> dict:
-    """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
-
-    Args:
-        heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
-        goal: int64 [B], each trial's goal object (-1: none, no loss on that trial's steps).
-        memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
-            labels each slot (-1: none, class X).
-        path_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
-        mask: bool [T, B], the steps inside the trials (None: all); the goal head's loss is over these.
-
-    Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
-    the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
-    probability of the set of the teacher's moves, and how often its top move is one of them, mean over the
-    steps that have a label), for the heads that exist."""
-    out = {}
-    if "goal" in heads:
-        if goal is None:
-            raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
-        logits = heads["goal"].float()
-        target = goal.expand(logits.shape[0], -1)
-        keep = target >= 0  # a hindsight label is -1 in a trial that found no goal
-        if mask is not None:
-            keep = keep & mask
-        logits, target = logits[keep], target[keep]
-        n = max(int(target.numel()), 1)
-        out["goal_loss"] = F.cross_entropy(logits, target, reduction="sum") / n
-        out["goal_acc"] = (logits.argmax(-1) == target).float().sum() / n
-    if "hit" in heads:
-        losses, right, count = [], [], []
-        for logits, mem in zip(heads["hit"], memory):
-            logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
-            none = logits.shape[-1] - 1
-            target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
-            slots = mem.slot_mask.float()  # not ``mask`` (the steps), which this loop must not shadow
-            ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
-            losses.append((ce * slots.reshape(-1)).sum())
-            right.append(((logits.argmax(-1) == target).float() * slots).sum())
-            count.append(slots.sum())
-        n = torch.stack(count).sum().clamp(min=1.0)
-        out["hit_loss"] = torch.stack(losses).sum() / n
-        out["hit_acc"] = torch.stack(right).sum() / n
-    if "path" in heads:
-        if path_moves is None:
-            raise ValueError("the path head needs each step's teacher moves (the env reports none)")
-        logits = heads["path"].float()
-        valid = path_moves.any(-1)  # [T, B]
-        on_path = torch.logsumexp(logits.masked_fill(~path_moves, float("-inf")), -1)
-        nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
-        n = valid.sum().clamp(min=1)
-        out["path_loss"] = nll.sum() / n
-        out["path_acc"] = path_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
-    return out
-
-
-def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """KL(path head || policy), mean over the valid steps, with the path head held fixed.
-
-    Args:
-        logits: the policy's logits [T, B, A].
-        path_logits: the path head's logits [T, B, A] (detached here: the head is the teacher).
-        valid: bool [T, B], the steps that have a path label (0 where none has one)."""
-    teacher = torch.log_softmax(path_logits.detach().float(), -1)
-    student = torch.log_softmax(logits.float(), -1)
-    kl = (teacher.exp() * (teacher - student)).sum(-1)
-    return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
-
-
-def uses_heads(ppo) -> bool:
-    """Whether a PPOConfig trains any auxiliary head (the forward pass then returns their logits)."""
-    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0
-
-
-def add_recovery_losses(
-    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None
-) -> tuple[torch.Tensor, dict]:
-    """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
-    coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
-    each part's statistics, detached."""
-    extra = aux_losses(heads, goal, memory, path_moves, mask)
-    if ppo.distil_coef > 0:
-        extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
-    for name, coef in (
-        ("goal", ppo.goal_coef),
-        ("hit", ppo.hit_coef),
-        ("path", ppo.path_coef),
-        ("distil", ppo.distil_coef),
-    ):
-        loss = loss + coef * extra.get(f"{name}_loss", 0.0)
-    return loss, {k: v.detach() for k, v in extra.items()}

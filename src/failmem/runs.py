@@ -25,8 +25,9 @@ import numpy as np
 import torch
 
 from failmem.config import TrainConfig, to_dict
-from failmem.errors import CheckpointNotWritten, ConfigError
+from failmem.errors import CheckpointNotWritten, ConfigError, check_choice
 from failmem.eval.metrics import ERROR_MODES
+from failmem.models.policy import BF16_MODES
 from failmem.recovery import NO_TEACHER, env_offers_teacher, field_of, with_fields
 
 PROGRESS_FIELDS = [
@@ -405,3 +406,28 @@ class RunLog:
             self.bar.stop()
         self.file.close()
         self.tb.close()
+
+
+#: ``--bf16`` of eval, video and probe: how a trained run's convolutions compute here, as ``--device`` says
+#: where: ``saved`` (the run's own ``--model.bf16``) or one of its modes for this evaluation only.
+BF16_CHOICES = ("saved", *BF16_MODES)
+
+
+def with_bf16(cfg: TrainConfig, bf16: str, device: torch.device) -> TrainConfig:
+    """The checkpoint's config with ``--bf16`` applied; ConfigError for another value. Says on stderr when
+    the run's own setting (``on``) would emulate bf16 on this CPU, about 10x slower than fp32
+    (docs/performance.md), and how to compute in fp32 instead."""
+    import sys
+
+    from failmem.models.encoders import native_bf16
+
+    check_choice("--bf16", bf16, BF16_CHOICES)
+    if bf16 != "saved":
+        return with_fields(cfg, {"model.bf16": bf16})
+    if cfg.model.bf16 == "on" and device.type == "cpu" and not native_bf16(device):
+        print(
+            "note: this run computes its convolutions in bf16 (--model.bf16 on), which this CPU emulates "
+            "(about 10x slower than fp32); --bf16 auto computes them in fp32 here",
+            file=sys.stderr,
+        )
+    return cfg

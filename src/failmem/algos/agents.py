@@ -7,10 +7,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from failmem.algos.labels import check_heads
 from failmem.errors import ConfigError, check_choice
 from failmem.memory.bank import MemoryBank, MemoryRead
 from failmem.models.policy import MemoryTensors, ModelConfig, TrialPolicy
-from failmem.recovery import check_heads
 
 
 @dataclass(frozen=True)

@@ -17,10 +17,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS
+from failmem.algos.losses import add_recovery_losses, uses_heads
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
-from failmem.recovery import GOAL_LABELS, PATH_TARGETS, add_recovery_losses, uses_heads
 from failmem.trials import TrialBatch
 
 

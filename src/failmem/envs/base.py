@@ -179,9 +179,13 @@ class LayoutTeacher:
         return (np.arange(self.num_actions) == action[..., None]) & cand.any(-1)[..., None]
 
 
+#: The method by which an env offers its teacher (:class:`Teacher`).
+TEACHER_METHOD = "untried_moves"
+
+
 def has_teacher(env: Any) -> bool:
     """Whether a TaskEnv offers the recovery training's teacher (:class:`Teacher`)."""
-    return callable(getattr(env, "untried_moves", None))
+    return callable(getattr(env, TEACHER_METHOD, None))
 
 
 def task_splits(num_train: int, num_test: int) -> tuple[np.ndarray, np.ndarray]:

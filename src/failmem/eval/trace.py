@@ -1,6 +1,6 @@
 """What an agent saw and did in the evaluation protocol, step by step (``failmem eval --trace``, ``failmem video``).
 
-A :class:`Tracer` wraps the agents that the protocol builds (:func:`failmem.eval.trained.evaluate_policy`
+A :class:`Tracer` wraps the agents that the protocol builds (:func:`failmem.report.trained.evaluate_policy`
 takes it) and records, for every task and step of its K test episodes: the action, the action
 probabilities, every memory reader's attention over its bank's slots and which slots were filled, the
 reward, and (for videos) the observation and the bank snapshots each episode started with. The numbers the

@@ -29,7 +29,7 @@ The results folder::
                                      evaluations during training, then each finished run's final one)
     OUT/claims.md, OUT/claims.json   the paper's claims C1, C3, C4 of ``claims_of`` against each baseline in
                                      ``claims_against``, marked held / not held / not decided
-                                     (:mod:`failmem.eval.claims`)
+                                     (:mod:`failmem.report.claims`)
     OUT/learning_curves.png, OUT/success_by_episode.png, OUT/error_modes.png
 """
 
@@ -46,10 +46,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from failmem.errors import ConfigError
-from failmem.eval.claims import write_claims
 from failmem.eval.metrics import ERROR_MODES, evaluations, flat_scores, mean_ci, summary_columns
 from failmem.eval.report import results_table, runs_markdown, summary_markdown, training_end
 from failmem.experiments.specs import CompareSpec, Variant
+from failmem.report.claims import write_claims
 
 if TYPE_CHECKING:
     from failmem.experiments.backends import Failure

@@ -44,7 +44,7 @@ class CompareSpec:
     """Flags given to every run."""
     description: str = ""
     claims_of: str | None = "memory"
-    """The variant whose claims against the baselines (``failmem.eval.claims``: C1, C3, C4) go to claims.md;
+    """The variant whose claims against the baselines (``failmem.report.claims``: C1, C3, C4) go to claims.md;
     None: no claims."""
     claims_against: tuple[str, ...] = ("snail", "rl2")
     """The baselines of those claims, each trained the paper's way like ``claims_of``."""

@@ -25,10 +25,10 @@ from failmem.errors import ConfigError, check_choice, check_positive_fields
 from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
+from failmem.models.heads import RENAMED_HEADS, RecoveryHeads
 from failmem.models.memory_input import memory_input_class
 from failmem.models.memory_reader import READ_POOLS
 from failmem.models.snail import DenseBlock
-from failmem.recovery import RENAMED_HEADS, RecoveryHeads
 
 
 @dataclass

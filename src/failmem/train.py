@@ -4,7 +4,7 @@ Data flows one way. Each rollout samples B training tasks, snapshots their memor
 (:func:`failmem.trials.run_trials`), offers the trials' episodes to the banks (the memory agent's bank
 keeps failures), and updates the policy with PPO on the trials and the snapshots they saw. The run
 directory, its checkpoints and logs are :mod:`failmem.runs`; evaluating a trained run is
-:mod:`failmem.eval.trained`; the ``failmem train`` command is in :mod:`failmem.cli`.
+:mod:`failmem.report.trained`; the ``failmem train`` command is in :mod:`failmem.cli`.
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ import torch
 
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
+from failmem.algos.labels import path_labels
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, RunStopped, TrainingDiverged
-from failmem.eval.trained import evaluate_policy
-from failmem.recovery import path_labels
+from failmem.eval.policy import evaluate_policy
 from failmem.runs import (
     PROGRESS_FIELDS,
     DamagedCheckpoint,
@@ -323,12 +323,12 @@ def trainer_from_run(run_dir: Path, bf16: str = "saved", device: str = "auto") -
     near the run (for diagnostics that roll out a trained agent as training would: ``failmem probe``,
     benchmarks/). The config is the checkpoint's own, on ``device`` here (``--device``: auto, cpu or cuda;
     not the run's own, so a run trained on a GPU is probed on a laptop) with ``bf16`` as
-    :func:`failmem.eval.trained.with_bf16`."""
+    :func:`failmem.report.trained.with_bf16`."""
     import tempfile
     from dataclasses import replace
 
     from failmem.algos.agents import resolve_device
-    from failmem.eval.trained import with_bf16
+    from failmem.runs import with_bf16
 
     _, state = load_run_checkpoint(Path(run_dir))
     scratch = Path(tempfile.mkdtemp()) / "run"

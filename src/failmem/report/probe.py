@@ -169,14 +169,14 @@ def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
 def probe_run(run_dir, tasks: int | None = None, bf16: str = "saved", device: str = "auto") -> dict:
     """``failmem probe RUN_DIR``: the probe with a run's latest weights (or a checkpoint file's), frozen,
     greedy, on its first ``tasks`` held-out tasks (None: all of them), on ``device`` (auto, cpu or cuda;
-    ``bf16``: see :func:`failmem.eval.trained.with_bf16`). ConfigError for a run on an env without a
+    ``bf16``: see :func:`failmem.report.trained.with_bf16`). ConfigError for a run on an env without a
     teacher."""
     import torch
 
     from failmem.algos.agents import NetAgent, banks_for
-    from failmem.algos.train import trainer_from_run
     from failmem.envs.base import has_teacher
     from failmem.errors import ConfigError
+    from failmem.train import trainer_from_run
 
     trainer = trainer_from_run(run_dir, bf16, device)
     cfg = trainer.cfg

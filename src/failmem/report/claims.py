@@ -158,7 +158,7 @@ def claims_markdown(
     ``final_steps``: the env steps of the compared final evaluations (named when they differ)."""
     lines = [
         f"Claims of `{ours_name}` against each baseline over the first {horizon:,} env steps "
-        "(`failmem.eval.claims`: 95% Welch interval of the difference of means over seeds; a variance part: "
+        "(`failmem.report.claims`: 95% Welch interval of the difference of means over seeds; a variance part: "
         "the variance ratio and its 95% F interval).",
     ]
     if final_steps and len(set(final_steps)) > 1:

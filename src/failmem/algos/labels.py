@@ -1,0 +1,56 @@
+"""The labels of the recovery recipe's heads, from a rollout's record: the path head's (the env's teacher,
+:class:`failmem.envs.base.Teacher`) and the checks that an env and an agent can give the heads theirs. The
+goal head's label is the env's or, in hindsight, :meth:`failmem.trials.TrialBatch.found_goal`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from failmem.envs.base import TEACHER_METHOD
+from failmem.errors import ConfigError
+
+#: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged: the teacher
+#: shown the goal), or the scripted oracle's move given what the agent was shown. Both come from the env's
+#: teacher, its method :data:`failmem.envs.base.TEACHER_METHOD` (:class:`failmem.envs.base.Teacher`).
+PATH_TARGETS = ("goal", "untried")
+
+#: The goal head's labels (``--ppo.goal-label``): the env's (the task's goal: hidden state) or in hindsight
+#: (the object the trial's success ended on: :meth:`failmem.trials.TrialBatch.found_goal`).
+GOAL_LABELS = ("env", "hindsight")
+
+
+def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
+    """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""
+    if (ppo.goal_coef > 0 or ppo.hit_coef > 0) and not env.num_objects:
+        raise ConfigError(
+            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
+            f"(num_objects); {env_name} does not"
+        )
+    if ppo.hit_coef > 0 and not spec.has_reader:
+        raise ConfigError(
+            f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {agent} has none "
+            "(use memory, memory-sf or memory-sf-mix)"
+        )
+    if ppo.path_coef > 0 and not callable(getattr(env, TEACHER_METHOD, None)):
+        raise ConfigError(
+            f"--ppo.path-coef needs an env that offers a teacher ({TEACHER_METHOD}: the built-in envs do, a user's env "
+            f"through GymTaskAdapter(..., teacher=fn)); --env {env_name} does not (use --recipe paper)"
+        )
+
+
+def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:
+    """``known`` int8 [B, X] (:meth:`failmem.envs.base.Teacher.untried_moves`) with each task's goal, int
+    [B], shown: the teacher's label is then a shortest walk to the goal (privileged: ``--ppo.path-target
+    goal``)."""
+    return np.where(np.arange(num_objects) == np.asarray(goal)[:, None], 2, 0).astype(np.int8)
+
+
+def path_labels(env, batch, path_target: str, own_record: bool) -> np.ndarray:
+    """The path head's label of a rollout, bool [T, B, A]: the moves that start a shortest walk to the
+    task's goal (``goal``), or to the nearest object not shown to be a trap (``untried``: what the agent was
+    shown is its bank snapshots' stored episodes and, with ``own_record`` (a history that spans the trial),
+    the trial's own earlier episodes: :meth:`failmem.trials.TrialBatch.shown_outcomes`)."""
+    if path_target == "goal":  # the same teacher, shown the goal: the shortest walks to it
+        return env.untried_moves(batch.task_ids, batch.states, goal_shown(batch.goal, env.num_objects))
+    shown = batch.shown_outcomes(env.num_objects, own_record=own_record)
+    return env.untried_moves(batch.task_ids, batch.states, shown)

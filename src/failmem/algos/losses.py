@@ -1,0 +1,102 @@
+"""The recovery recipe's losses beside PPO's (:func:`failmem.algos.ppo.ppo_loss`): the auxiliary heads'
+cross-entropies (:class:`failmem.models.heads.RecoveryHeads`) and the distillation of the path head into the
+policy, each weighted by its coefficient in :class:`failmem.algos.ppo.PPOConfig`."""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+
+def aux_losses(
+    heads: dict, goal: torch.Tensor | None, memory: list, path_moves: torch.Tensor | None = None, mask=None
+) -> dict:
+    """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
+
+    Args:
+        heads: ``goal`` logits [T, B, X], ``hit``, one [N, B, X + 1] per bank read, and/or ``path`` [T, B, A].
+        goal: int64 [B], each trial's goal object (-1: none, no loss on that trial's steps).
+        memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
+            labels each slot (-1: none, class X).
+        path_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
+        mask: bool [T, B], the steps inside the trials (None: all); the goal head's loss is over these.
+
+    Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
+    the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
+    probability of the set of the teacher's moves, and how often its top move is one of them, mean over the
+    steps that have a label), for the heads that exist."""
+    out = {}
+    if "goal" in heads:
+        if goal is None:
+            raise ValueError("the goal head needs each trial's goal (the env reports no goal)")
+        logits = heads["goal"].float()
+        target = goal.expand(logits.shape[0], -1)
+        keep = target >= 0  # a hindsight label is -1 in a trial that found no goal
+        if mask is not None:
+            keep = keep & mask
+        logits, target = logits[keep], target[keep]
+        n = max(int(target.numel()), 1)
+        out["goal_loss"] = F.cross_entropy(logits, target, reduction="sum") / n
+        out["goal_acc"] = (logits.argmax(-1) == target).float().sum() / n
+    if "hit" in heads:
+        losses, right, count = [], [], []
+        for logits, mem in zip(heads["hit"], memory):
+            logits = logits.float().transpose(0, 1)  # [B, N, X + 1]
+            none = logits.shape[-1] - 1
+            target = torch.where(mem.hits < 0, torch.full_like(mem.hits, none), mem.hits)
+            slots = mem.slot_mask.float()  # not ``mask`` (the steps), which this loop must not shadow
+            ce = F.cross_entropy(logits.reshape(-1, none + 1), target.reshape(-1), reduction="none")
+            losses.append((ce * slots.reshape(-1)).sum())
+            right.append(((logits.argmax(-1) == target).float() * slots).sum())
+            count.append(slots.sum())
+        n = torch.stack(count).sum().clamp(min=1.0)
+        out["hit_loss"] = torch.stack(losses).sum() / n
+        out["hit_acc"] = torch.stack(right).sum() / n
+    if "path" in heads:
+        if path_moves is None:
+            raise ValueError("the path head needs each step's teacher moves (the env reports none)")
+        logits = heads["path"].float()
+        valid = path_moves.any(-1)  # [T, B]
+        on_path = torch.logsumexp(logits.masked_fill(~path_moves, float("-inf")), -1)
+        nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
+        n = valid.sum().clamp(min=1)
+        out["path_loss"] = nll.sum() / n
+        out["path_acc"] = path_moves.gather(-1, logits.argmax(-1, keepdim=True)).sum() / n  # False off the valid steps
+    return out
+
+
+def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """KL(path head || policy), mean over the valid steps, with the path head held fixed.
+
+    Args:
+        logits: the policy's logits [T, B, A].
+        path_logits: the path head's logits [T, B, A] (detached here: the head is the teacher).
+        valid: bool [T, B], the steps that have a path label (0 where none has one)."""
+    teacher = torch.log_softmax(path_logits.detach().float(), -1)
+    student = torch.log_softmax(logits.float(), -1)
+    kl = (teacher.exp() * (teacher - student)).sum(-1)
+    return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
+
+
+def uses_heads(ppo) -> bool:
+    """Whether a PPOConfig trains any auxiliary head (the forward pass then returns their logits)."""
+    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0
+
+
+def add_recovery_losses(
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None
+) -> tuple[torch.Tensor, dict]:
+    """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
+    coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
+    each part's statistics, detached."""
+    extra = aux_losses(heads, goal, memory, path_moves, mask)
+    if ppo.distil_coef > 0:
+        extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
+    for name, coef in (
+        ("goal", ppo.goal_coef),
+        ("hit", ppo.hit_coef),
+        ("path", ppo.path_coef),
+        ("distil", ppo.distil_coef),
+    ):
+        loss = loss + coef * extra.get(f"{name}_loss", 0.0)
+    return loss, {k: v.detach() for k, v in extra.items()}

@@ -1,0 +1,45 @@
+"""The recovery recipe's auxiliary heads on the policy's trunk (training only; the policy and value never
+read them): which object is the goal, which object each stored episode ended on, and the teacher's move.
+Their labels are :mod:`failmem.algos.labels`, their losses :mod:`failmem.algos.losses`, the rules that turn
+them on :mod:`failmem.recovery`."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class RecoveryHeads(nn.Module):
+    """The auxiliary heads (training only; the policy and value never read them).
+
+    Args:
+        hidden: width of the trunk h the goal and path heads read.
+        embed: E, the width of the trajectory vectors v_tau the hit head reads.
+        num_actions: A.
+        goal_classes: X > 0 builds the goal head: logits [T, B, X] of which object is the task's goal.
+        hit_classes: X + 1 > 0 builds the hit head: logits of which object each stored episode ended on
+            (class X: none).
+        path_head: builds the path head: logits [T, B, A] of the teacher's move.
+    """
+
+    def __init__(self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False):
+        super().__init__()
+        self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
+        self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
+        self.path = nn.Linear(hidden, num_actions) if path_head else None
+
+    def forward(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
+        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read) and ``path`` [T, B, A], where built,
+        from the trunk h [T, B, hidden] and the banks' trajectory vectors, each [N, B, E]."""
+        out = {}
+        if self.goal is not None:
+            out["goal"] = self.goal(h)
+        if self.hit is not None:
+            out["hit"] = [self.hit(v) for v in trajs]
+        if self.path is not None:
+            out["path"] = self.path(h)
+        return out
+
+
+#: Parameter names of checkpoints written before the heads were one module.
+RENAMED_HEADS = {"goal_head.": "recovery.goal.", "hit_head.": "recovery.hit.", "path_head.": "recovery.path."}
