@@ -157,8 +157,12 @@ def test_a_users_env_gets_the_recovery_training_if_it_offers_a_teacher_and_says_
     env = _user_package(tmp_path)
     plain, taught = tmp_path / "plain", tmp_path / "taught"
     common = ("--preset", "smoke", "--threads", "1", "--eval.tasks", "4", "--eval-during-tasks", "4")
-    out = cli("train", "--env", "doors_pkg:make", "--run-dir", str(plain), *common, env=env).stdout
+    out = cli(
+        "train", "--env", "doors_pkg:make", "--run-dir", str(plain), "--eval-every-steps", "80", *common, env=env
+    ).stdout
     assert "offers no teacher" in out and "GymTaskAdapter(..., teacher=fn)" in out
+    # An env without a validation split: the evaluations during training read the test split, and say so.
+    assert "has no validation split" in out and "test" in (plain / "eval_during.csv").read_text().splitlines()[1]
     assert json.loads((plain / "config.json").read_text())["recipe"] == "paper"
     proc = cli("train", "--env", "doors_pkg:make", "--recipe", "recovery", "--run-dir", str(tmp_path / "r"),
                *common, env=env, check=False)  # fmt: skip

@@ -44,9 +44,25 @@ def test_train_and_test_disjoint_by_id_and_layout(paper_tasks):
     assert not np.isin(keys[paper_tasks.test_tasks], keys[paper_tasks.train_tasks]).any()
 
 
+def test_the_validation_split_is_disjoint_from_both_and_changes_neither(small_cfg):
+    """Validation ids follow the test ids; no validation layout is a training or a held-out one; and adding
+    the split leaves every training and held-out layout as it was (each split has its own random stream)."""
+    from dataclasses import replace
+
+    tasks = GridworldTasks(replace(small_cfg, num_val_tasks=400))
+    assert tasks.val_tasks.tolist() == list(range(2300, 2700))
+    keys = tasks.layouts.keys()
+    assert not np.isin(keys[tasks.val_tasks], keys[np.concatenate([tasks.train_tasks, tasks.test_tasks])]).any()
+    none = GridworldTasks(replace(small_cfg, num_val_tasks=0))
+    assert len(none.val_tasks) == 0 and (none.layouts.keys() == keys[:2300]).all()
+    env = GridworldBatch(small_cfg, 2, tasks)
+    check_task_env(env)
+    assert env.val_tasks.tolist() == tasks.val_tasks.tolist()
+
+
 def test_test_layouts_that_repeat_training_layouts_are_rejected():
     # A 2x2 grid with one block has only 4*3*1 layouts, so the test split must skip the training ones.
-    cfg = GridworldConfig(size=2, num_blocks=1, num_train_tasks=20, num_test_tasks=3)
+    cfg = GridworldConfig(size=2, num_blocks=1, num_train_tasks=20, num_test_tasks=3, num_val_tasks=0)
     tasks = GridworldTasks(cfg)
     keys = tasks.layouts.keys()
     assert not np.isin(keys[tasks.test_tasks], keys[tasks.train_tasks]).any()
@@ -192,12 +208,13 @@ import itertools
 from failmem.envs.gridworld import GridworldConfig, GridworldTasks
 from failmem.errors import ConfigError
 outcomes = []
-for size, blocks, train, test in itertools.product((2, 3, 4), (1, 2, 3, 8, 15), (5, 2000), (5, 5000)):
-    cfg = GridworldConfig(size=size, num_blocks=blocks, num_train_tasks=train, num_test_tasks=test, cell_px=1)
+for size, blocks, train, test, val in itertools.product((2, 3, 4), (1, 2, 3, 8, 15), (5, 2000), (5, 5000), (0, 500)):
+    cfg = GridworldConfig(size=size, num_blocks=blocks, num_train_tasks=train, num_test_tasks=test, num_val_tasks=val,
+                          cell_px=1)
     try:
         cfg.validate()
         tasks = GridworldTasks(cfg)
-        assert len(tasks.test_tasks) == test
+        assert len(tasks.test_tasks) == test and len(tasks.val_tasks) == val
         outcomes.append("ok")
     except ConfigError as err:
         assert "\\n" not in str(err) and "--gridworld." in str(err), err

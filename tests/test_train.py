@@ -828,3 +828,37 @@ def test_a_real_full_disk_is_one_line_too(tmp_path):
         _full_disk_run(mnt / "run")
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_the_evaluations_during_training_read_the_validation_split_and_say_so(tmp_path, monkeypatch):
+    """--eval-during-split val (the default): eval_during.csv's rows are of the validation tasks and say so;
+    ``test`` reads the held-out tasks; an env without a validation split reads the test split and the log
+    says it once; a config.json of before the split existed reads back as ``test``."""
+    from failmem.config import from_dict, to_dict
+    from failmem.train import Trainer as T
+
+    seen = []
+    real = T.evaluate
+
+    def spy(self, tasks, episodes, context=None, split="test"):
+        seen.append((split, int(val_tasks_of(self.env)[0]) if split == "val" else int(self.env.test_tasks[0])))
+        return real(self, tasks, episodes, context, split)
+
+    from failmem.envs.base import val_tasks_of
+
+    monkeypatch.setattr(T, "evaluate", spy)
+    cfg = smoke(tmp_path, eval_every_steps=80)
+    Trainer(cfg, quiet=True).run()
+    rows = list(csv.DictReader(open(cfg.run_dir / "eval_during.csv")))
+    # Two evaluations during training on the validation tasks (ids from 64 + 16 on), then the final one on the test.
+    assert [r["split"] for r in rows] == ["val", "val"] and seen == [("val", 80), ("val", 80), ("test", 64)]
+    seen.clear()
+    cfg = smoke(tmp_path, "t", eval_every_steps=80, eval_during_split="test")
+    Trainer(cfg, quiet=True).run()
+    assert [r["split"] for r in csv.DictReader(open(cfg.run_dir / "eval_during.csv"))] == ["test", "test"]
+    assert seen == [("test", 64)] * 3
+    old = to_dict(cfg)
+    del old["eval_during_split"]
+    assert from_dict(old).eval_during_split == "test" and from_dict(to_dict(cfg)).eval_during_split == "test"
+    with pytest.raises(ConfigError, match="--eval-during-split must be one of val, test"):
+        Trainer(smoke(tmp_path, "bad", eval_during_split="train"), quiet=True)

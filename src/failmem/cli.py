@@ -144,7 +144,8 @@ def eval_command(
         json_out: print one JSON object instead of a table.
         device: auto, cpu or cuda (trained runs).
         sample: trained runs sample their actions (seeded by --seed) instead of taking the most probable one.
-        split: test (the held-out tasks) or train (training tasks, to measure the generalisation gap; trained runs).
+        split: test (the held-out tasks), val (the validation tasks: choose between variants on these) or train
+            (training tasks, to measure the generalisation gap; trained runs).
         workers: subprocesses stepping a scripted agent's envs (miniworld, reacher); 0: this process.
         threads: torch CPU threads (0: all cores; 1 beside a training run), as for failmem train.
         offset: start at this task of the split (trained runs).
@@ -235,7 +236,7 @@ def video_command(
         run_dir: a training run directory (its latest checkpoint) or one checkpoint file of it.
         tasks: tasks to film (one video each).
         episodes: test episodes per task (K).
-        split: test (the held-out tasks) or train.
+        split: test (the held-out tasks), val (the validation tasks) or train.
         offset: start at this task of the split.
         out: the video, .mp4 or .gif (default RUN_DIR/videos/SPLIT.mp4; for a shipped agent, a folder of
             ``failmem export``, runs/videos/NAME-SPLIT.mp4, so that a checkout stays clean); with several tasks

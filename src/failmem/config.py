@@ -138,9 +138,13 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(context="agent"))
     """The evaluation at the end of training; context ``agent`` takes the agent's own rule."""
     eval_every_steps: int = 1_000_000
-    """Also evaluate on --eval-during-tasks held-out tasks every this many env steps (0: never)."""
+    """Also evaluate on --eval-during-tasks tasks of --eval-during-split every this many env steps (0: never)."""
     eval_during_tasks: int = 200
-    """Held-out tasks of the evaluations during training."""
+    """Tasks of the evaluations during training (the first of the split)."""
+    eval_during_split: str = "val"
+    """The split the evaluations during training read: ``val`` (the validation tasks, where the env has them,
+    else the test split, said once in the log), so that the test split is read once per finished run, at its
+    end; ``test`` (every run before 2026-12-24 read the held-out tasks during training)."""
     checkpoint_every_s: float = 120.0
     """Write checkpoints/latest.pt at most this often (and at the end)."""
     keep_every_steps: int = 1_000_000
@@ -185,7 +189,9 @@ def paper_preset() -> TrainConfig:
 
 def smoke_preset() -> TrainConfig:
     return TrainConfig(
-        gridworld=GridworldConfig(cell_px=1, num_train_tasks=64, num_test_tasks=16, max_episode_steps=20),
+        gridworld=GridworldConfig(
+            cell_px=1, num_train_tasks=64, num_test_tasks=16, num_val_tasks=16, max_episode_steps=20
+        ),
         preset="smoke",
         total_steps=2 * 4 * 20,
         ppo=PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, epochs=2),
@@ -214,6 +220,8 @@ PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
 PRESET_ALIASES = {"cpu-paper-rule": ("cpu", "paper")}
 
 TRAIN_CONTEXTS = ("agent", "test", "trial", "episode")
+#: ``--eval-during-split``: the validation tasks or the held-out ones.
+EVAL_DURING_SPLITS = ("val", "test")
 #: The evaluation's context rules at training time (``agent``: the agent's own).
 EVAL_CONTEXTS = ("agent", "episode", "trial")
 
@@ -235,7 +243,7 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     the DQN CNN (bf16 where native; IMPALA is 8x dearer), 32 trials per rollout, 6M steps (docs/presets.md);
     paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
     if cfg.preset == "smoke":
-        tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8)
+        tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8, num_val_tasks=8)
         return dataclasses.replace(
             cfg,
             env=env,
@@ -330,6 +338,7 @@ def validate(cfg: TrainConfig) -> None:
     )
     check_choice("--device", cfg.device, DEVICES)
     check_choice("--train-context", cfg.train_context, TRAIN_CONTEXTS)
+    check_choice("--eval-during-split", cfg.eval_during_split, EVAL_DURING_SPLITS)
     check_choice("--eval.context", cfg.eval.context, EVAL_CONTEXTS)
     if cfg.ppo.trial_episodes and spec.banks and spec.memory_input == "concat":
         raise ConfigError(
@@ -434,6 +443,8 @@ def from_dict(data: dict) -> TrainConfig:
                 'has (docs/presets.md, "Options removed"); train it with failmem 0.1 of before 2026-12-21'
             )
     cfg = build(TrainConfig, data, apply_recipe(TrainConfig(), "paper"))
+    if "eval_during_split" not in data:  # written before the validation split: its curves read the test split
+        cfg = dataclasses.replace(cfg, eval_during_split="test")
     name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))
     recipe = data.get("recipe") or recipe or recipe_of(cfg.ppo)
     return dataclasses.replace(cfg, preset=name, recipe=recipe)

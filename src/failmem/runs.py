@@ -211,6 +211,9 @@ RESUMABLE_CHANGES = {
     "model.bf16",
     # where the envs step (in-process or in workers): the same observations either way (tests/test_envs_3d.py)
     "env_workers",
+    # which split the evaluations during training read: they draw on their own generator, so training is the
+    # same either way (a run of before the validation split, resumed, reads it from then on; the CSV says so)
+    "eval_during_split",
 }
 
 
@@ -384,18 +387,26 @@ class RunLog:
                 flush=True,
             )
 
-    def eval_during(self, steps: int, summary: dict) -> None:
+    def eval_during(self, steps: int, summary: dict, split: str) -> None:
+        """One row of eval_during.csv: the step, success by episode, the error modes and the split read
+        (``val`` or ``test``; a file begun before the column existed keeps its columns: its rows read test)."""
         new = not self.eval_path.exists()
         fields = (
             ["env_steps"]
             + [f"success_ep{k + 1}" for k in range(len(summary["success_by_episode"]))]
             + list(ERROR_MODES)
+            + ["split"]
         )
+        row = [steps, *summary["success_by_episode"], *(summary["error_modes"][m] for m in ERROR_MODES), split]
+        if not new:
+            with open(self.eval_path, newline="") as f:
+                header = next(csv.reader(f), fields)
+            row = row[: len(header)]
         with open(self.eval_path, "a", newline="") as f:
             w = csv.writer(f)
             if new:
                 w.writerow(fields)
-            w.writerow([steps, *summary["success_by_episode"], *(summary["error_modes"][m] for m in ERROR_MODES)])
+            w.writerow(row)
         for k, s in enumerate(summary["success_by_episode"]):
             self.tb.add_scalar(f"eval/success_ep{k + 1}", s, steps)
         for m in ERROR_MODES:

@@ -23,6 +23,7 @@ from failmem.algos.labels import path_labels
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
+from failmem.envs.base import val_tasks_of
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError, RunStopped, TrainingDiverged
 from failmem.eval.policy import evaluate_policy
@@ -204,10 +205,18 @@ class Trainer:
         return row
 
     # -- evaluation -----------------------------------------------------------------------------------
-    def evaluate(self, tasks: int, episodes: int, context: str | None = None) -> dict:
+    def evaluate(self, tasks: int, episodes: int, context: str | None = None, split: str = "test") -> dict:
+        """The protocol on the first ``tasks`` tasks of ``split`` (``test``, or ``val``: the validation split)."""
+        pool = self.env.test_tasks if split == "test" else val_tasks_of(self.env)
         return evaluate_policy(
-            self.cfg, self.net, tasks, episodes, context or eval_context(self.cfg), self.env.test_tasks
+            self.cfg, self.net, min(tasks, len(pool)), episodes, context or eval_context(self.cfg), pool
         )
+
+    @property
+    def during_split(self) -> str:
+        """The split the evaluations during training read: ``--eval-during-split``, or ``test`` where the env
+        has no validation split."""
+        return "val" if self.cfg.eval_during_split == "val" and len(val_tasks_of(self.env)) else "test"
 
     # -- the run --------------------------------------------------------------------------------------
     def _lock(self) -> None:
@@ -275,6 +284,8 @@ class Trainer:
         cfg = self.cfg
         resumed = self.prepare_run_dir()
         log = RunLog(self.run_dir, cfg, quiet=self.quiet, resumed=resumed, start_steps=self.env_steps)
+        if cfg.eval_every_steps and cfg.eval_during_split != self.during_split and not self.quiet:
+            print(f"--env {cfg.env} has no validation split: the evaluations during training read the test split")
         last_ckpt = time.monotonic()
         try:
             with StopRequests() as stop:
@@ -285,7 +296,9 @@ class Trainer:
                         self.tuner.observe(row["env_steps_per_s"])
                     if cfg.eval_every_steps and self.env_steps - self._last_eval >= cfg.eval_every_steps:
                         self._last_eval = self.env_steps
-                        log.eval_during(self.env_steps, self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes))
+                        split = self.during_split
+                        during = self.evaluate(cfg.eval_during_tasks, cfg.eval.episodes, split=split)
+                        log.eval_during(self.env_steps, during, split)
                     if cfg.keep_every_steps and self.env_steps - self._last_kept >= cfg.keep_every_steps:
                         self._last_kept = self.env_steps
                         self.save(f"step_{self.env_steps:010d}.pt")

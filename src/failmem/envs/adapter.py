@@ -33,6 +33,8 @@ class GymTaskAdapter:
         teacher: ``(task_ids [B], states [..., B, ...], known [..., B, X]) -> bool [..., B, A]``, the
             scripted oracle's moves given what was shown (:meth:`failmem.envs.base.Teacher.untried_moves`);
             it becomes this env's ``untried_moves``. It needs ``num_objects`` (what ``known`` is about).
+        val_tasks: optional validation task ids, disjoint from both splits: the evaluations during training
+            read them (without, they read ``test_tasks``).
     """
 
     def __init__(
@@ -46,6 +48,7 @@ class GymTaskAdapter:
         state_space=None,
         render: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
         teacher: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+        val_tasks: np.ndarray | None = None,
     ):
         if (state_space is None) != (render is None):
             raise ValueError("give both state_space and render, or neither")
@@ -62,6 +65,7 @@ class GymTaskAdapter:
         self.draws_frames = render is not None  # the banks keep the frames (``--memory.frames-mb``)
         self.train_tasks = np.asarray(train_tasks, np.int64)
         self.test_tasks = np.asarray(test_tasks, np.int64)
+        self.val_tasks = np.zeros(0, np.int64) if val_tasks is None else np.asarray(val_tasks, np.int64)
         self.num_objects = num_objects
         self.max_episode_steps = max_episode_steps
         self.task_ids = np.zeros(num_envs, np.int64)
@@ -147,17 +151,18 @@ def compact_state_adapter(
 ):
     """``num_envs`` copies of a built-in env that reports a compact state of ``state_dim`` floats of
     ``dtype`` (and draws it with ``render_states``: exact enough to draw the frame the agent saw), on the
-    train/test split of its config ``cfg`` (``validate()``, ``num_train_tasks``, ``num_test_tasks``,
+    splits of its config ``cfg`` (``validate()``, ``num_train_tasks``, ``num_test_tasks``, ``num_val_tasks``,
     ``max_episode_steps``), with its ``teacher`` if any."""
     from failmem.envs.base import task_splits
 
     cfg.validate()
-    train, test = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
+    train, test, val = task_splits(cfg.num_train_tasks, cfg.num_test_tasks, getattr(cfg, "num_val_tasks", 0))
     return GymTaskAdapter(
         make_env,
         num_envs,
         train,
         test,
+        val_tasks=val,
         num_objects=num_objects,
         max_episode_steps=cfg.max_episode_steps,
         state_space=gym.spaces.Box(-np.inf, np.inf, (state_dim,), dtype),

@@ -45,6 +45,9 @@ class TaskEnv(Protocol):
         state_space: ``Box`` of one step's compact state (what the memory bank stores).
         train_tasks: int64 ids of the training tasks.
         test_tasks: int64 ids of the held-out tasks, disjoint from ``train_tasks``.
+        val_tasks: optional, int64 ids of the validation tasks, disjoint from both: the evaluations during
+            training and every choice between variants read them, the test split is read once per finished
+            run (:func:`val_tasks_of`; an env without them is evaluated during training on ``test_tasks``).
         num_objects: how many objects an episode can end on (for the error modes), or None if the env
             reports no hit label.
         max_episode_steps: an episode is truncated (a timeout, which counts as a failure) after this many
@@ -188,9 +191,17 @@ def has_teacher(env: Any) -> bool:
     return callable(getattr(env, TEACHER_METHOD, None))
 
 
-def task_splits(num_train: int, num_test: int) -> tuple[np.ndarray, np.ndarray]:
-    """The built-in envs' task ids: ``0 .. num_train-1`` train, the next ``num_test`` held out (int64)."""
-    return np.arange(num_train, dtype=np.int64), np.arange(num_train, num_train + num_test, dtype=np.int64)
+def task_splits(num_train: int, num_test: int, num_val: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The built-in envs' task ids (int64): ``0 .. num_train-1`` train, the next ``num_test`` held out (test),
+    then ``num_val`` for validation. The validation ids come last, so that adding them changes no train or
+    test id (every earlier run and result keeps its tasks)."""
+    a, b = num_train, num_train + num_test
+    return (np.arange(a, dtype=np.int64), np.arange(a, b, dtype=np.int64), np.arange(b, b + num_val, dtype=np.int64))
+
+
+def val_tasks_of(env: Any) -> np.ndarray:
+    """An env's validation task ids (``val_tasks``, an optional member of :class:`TaskEnv`), empty if none."""
+    return np.asarray(getattr(env, "val_tasks", np.zeros(0, np.int64)), np.int64)
 
 
 def check_task_env(env: Any) -> None:
@@ -218,3 +229,6 @@ def check_task_env(env: Any) -> None:
         raise TypeError(f"{type(env).__name__}: the action space must be Discrete")
     if np.intersect1d(env.train_tasks, env.test_tasks).size:
         raise ValueError(f"{type(env).__name__}: train and test task ids overlap")
+    val = val_tasks_of(env)
+    if np.intersect1d(val, env.train_tasks).size or np.intersect1d(val, env.test_tasks).size:
+        raise ValueError(f"{type(env).__name__}: the validation task ids overlap the train or test ids")

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, task_splits
-from failmem.errors import ConfigError, check_positive_fields
+from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 #: RGB colours of the blocks, in order; block i has colour PALETTE[i].
 PALETTE = np.array(
@@ -66,6 +66,9 @@ class GridworldConfig:
     """Size of the training split."""
     num_test_tasks: int = 500
     """Size of the held-out split (disjoint from the training split by layout)."""
+    num_val_tasks: int = 500
+    """Size of the validation split (disjoint from the training and held-out splits by layout; its ids come
+    after theirs). The evaluations during training read it; 0: none."""
     layout_seed: int = 0
     """Seed of the task generator: the same seed gives the same tasks on every machine."""
 
@@ -80,10 +83,12 @@ class GridworldConfig:
                 f"--gridworld.num-blocks {self.num_blocks} does not fit on a {self.size}x{self.size} grid"
             )
         check_positive_fields(self, "gridworld", ("cell_px", "max_episode_steps", "num_train_tasks", "num_test_tasks"))
-        if self.num_train_tasks + self.num_test_tasks > MAX_TASKS:
+        check_non_negative({"--gridworld.num-val-tasks": self.num_val_tasks})
+        if self.num_train_tasks + self.num_test_tasks + self.num_val_tasks > MAX_TASKS:
             raise ConfigError(
-                f"--gridworld.num-train-tasks + --gridworld.num-test-tasks must be at most {MAX_TASKS:,} (got "
-                f"{self.num_train_tasks:,} + {self.num_test_tasks:,}); the paper uses 40,000 + 500, and every task's "
+                f"--gridworld.num-train-tasks + --gridworld.num-test-tasks + --gridworld.num-val-tasks must be at most "
+                f"{MAX_TASKS:,} (got {self.num_train_tasks:,} + {self.num_test_tasks:,} + {self.num_val_tasks:,}); the "
+                "paper uses 40,000 + 500, and every task's "
                 "layout and walks are held in memory (200,000 tasks took 0.86 GB)"
             )
 
@@ -220,10 +225,12 @@ def distance_fields(blocks: np.ndarray, size: int) -> np.ndarray:
 
 
 class GridworldTasks:
-    """The train and test splits of a :class:`GridworldConfig`, generated deterministically.
+    """The train, test and validation splits of a :class:`GridworldConfig`, generated deterministically.
 
-    Task ids are global: ``0 .. num_train_tasks-1`` are training tasks and the next ``num_test_tasks`` ids
-    are the held-out tasks. A held-out layout never equals a training layout (checked on generation).
+    Task ids are global: ``0 .. num_train_tasks-1`` are training tasks, the next ``num_test_tasks`` ids the
+    held-out tasks and the next ``num_val_tasks`` the validation tasks, each split from its own random stream
+    (so the validation split changes no train or test layout). A held-out or validation layout never equals
+    a training layout, and a validation layout never equals a held-out one (checked on generation).
     """
 
     def __init__(self, cfg: GridworldConfig):
@@ -240,31 +247,42 @@ class GridworldTasks:
                 f"--gridworld.num-train-tasks {cfg.num_train_tasks} leaves no layout of a {cfg.size}x{cfg.size} "
                 f"grid with {cfg.num_blocks} blocks for the held-out split; use fewer tasks or a larger grid"
             )
-        parts, have, fruitless = [], 0, 0
-        while have < cfg.num_test_tasks:
-            cand = generate_layouts(test_rng, cfg.num_test_tasks - have, cfg.size, cfg.num_blocks)
-            fresh = ~np.isin(cand.keys(), train_keys)
-            parts.append(Layouts(cand.agent[fresh], cand.blocks[fresh], cand.goal[fresh]))
-            have += int(fresh.sum())
-            fruitless = 0 if fresh.any() else fruitless + 1
-            if fruitless >= MAX_FRUITLESS_ROUNDS:
-                raise ConfigError(
-                    f"--gridworld.num-test-tasks {cfg.num_test_tasks}: only {have} held-out layouts differ from the "
-                    f"{cfg.num_train_tasks} training ones on a {cfg.size}x{cfg.size} grid with {cfg.num_blocks} "
-                    "blocks; use fewer tasks or a larger grid"
-                )
+        test = _fresh_layouts(cfg, test_rng, cfg.num_test_tasks, train_keys, "num-test-tasks", "held-out")
+        val_rng = np.random.default_rng([cfg.layout_seed, 2])
+        taken = np.concatenate([train_keys, test.keys()])
+        val = _fresh_layouts(cfg, val_rng, cfg.num_val_tasks, taken, "num-val-tasks", "validation")
         self.layouts = Layouts(
-            agent=np.concatenate([train.agent] + [p.agent for p in parts]),
-            blocks=np.concatenate([train.blocks] + [p.blocks for p in parts]),
-            goal=np.concatenate([train.goal] + [p.goal for p in parts]),
+            agent=np.concatenate([train.agent, test.agent, val.agent]),
+            blocks=np.concatenate([train.blocks, test.blocks, val.blocks]),
+            goal=np.concatenate([train.goal, test.goal, val.goal]),
         )
-        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
+        self.train_tasks, self.test_tasks, self.val_tasks = task_splits(
+            cfg.num_train_tasks, cfg.num_test_tasks, cfg.num_val_tasks
+        )
 
     def check_task_ids(self, task_ids: np.ndarray) -> np.ndarray:
         task_ids = np.asarray(task_ids, dtype=np.int64)
         if task_ids.size and (task_ids.min() < 0 or task_ids.max() >= len(self.layouts)):
             raise ValueError(f"task ids must lie in [0, {len(self.layouts)}) (got {task_ids.min()}..{task_ids.max()})")
         return task_ids
+
+
+def _fresh_layouts(cfg: GridworldConfig, rng, n: int, taken: np.ndarray, option: str, what: str) -> Layouts:
+    """``n`` layouts from ``rng`` whose keys are not in ``taken`` (they may repeat each other)."""
+    parts, have, fruitless = [], 0, 0
+    while have < n:
+        cand = generate_layouts(rng, n - have, cfg.size, cfg.num_blocks)
+        fresh = ~np.isin(cand.keys(), taken)
+        parts.append(Layouts(cand.agent[fresh], cand.blocks[fresh], cand.goal[fresh]))
+        have += int(fresh.sum())
+        fruitless = 0 if fresh.any() else fruitless + 1
+        if fruitless >= MAX_FRUITLESS_ROUNDS:
+            raise ConfigError(
+                f"--gridworld.{option} {n}: only {have} {what} layouts differ from the other splits' on a "
+                f"{cfg.size}x{cfg.size} grid with {cfg.num_blocks} blocks; use fewer tasks or a larger grid"
+            )
+    empty = Layouts(np.zeros((0, 2), np.int16), np.zeros((0, cfg.num_blocks, 2), np.int16), np.zeros(0, np.int16))
+    return Layouts(*(np.concatenate([getattr(p, f) for p in [empty, *parts]]) for f in ("agent", "blocks", "goal")))
 
 
 @functools.lru_cache(maxsize=4)
@@ -280,6 +298,7 @@ def _split_fields(cfg: GridworldConfig) -> GridworldConfig:
         num_blocks=cfg.num_blocks,
         num_train_tasks=cfg.num_train_tasks,
         num_test_tasks=cfg.num_test_tasks,
+        num_val_tasks=cfg.num_val_tasks,
         layout_seed=cfg.layout_seed,
     )
 
@@ -301,6 +320,7 @@ class GridworldBatch:
         self.single_action_space = spaces.Discrete(len(MOVES))
         self.state_space = spaces.Box(0, cfg.size - 1, (2,), np.int16)
         self.train_tasks, self.test_tasks = self.tasks.train_tasks, self.tasks.test_tasks
+        self.val_tasks = getattr(self.tasks, "val_tasks", np.zeros(0, np.int64))
 
         b, x = num_envs, cfg.num_blocks
         self.task_ids = np.zeros(b, np.int64)

@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import LayoutTeacher, task_splits
-from failmem.errors import ConfigError, check_positive_fields
+from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
 TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
@@ -60,6 +60,8 @@ class MiniWorldConfig:
     max_episode_steps: int = 80
     num_train_tasks: int = 10_000
     num_test_tasks: int = 1_000
+    num_val_tasks: int = 500
+    """The validation split (ids after the test split's; the evaluations during training read it; 0: none)."""
     layout_seed: int = 0
 
     def validate(self) -> None:
@@ -71,6 +73,7 @@ class MiniWorldConfig:
             ("room_size", "box_size", "forward_step", "turn_deg", "obs_px", "cam_height", "max_episode_steps")
             + ("num_train_tasks", "num_test_tasks"),
         )
+        check_non_negative({"--miniworld.num-val-tasks": self.num_val_tasks})
 
 
 def layout(cfg: MiniWorldConfig, task_id: int) -> dict:
@@ -136,7 +139,9 @@ class MiniWorldBoxesEnv(gym.Env):
         cfg = config.pop("cfg", None) or MiniWorldConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
-        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
+        self.train_tasks, self.test_tasks, self.val_tasks = task_splits(
+            cfg.num_train_tasks, cfg.num_test_tasks, cfg.num_val_tasks
+        )
         mw, Box, default_params = _miniworld()
         params = default_params.no_random()
         params.set("forward_step", cfg.forward_step)

@@ -34,7 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from failmem.envs.base import LayoutTeacher, task_splits
-from failmem.errors import ConfigError, check_choice, check_positive_fields
+from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
 STEP = 0.04
@@ -137,6 +137,8 @@ class ReacherConfig:
     max_episode_steps: int = 80
     num_train_tasks: int = 1_000
     num_test_tasks: int = 200
+    num_val_tasks: int = 200
+    """The validation split (ids after the test split's; the evaluations during training read it; 0: none)."""
     layout_seed: int = 0
     arm: str = "primitive"
     """primitive (shapes on the published kinematics, fast) or mesh (example-robot-data's model)."""
@@ -155,6 +157,7 @@ class ReacherConfig:
         check_positive_fields(
             self, "reacher", ("obs_px", "cam_fov", "max_episode_steps", "num_train_tasks", "num_test_tasks")
         )
+        check_non_negative({"--reacher.num-val-tasks": self.num_val_tasks})
 
 
 def layout(cfg: ReacherConfig, task_id: int) -> dict:
@@ -202,7 +205,9 @@ class URReacherEnv(gym.Env):
         cfg = config.pop("cfg", None) or ReacherConfig(**config)
         cfg.validate()
         self.cfg, self.render_mode = cfg, render_mode
-        self.train_tasks, self.test_tasks = task_splits(cfg.num_train_tasks, cfg.num_test_tasks)
+        self.train_tasks, self.test_tasks, self.val_tasks = task_splits(
+            cfg.num_train_tasks, cfg.num_test_tasks, cfg.num_val_tasks
+        )
         import pybullet
         from pybullet_utils import bullet_client
 

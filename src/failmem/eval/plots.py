@@ -82,7 +82,8 @@ def plot_run(run_dir: Path, path: Path, smooth: int = 20) -> None:
             axes[2].plot(x, [float(r[key]) for r in ev], marker=".", label=key.replace("success_", ""))
         axes[2].plot(x, [float(r["EndSame"]) for r in ev], "k:", label="EndSame")
         axes[2].plot(x, [float(r["NoHit"]) for r in ev], "k--", label="NoHit")
-        axes[2].set_title("held-out success by test episode")
+        on_val = ev[0].get("split") == "val"  # a file of before the column read the test split
+        axes[2].set_title(f"{'validation' if on_val else 'held-out'} success by test episode")
         axes[2].set_xlabel("env steps")
         axes[2].set_ylim(0, 1)
         axes[2].grid(alpha=0.3)

@@ -9,10 +9,14 @@ from pathlib import Path
 
 from failmem.algos.agents import agent_spec, policy_for, resolve_device
 from failmem.config import eval_context, from_dict, train_context
+from failmem.envs.base import val_tasks_of
 from failmem.envs.registry import make_env
 from failmem.errors import ConfigError
 from failmem.eval.policy import evaluate_policy
 from failmem.runs import load_run_checkpoint, with_bf16
+
+#: ``--split`` of eval and video: the held-out tasks, the training tasks, or the validation tasks.
+SPLITS = ("test", "train", "val")
 
 
 def load_run(run_dir: Path, device: str = "auto", bf16: str = "saved"):
@@ -48,9 +52,11 @@ def evaluate_checkpoint(
     ctx = context or eval_context(cfg)
     if ctx not in ("episode", "trial"):
         raise ConfigError(f"--context must be one of episode, trial (got {ctx!r})")
-    if split not in ("test", "train"):
-        raise ConfigError(f"--split must be one of test, train (got {split!r})")
-    pool = env.test_tasks if split == "test" else env.train_tasks
+    if split not in SPLITS:
+        raise ConfigError(f"--split must be one of {', '.join(SPLITS)} (got {split!r})")
+    pool = {"test": env.test_tasks, "train": env.train_tasks, "val": val_tasks_of(env)}[split]
+    if not len(pool):
+        raise ConfigError(f"--split {split}: --env {cfg.env} has no {split} tasks")
     if not 0 <= offset < len(pool):
         raise ConfigError(f"--offset must be between 0 and {len(pool) - 1}, within the {split} split (got {offset})")
     pool = pool[offset:]
