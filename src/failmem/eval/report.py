@@ -138,8 +138,9 @@ def runs_markdown(
     steps = sorted({step for by_step in held_out.values() for step in by_step})
     lines += [
         "",
-        "Held-out Success at each evaluation (env steps; during training on `--eval-during-tasks` tasks, "
-        "`eval_during.csv`; the final one on `--eval.tasks`, `eval.json`):",
+        "Success at each evaluation (env steps; during training on `--eval-during-tasks` tasks of the split its "
+        "`eval_during.csv` names, the validation split since 2026-12-24, the held-out (test) split before; the final "
+        "one on `--eval.tasks` held-out tasks, `eval.json`):",
         "",
         "| run | " + " | ".join(f"{step:,}" for step in steps) + " |",
         "|" + " --- |" * (len(steps) + 1),
