@@ -114,7 +114,7 @@ def _memory(b, n, length):
 )
 def test_every_policy_variant_steps_equal_forward(kw):
     kw = {"num_banks": 1, **kw}
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=12, memory_length=5, memory_capacity=3, **kw)
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=12, memory_length=5, memory_capacity=3, **kw)
     t, b = 12, 3
     obs = torch.randint(0, 255, (t, b, 16, 16, 3), dtype=torch.uint8)
     prev_a, prev_r = torch.randint(-1, 4, (t, b)), torch.randn(t, b)
@@ -129,7 +129,9 @@ def test_every_policy_variant_steps_equal_forward(kw):
 
 
 def test_memoryless_policy_ignores_everything_but_the_observation():
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=12, memory_length=5, num_banks=0, core="none", context="episode")
+    net = TrialPolicy(
+        (16, 16, 3), 4, TINY, trial_steps=12, memory_length=5, num_banks=0, core="none", context="episode"
+    )
     obs = torch.randint(0, 255, (6, 2, 16, 16, 3), dtype=torch.uint8)
     start = torch.zeros(6, 2, dtype=torch.bool)
     a = net(obs, torch.randint(-1, 4, (6, 2)), torch.randn(6, 2), start, [])[0]
@@ -138,7 +140,7 @@ def test_memoryless_policy_ignores_everything_but_the_observation():
 
 
 def test_snail_cat_reads_the_bank():
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=12, memory_length=5, memory_capacity=3, memory_input="concat")
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=12, memory_length=5, memory_capacity=3, memory_input="concat")
     obs = torch.randint(0, 255, (4, 3, 16, 16, 3), dtype=torch.uint8)
     args = (obs, torch.randint(-1, 4, (4, 3)), torch.randn(4, 3), torch.zeros(4, 3, dtype=torch.bool))
     mem = _memory(3, 3, 5)

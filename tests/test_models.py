@@ -131,15 +131,15 @@ def test_read_pool_and_trunk_layers_are_checked_by_name():
     with pytest.raises(ConfigError, match="--model.read-film needs an agent with a memory reader"):
         validate(replace(smoke_preset(), agent="snail", model=replace(smoke_preset().model, read_film=True)))
     with pytest.raises(ConfigError, match="--model.read-film needs a memory reader"):
-        TrialPolicy((16, 16, 3), 4, replace(TINY, read_film=True), trial_len=4, memory_length=2, num_banks=0)
+        TrialPolicy((16, 16, 3), 4, replace(TINY, read_film=True), trial_steps=4, memory_length=2, num_banks=0)
 
 
 def test_film_starts_as_the_papers_function_and_then_modulates_the_history():
     """With gamma = beta = 0 the FiLM net computes what the paper's net with the same weights computes;
     with weights, a change of the bank changes the history's features only through the read-out."""
     torch.manual_seed(0)
-    plain = TrialPolicy((16, 16, 3), 4, TINY, trial_len=6, memory_length=5, num_banks=1)
-    film = TrialPolicy((16, 16, 3), 4, replace(TINY, read_film=True), trial_len=6, memory_length=5, num_banks=1)
+    plain = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=6, memory_length=5, num_banks=1)
+    film = TrialPolicy((16, 16, 3), 4, replace(TINY, read_film=True), trial_steps=6, memory_length=5, num_banks=1)
     missing, unexpected = film.load_state_dict(plain.state_dict(), strict=False)
     assert set(missing) == {"film.weight", "film.bias"} and not unexpected
     torch.nn.init.zeros_(film.film.weight)
@@ -168,7 +168,7 @@ def test_film_starts_as_the_papers_function_and_then_modulates_the_history():
 def test_policy_step_equals_forward(num_banks, encoder, pool, trunk):
     film = pool == "film"
     cfg = replace(TINY, encoder=encoder, read_pool="none" if film else pool, trunk_layers=trunk, read_film=film)
-    net = TrialPolicy((16, 16, 3), 4, cfg, trial_len=12, memory_length=5, num_banks=num_banks)
+    net = TrialPolicy((16, 16, 3), 4, cfg, trial_steps=12, memory_length=5, num_banks=num_banks)
     assert sum(isinstance(m, torch.nn.Linear) for m in net.trunk) == trunk
     if film:  # it starts as the paper's function; give it weights so that the test sees the modulation
         assert not net.film.weight.any()
@@ -187,7 +187,7 @@ def test_policy_step_equals_forward(num_banks, encoder, pool, trunk):
 
 
 def test_policy_refresh_memory_replaces_only_masked_slots():
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=8, memory_length=5, num_banks=1)
     mem_a, mem_b = _memory(), _memory(filled=(1, 1, 3))
     state = net.start(3, [mem_a], 8)
     mask = torch.tensor([False, False, True])
@@ -247,7 +247,7 @@ def test_keypoints_are_the_position_of_what_a_channel_detects():
 
 @pytest.mark.parametrize("grad", [True, False])
 def test_memory_cnn_grad_decides_whether_stored_frames_train_the_cnn(grad):
-    net = TrialPolicy((16, 16, 3), 4, replace(TINY, memory_cnn_grad=grad), trial_len=8, memory_length=5)
+    net = TrialPolicy((16, 16, 3), 4, replace(TINY, memory_cnn_grad=grad), trial_steps=8, memory_length=5)
     trajs, _ = net.embed_memory([_memory()])
     (trajs[0] * torch.randn_like(trajs[0])).sum().backward()  # not .sum(): a LayerNorm's output sums to 0
     cnn_grads = [p.grad for p in net.encoder.parameters()]
@@ -259,7 +259,7 @@ def test_memory_cnn_grad_decides_whether_stored_frames_train_the_cnn(grad):
 def test_checkpoints_from_before_the_memory_input_component_load():
     """The reader's parts sat on the policy (``obs_embed``, ``memory_phi``, ``readers``) and the core was
     called ``snail``: such a state dict loads into today's policy and computes the same numbers."""
-    net = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    net = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=8, memory_length=5, num_banks=1)
     renames = {"memory.obs_embed.": "obs_embed.", "memory.phi.": "memory_phi.", "memory.readers.": "readers."}
     renames["core."] = "snail."
     old = {}
@@ -267,7 +267,7 @@ def test_checkpoints_from_before_the_memory_input_component_load():
         new_prefix = next((p for p in renames if key.startswith(p)), None)
         old[key if new_prefix is None else renames[new_prefix] + key[len(new_prefix) :]] = value
     assert "readers.0.query" in old and "memory.readers.0.query" not in old
-    loaded = TrialPolicy((16, 16, 3), 4, TINY, trial_len=8, memory_length=5, num_banks=1)
+    loaded = TrialPolicy((16, 16, 3), 4, TINY, trial_steps=8, memory_length=5, num_banks=1)
     loaded.load_state_dict(old)
     obs = torch.randint(0, 255, (8, 3, 16, 16, 3), dtype=torch.uint8)
     args = (obs, torch.randint(-1, 4, (8, 3)), torch.randn(8, 3), torch.rand(8, 3) > 0.7, [_memory()])

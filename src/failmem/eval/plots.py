@@ -116,90 +116,104 @@ def plot_comparison(
     """A comparison's learning_curves.png (small multiples), success_by_episode.png (beside the oracle's
     curve on ``eval_tasks`` tasks of ``env_config``, where there is one) and error_modes.png, from the rows
     of learning_curves.csv, summary.csv and error_modes_during.csv (``failmem.experiments.compare``)."""
-    from failmem.eval.metrics import ERROR_MODES
+    colours = dict(zip(names, distinct_colours(len(names))))
+    _plot_learning_curves(names, colours, curve_rows, out)
+    if summary and k:
+        _plot_success_by_episode(colours, env_config, eval_tasks, summary, k, out)
+    if during_rows:
+        _plot_error_modes(names, colours, during_rows, eval_tasks, eval_during_tasks, out)
+
+
+def _plot_learning_curves(names, colours, curve_rows, out: Path) -> None:
     from failmem.eval.report import _seeds
 
-    colours = dict(zip(names, distinct_colours(len(names))))
     shown = [n for n in names if any(r["variant"] == n for r in curve_rows)]
-    if shown:
-        # Small multiples: one panel per variant, the first variant (the memory agent in the paper's specs)
-        # drawn in grey in every other panel for reference.
-        cols = min(3, len(shown))
-        rows_n = -(-len(shown) // cols)
-        fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.7 * rows_n), sharex=True, sharey=True)
-        axes = np.atleast_1d(axes).ravel()
-        ref = shown[0]
+    if not shown:
+        return
+    # Small multiples: one panel per variant, the first variant (the memory agent in the paper's specs)
+    # drawn in grey in every other panel for reference.
+    cols = min(3, len(shown))
+    rows_n = -(-len(shown) // cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.7 * rows_n), sharex=True, sharey=True)
+    axes = np.atleast_1d(axes).ravel()
+    ref = shown[0]
 
-        def curve(name):
-            rows = [r for r in curve_rows if r["variant"] == name]
-            return (
-                [r["env_steps"] for r in rows], [r["train_success"] for r in rows],
-                [r["lo"] for r in rows], [r["hi"] for r in rows], max(r["seeds"] for r in rows),
-            )  # fmt: skip
+    def curve(name):
+        rows = [r for r in curve_rows if r["variant"] == name]
+        return (
+            [r["env_steps"] for r in rows], [r["train_success"] for r in rows],
+            [r["lo"] for r in rows], [r["hi"] for r in rows], max(r["seeds"] for r in rows),
+        )  # fmt: skip
 
-        for ax, n in zip(axes, shown):
-            if n != ref:
-                x, y, _, _, _ = curve(ref)
-                ax.plot(x, y, color="0.6", lw=1, label=ref)
-            x, y, lo, hi, seeds = curve(n)
-            ax.plot(x, y, color=colours[n], label=n)
-            ax.fill_between(x, lo, hi, color=colours[n], alpha=0.2)
-            ax.set_title(f"{n} ({_seeds(seeds)})", fontsize=9)
-            ax.set_ylim(0, 1)
-            ax.grid(alpha=0.3)
-            if n != ref:
-                ax.legend(fontsize=6, loc="upper left")
-        for ax in axes[len(shown) :]:
-            ax.set_visible(False)
-        fig.supxlabel("env steps", fontsize=9)
-        fig.supylabel("training success (ended episodes)", fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / "learning_curves.png", dpi=120)
-        plt.close(fig)
-    if summary and k:
-        fig, ax = plt.subplots(figsize=(8.5, 4.5))
-        episodes = np.arange(1, k + 1)
-        # Each variant's points a little to the side of the episode, so that the intervals do not hide each other.
-        dodge = np.linspace(-0.2, 0.2, len(summary)) if len(summary) > 1 else np.zeros(1)
-        ref = reference_curve(env_config, eval_tasks, k)
-        if ref is not None:
-            ax.plot(episodes, ref, "k--", label="oracle")
-        for row, dx in zip(summary, dodge):
-            n = row["variant"]
-            m = [row[f"success_ep{i}"] for i in episodes]
-            err = [
-                [a - row[f"success_ep{i}_lo"] for i, a in zip(episodes, m)],
-                [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
-            ]
-            ax.errorbar(
-                episodes + dx,
-                m,
-                yerr=err,
-                color=colours[n],
-                marker="o",
-                capsize=3,
-                label=f"{n} ({_seeds(row['seeds'])})",
-            )
-        ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
-        fig.tight_layout()
-        fig.savefig(out / "success_by_episode.png", dpi=120)
-        plt.close(fig)
-    if during_rows:
-        fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(15.5, 3.6), sharey=True)
-        for ax, mode in zip(axes, ERROR_MODES):
-            for n in names:
-                rows = [r for r in during_rows if r["variant"] == n]
-                if rows:
-                    ax.plot(
-                        [r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n
-                    )
-            ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
-        axes[0].set_ylabel(f"held-out tasks ({eval_during_tasks}; final: {eval_tasks})")
-        axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
-        fig.tight_layout()
-        fig.savefig(out / "error_modes.png", dpi=120)
-        plt.close(fig)
+    for ax, n in zip(axes, shown):
+        if n != ref:
+            x, y, _, _, _ = curve(ref)
+            ax.plot(x, y, color="0.6", lw=1, label=ref)
+        x, y, lo, hi, seeds = curve(n)
+        ax.plot(x, y, color=colours[n], label=n)
+        ax.fill_between(x, lo, hi, color=colours[n], alpha=0.2)
+        ax.set_title(f"{n} ({_seeds(seeds)})", fontsize=9)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        if n != ref:
+            ax.legend(fontsize=6, loc="upper left")
+    for ax in axes[len(shown) :]:
+        ax.set_visible(False)
+    fig.supxlabel("env steps", fontsize=9)
+    fig.supylabel("training success (ended episodes)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "learning_curves.png", dpi=120)
+    plt.close(fig)
+
+
+def _plot_success_by_episode(colours, env_config, eval_tasks: int, summary, k: int, out: Path) -> None:
+    from failmem.eval.report import _seeds
+
+    fig, ax = plt.subplots(figsize=(8.5, 4.5))
+    episodes = np.arange(1, k + 1)
+    # Each variant's points a little to the side of the episode, so that the intervals do not hide each other.
+    dodge = np.linspace(-0.2, 0.2, len(summary)) if len(summary) > 1 else np.zeros(1)
+    ref = reference_curve(env_config, eval_tasks, k)
+    if ref is not None:
+        ax.plot(episodes, ref, "k--", label="oracle")
+    for row, dx in zip(summary, dodge):
+        n = row["variant"]
+        m = [row[f"success_ep{i}"] for i in episodes]
+        err = [
+            [a - row[f"success_ep{i}_lo"] for i, a in zip(episodes, m)],
+            [row[f"success_ep{i}_hi"] - a for i, a in zip(episodes, m)],
+        ]
+        ax.errorbar(
+            episodes + dx,
+            m,
+            yerr=err,
+            color=colours[n],
+            marker="o",
+            capsize=3,
+            label=f"{n} ({_seeds(row['seeds'])})",
+        )
+    ax.set(xlabel="test episode", ylabel="success", ylim=(0, 1.05), xticks=episodes, title="held-out tasks")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
+    fig.tight_layout()
+    fig.savefig(out / "success_by_episode.png", dpi=120)
+    plt.close(fig)
+
+
+def _plot_error_modes(names, colours, during_rows, eval_tasks: int, eval_during_tasks: int, out: Path) -> None:
+    from failmem.eval.metrics import ERROR_MODES
+
+    fig, axes = plt.subplots(1, len(ERROR_MODES), figsize=(15.5, 3.6), sharey=True)
+    for ax, mode in zip(axes, ERROR_MODES):
+        for n in names:
+            rows = [r for r in during_rows if r["variant"] == n]
+            if rows:
+                ax.plot([r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n)
+        ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
+    axes[0].set_ylabel(f"held-out tasks ({eval_during_tasks}; final: {eval_tasks})")
+    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
+    fig.tight_layout()
+    fig.savefig(out / "error_modes.png", dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -264,19 +264,7 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
         names = [v.name for v in spec.variants]
         (out / "runs.md").write_text(runs_markdown(run_rows, held_out, k, names, training, window))
 
-    summary = []
-    for v in spec.variants:
-        mine = [r for r in run_rows if r["variant"] == v.name]
-        if not mine:
-            continue
-        row = {"variant": v.name, "seeds": len(mine), "interval": "seeds" if len(mine) > 1 else "tasks"}
-        for key, _ in summary_columns(k):
-            m, lo, hi = mean_ci(r[key] for r in mine)
-            if len(mine) == 1:  # one seed: the 95% Wilson interval over its held-out tasks
-                lo, hi = task_ci[(v.name, mine[0]["seed"])][key]
-            lo, hi = max(lo, 0.0), min(hi, 1.0)  # proportions
-            row.update({key: round(m, 4), f"{key}_lo": round(lo, 4), f"{key}_hi": round(hi, 4)})
-        summary.append(row)
+    summary = _summary_rows(spec, run_rows, task_ci, k)
     _write_csv(out / "summary.csv", summary)
     if summary:
         (out / "summary.md").write_text(summary_markdown(summary, k))
@@ -286,35 +274,9 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
             minutes = [loop_s[(row["variant"], r["seed"])] / 60 for r in mine]
             table.append(row | {"env_steps": float(np.mean([r["env_steps"] for r in mine])), "minutes": minutes})
         (out / "table.md").write_text(results_table(table, k))
-
-    curve_rows = []
-    for name, per_seed in curves.items():
-        longest = max(per_seed, key=lambda c: len(c[0]))[0]
-        for i, step in enumerate(longest):
-            # Every run logs at the same env steps; a run still training enters as far as it got.
-            reached = [y[i] for s, y in per_seed if len(s) > i]
-            m, lo, hi = mean_ci(reached)
-            lo, hi = max(lo, 0.0), min(hi, 1.0)
-            curve_rows.append(
-                {
-                    "variant": name,
-                    "env_steps": int(step),
-                    "seeds": len(reached),
-                    "train_success": round(m, 4),
-                    "lo": round(lo, 4),
-                    "hi": round(hi, 4),
-                }
-            )
+    curve_rows = _curve_rows(curves)
     _write_csv(out / "learning_curves.csv", curve_rows)
-
-    during_rows = []
-    for name, by_step in during.items():
-        for step in sorted(by_step):
-            rows = by_step[step]
-            row = {"variant": name, "env_steps": step, "seeds": len(rows)}
-            for mode in ERROR_MODES:
-                row[mode] = round(mean_ci(float(r[mode]) for r in rows)[0], 4)
-            during_rows.append(row)
+    during_rows = _during_rows(during)
     _write_csv(out / "error_modes_during.csv", during_rows)
     write_claims(spec.claims_of, spec.claims_against, finished, out)
     from failmem.config import preset
@@ -332,6 +294,55 @@ def aggregate(spec: CompareSpec, out: Path, window: int = 20, finished_only: boo
         k,
     )
     return {"runs": len(run_rows), "planned": len(planned), "summary": summary, "k": k}
+
+
+def _summary_rows(spec: CompareSpec, run_rows: list[dict], task_ci: dict, k: int | None) -> list[dict]:
+    """Per variant with a finished run: the mean of each final figure over its seeds and its 95% interval
+    (over the seeds; with one seed, the Wilson interval over its held-out tasks)."""
+    summary = []
+    for v in spec.variants:
+        mine = [r for r in run_rows if r["variant"] == v.name]
+        if not mine:
+            continue
+        row = {"variant": v.name, "seeds": len(mine), "interval": "seeds" if len(mine) > 1 else "tasks"}
+        for key, _ in summary_columns(k):
+            m, lo, hi = mean_ci(r[key] for r in mine)
+            if len(mine) == 1:  # one seed: the 95% Wilson interval over its held-out tasks
+                lo, hi = task_ci[(v.name, mine[0]["seed"])][key]
+            lo, hi = max(lo, 0.0), min(hi, 1.0)  # proportions
+            row.update({key: round(m, 4), f"{key}_lo": round(lo, 4), f"{key}_hi": round(hi, 4)})
+        summary.append(row)
+    return summary
+
+
+def _curve_rows(curves: dict) -> list[dict]:
+    """Per variant and logged env step: the smoothed training success over the seeds that reached it."""
+    rows = []
+    for name, per_seed in curves.items():
+        longest = max(per_seed, key=lambda c: len(c[0]))[0]
+        for i, step in enumerate(longest):
+            # Every run logs at the same env steps; a run still training enters as far as it got.
+            reached = [y[i] for s, y in per_seed if len(s) > i]
+            m, lo, hi = mean_ci(reached)
+            lo, hi = max(lo, 0.0), min(hi, 1.0)
+            rows.append(
+                {"variant": name, "env_steps": int(step), "seeds": len(reached), "train_success": round(m, 4)}
+                | {"lo": round(lo, 4), "hi": round(hi, 4)}
+            )
+    return rows
+
+
+def _during_rows(during: dict) -> list[dict]:
+    """Per variant and evaluated env step: the mean of each error mode over the seeds evaluated there."""
+    out = []
+    for name, by_step in during.items():
+        for step in sorted(by_step):
+            rows = by_step[step]
+            row = {"variant": name, "env_steps": step, "seeds": len(rows)}
+            for mode in ERROR_MODES:
+                row[mode] = round(mean_ci(float(r[mode]) for r in rows)[0], 4)
+            out.append(row)
+    return out
 
 
 def oversubscription(

@@ -211,7 +211,7 @@ class TrialPolicy(nn.Module):
         obs_shape: (H, W, C).
         num_actions: size of the discrete action space.
         cfg: network sizes.
-        trial_len: T, which sizes SNAIL's dilations.
+        trial_steps: T, which sizes SNAIL's dilations.
         memory_length: L of the stored trajectories.
         num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: none).
         core: the history model (:mod:`failmem.models.cores`): snail, attn, gru or none.
@@ -231,7 +231,7 @@ class TrialPolicy(nn.Module):
         obs_shape,
         num_actions: int,
         cfg: ModelConfig,
-        trial_len: int,
+        trial_steps: int,
         memory_length: int,
         num_banks: int = 1,
         core: str = "snail",
@@ -252,7 +252,7 @@ class TrialPolicy(nn.Module):
         kind = memory_input_class(memory_input, num_banks, core)
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1 + kind.marks_memory_steps)
-        self.core = make_core(core, e, trial_len + kind.prefix_len(memory_capacity, memory_length), cfg)
+        self.core = make_core(core, e, trial_steps + kind.prefix_len(memory_capacity, memory_length), cfg)
         self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
         self.memory = kind(num_banks, cfg.cnn_dim, num_actions, e, memory_length, memory_capacity, cfg)
         trunk = [nn.Linear(cfg.hidden + self.memory.read_dim, cfg.hidden), nn.ReLU()]
