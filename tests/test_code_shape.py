@@ -33,5 +33,7 @@ def test_no_function_is_longer_than_80_lines():
 
 
 def test_the_check_finds_a_long_function(tmp_path):
-    (tmp_path / "m.py").write_text("def f():\n    '''doc'''\n" + "    x = 1\n" * 81 + "\n\ndef g():\n    # long: why\n" + "    x = 1\n" * 90)
+    long_one = "def f():\n    '''doc'''\n" + "    x = 1\n" * 81
+    said_why = "\n\ndef g():\n    # long: why\n" + "    x = 1\n" * 90
+    (tmp_path / "m.py").write_text(long_one + said_why)
     assert long_functions(tmp_path) == [f"{tmp_path.name}/m.py:1 f (82 lines)"]

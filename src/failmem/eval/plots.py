@@ -209,7 +209,7 @@ def _plot_error_modes(names, colours, during_rows, eval_tasks: int, eval_during_
             if rows:
                 ax.plot([r["env_steps"] for r in rows], [r[mode] for r in rows], color=colours[n], marker=".", label=n)
         ax.set(title=mode, xlabel="env steps", ylim=(0, 1))
-    axes[0].set_ylabel(f"held-out tasks ({eval_during_tasks}; final: {eval_tasks})")
+    axes[0].set_ylabel(f"tasks ({eval_during_tasks} during training; final: {eval_tasks} held out)")
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
     fig.tight_layout()
     fig.savefig(out / "error_modes.png", dpi=120)
