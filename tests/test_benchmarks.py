@@ -290,3 +290,21 @@ def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_prob
     arm = json.loads(run("benchmarks/arm_view.py", "--views", "1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40", *tiny))
     assert [r["view"] for r in arm] == ["1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40"]
     assert all(r["balls"] == 30 and 0 < r["pixels"] and 0 <= r["probe_accuracy"] <= r["xy_accuracy"] <= 1 for r in arm)
+
+
+def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar(tmp_path):
+    """A bar every agent meets stops at the first evaluation (on the validation tasks), then reads the test
+    once; a bar none meets trains the whole budget. Minutes, env steps and gradient steps are reported."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("time_to_bar", ROOT / "benchmarks" / "time_to_bar.py")
+    ttb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ttb)
+    flags = ["--preset", "smoke", "--threads", "1", "--total-steps", "240"]
+    common = ["--every", "80", "--val-tasks", "8", "--test-tasks", "8"]
+    easy = ttb.main([*common, "--bar", "0,0,0", "--end-same", "1", "--", *flags, "--run-dir", str(tmp_path / "a")])
+    assert easy["met"] and easy["env_steps"] == 80 and len(easy["evaluations"]) == 1
+    assert easy["gradient_steps"] == 1 * 2 * 2  # one rollout, 2 epochs x 2 minibatches (smoke)
+    assert easy["test"]["n_tasks"] == 8
+    hard = ttb.main([*common, "--bar", "1,1,1", "--end-same", "0", "--", *flags, "--run-dir", str(tmp_path / "b")])
+    assert not hard["met"] and hard["env_steps"] == 240 and len(hard["evaluations"]) == 3
