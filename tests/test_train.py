@@ -654,7 +654,7 @@ def test_eval_of_a_smoke_run_takes_its_own_split_by_default(tmp_path):
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["--gridworld.num-test-tasks", "10000000"], "must be at most 1,000,000 (got 10,000 + 10,000,000)"),
+        (["--gridworld.num-test-tasks", "10000000"], "must be at most 1,000,000 (got 10,000 + 10,000,000 + 500)"),
         (["--ppo.num-trials", "4", "--ppo.minibatch-trials", "999"], "--ppo.minibatch-trials (999) must be at most"),
     ],
 )

@@ -367,29 +367,28 @@ def validate(cfg: TrainConfig) -> None:
             )
 
 
-def _flag_from_argv(argv: list[str], flag: str, default: str | None) -> str | None:
-    """The value of ``flag`` in ``argv`` (the last one given, as for every other flag), else ``default``."""
-    found = default
-    for i, arg in enumerate(argv):
-        if arg == flag and i + 1 < len(argv):
-            found = argv[i + 1]
-        elif arg.startswith(flag + "="):
-            found = arg.split("=", 1)[1]
-    return found
+@dataclass
+class _Base:
+    """The flags that pick ``failmem train``'s defaults (:func:`preset`), parsed first; every other flag
+    then overrides a field of those defaults."""
+
+    preset: str = "cpu"
+    env: str = "gridworld"
+    agent: str = "memory"
+    recipe: str | None = None
 
 
 def parse_train_config(argv: list[str], prog: str = "failmem train") -> TrainConfig:
     """``failmem train``'s flags: ``--preset NAME`` and ``--recipe RULE`` (for ``--env ENV`` and ``--agent
-    AGENT``) pick the defaults (:func:`preset`); every other flag overrides a field."""
+    AGENT``) pick the defaults (:func:`preset`); every other flag overrides a field. Both passes are tyro's
+    parser, so ``--preset=paper`` and ``--preset paper`` mean the same, and the last one given wins."""
     import tyro
 
-    name = _flag_from_argv(argv, "--preset", "cpu")
-    base = preset(
-        name,
-        _flag_from_argv(argv, "--env", "gridworld"),
-        _flag_from_argv(argv, "--agent", "memory"),
-        _flag_from_argv(argv, "--recipe", None),
-    )
+    if any(a in ("-h", "--help") for a in argv):  # the help lists every field, with the cpu preset's defaults
+        first = _Base()
+    else:
+        first, _ = tyro.cli(_Base, args=argv, return_unknown_args=True, prog=prog)
+    base = preset(first.preset, first.env, first.agent, first.recipe)
     cfg = tyro.cli(TrainConfig, default=base, args=argv, prog=prog, description=(TrainConfig.__doc__ or "").strip())
     return dataclasses.replace(cfg, preset=base.preset)  # an earlier preset's name (PRESET_ALIASES) is its preset
 
