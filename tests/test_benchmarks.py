@@ -308,3 +308,17 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
     assert easy["test"]["n_tasks"] == 8
     hard = ttb.main([*common, "--bar", "1,1,1", "--end-same", "0", "--", *flags, "--run-dir", str(tmp_path / "b")])
     assert not hard["met"] and hard["env_steps"] == 240 and len(hard["evaluations"]) == 3
+
+
+def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("corridor_bench", ROOT / "benchmarks" / "corridor.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = bench.main(["--steps", "10", "--runs", str(tmp_path), "--", "--preset", "smoke", "--eval.tasks", "8"])
+    runs = out["runs"]
+    assert [r["recipe"] for r in runs] == ["paper", "label-free"]
+    for r in runs:
+        assert len(r["success_by_episode"]) == len(r["optimum"]) and r["optimum"][-1] == 1.0
+        assert r["gap_ep3"] == round(r["optimum"][2] - r["success_by_episode"][2], 3)

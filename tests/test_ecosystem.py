@@ -12,6 +12,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
+from conftest import run_cli
 
 from failmem.envs.trial_wrapper import TrialWrapper
 
@@ -229,3 +230,26 @@ def test_peers_benchmark_trains_and_evaluates_a_peer_with_the_protocol(tmp_path)
     peer = doc["agents"]["sb3-lstm"]
     assert peer["env_steps"] >= 320 and len(peer["eval"]["success_by_episode"]) == 5
     assert (tmp_path / "peers.md").read_text().count("| sb3-lstm |") == 1
+
+
+def test_a_users_env_without_a_teacher_trains_by_the_default_and_says_which_rule(tmp_path):
+    """tests/corridor.py, a task written from docs/tasks.md alone (no teacher, no goal label, a hit label):
+    it is a TaskEnv with disjoint splits, its optimum is 1/3, 2/3, 1, 1, 1, and ``failmem train --env
+    corridor:make`` trains it by the rule for envs without a teacher, its log line naming the rule."""
+    import corridor
+
+    from failmem.envs.base import check_task_env
+    from failmem.recovery import default_recipe
+
+    env = corridor.make(None, 4)
+    check_task_env(env)
+    assert len(env.val_tasks) == corridor.NUM_VAL and not hasattr(env, "untried_moves")
+    best = corridor.optimal_curve(env.test_tasks)
+    assert 0.2 < best[0] < 0.5 and 0.55 < best[1] < 0.8 and best[2:] == [1.0, 1.0, 1.0]
+    run = tmp_path / "run"
+    proc = run_cli("train", "--env", "corridor:make", "--preset", "smoke", "--run-dir", str(run), "--threads", "1")
+    rule = default_recipe("cpu", "corridor:make")
+    assert json.loads((run / "config.json").read_text())["recipe"] == rule
+    assert f"offers no teacher (the scripted oracle's move, untried_moves), so it trains by the {rule} rule" in (
+        proc.stdout
+    )

@@ -95,8 +95,8 @@ TEACHER_ENVS = ("gridworld", "miniworld", "reacher")
 
 #: The log line of a run on an env without a teacher (the paper's rule, not by choice).
 NO_TEACHER = (
-    "--env {env} offers no teacher (the scripted oracle's move, untried_moves), so it trains by the paper's rule; "
-    "to offer one, pass GymTaskAdapter(..., teacher=fn) (docs/tasks.md)"
+    "--env {env} offers no teacher (the scripted oracle's move, untried_moves), so it trains by the {rule} rule "
+    "(--recipe label-free: all that needs no label); to offer one, pass GymTaskAdapter(..., teacher=fn) (docs/tasks.md)"
 )
 
 

@@ -364,8 +364,8 @@ class RunLog:
                 f"{cfg.recipe} recipe) in {run_dir} at env step {start_steps:,}",
                 flush=True,
             )
-        if not quiet and cfg.recipe == "paper" and not env_offers_teacher(cfg.env):
-            print(NO_TEACHER.format(env=cfg.env), flush=True)
+        if not quiet and cfg.recipe != "recovery" and not env_offers_teacher(cfg.env):
+            print(NO_TEACHER.format(env=cfg.env, rule=cfg.recipe), flush=True)
 
     def progress(self, row: dict) -> None:
         self.csv.writerow(row)
