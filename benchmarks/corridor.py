@@ -36,7 +36,7 @@ def train_one(agent: str, recipe: str, steps: int, seed: int, threads: int, run_
     start = time.perf_counter()
     trainer = Trainer(cfg, quiet=True)
     summary = trainer.run()
-    best = corridor.optimal_curve(trainer.env.test_tasks[: cfg.eval.tasks])  # the tasks the evaluation read
+    best = corridor.optimal_curve(trainer.env.test_tasks[: cfg.eval.tasks], cfg.eval.episodes)  # the tasks it read
     got = summary["success_by_episode"]
     return {
         "agent": agent,
