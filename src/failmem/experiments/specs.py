@@ -293,6 +293,7 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5-goal", "snail", (*K5, "--ppo.goal-coef", "0.5")),
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
             Variant("snail-k5-avoid", "snail", (*K5, "--ppo.avoidable-penalty", "1.0")),
+            Variant("memory-k5-avoid", "memory", (*K5, "--ppo.avoidable-penalty", "1.0")),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -301,8 +302,9 @@ SPECS: dict[str, CompareSpec] = {
         "or by hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with "
         "a reader), lr 5e-4; snail-k5, rl2-k5 and memory-k5 on trials shaped like their test (5 episodes; "
         "memory-k5's bank empty at each trial's start); snail-k5-goal adds the goal head on its hindsight label "
-        "(the object the trial's success ended on), snail-k5-avoid a penalty of 1 on each failure the trial's "
-        "record shows avoidable (a timeout, a trap shown before, a failure after the goal was found)",
+        "(the object the trial's success ended on), snail-k5-avoid and memory-k5-avoid a penalty of 1 on each "
+        "failure the trial's record shows avoidable (a timeout, a trap shown before, a failure after the goal was "
+        "found)",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     "smoke": CompareSpec(
