@@ -271,23 +271,24 @@ def test_pixel_loop_and_profile_train_run_at_the_smoke_preset():
 
 
 def test_room_render_times_a_frame_by_msaa_samples():
-    rows = json.loads(run("benchmarks/room_render.py", "--frames", "3", "--samples", "1", "--json"))
+    rows = json.loads(run("benchmarks/archive/room_render.py", "--frames", "3", "--samples", "1", "--json"))
     assert [r["samples"] for r in rows] == ["MiniWorld's (8)", 1] and all(r["ms_per_frame"] > 0 for r in rows)
     assert 0 <= rows[1]["pixels_differing"] <= 1
 
 
 def test_bf16_convs_times_both_precisions_and_says_whether_bf16_is_native():
-    out = json.loads(run("benchmarks/bf16_convs.py", "--frames", "4", "--repeats", "1", "--encoders", "nature"))
+    out = json.loads(run("benchmarks/archive/bf16_convs.py", "--frames", "4", "--repeats", "1", "--encoders", "nature"))
     assert set(out["nature_48px_ms"]) == {"fp32", "bf16"} and all(v > 0 for v in out["nature_48px_ms"].values())
     assert isinstance(out["native_bf16"], bool) and "impala_64px_ms" not in out
 
 
 def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_probe():
     tiny = ("--frames", "60", "--epochs", "1", "--json")
-    room = json.loads(run("benchmarks/room_view.py", "--heights", "1.5", "0.8", *tiny))
+    room = json.loads(run("benchmarks/archive/room_view.py", "--heights", "1.5", "0.8", *tiny))
     assert [r["cam_height"] for r in room] == [1.5, 0.8]
     assert room[1]["pixels"] > room[0]["pixels"]  # the lower camera draws the boxes in front larger
-    arm = json.loads(run("benchmarks/arm_view.py", "--views", "1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40", *tiny))
+    views = ("1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40")
+    arm = json.loads(run("benchmarks/archive/arm_view.py", "--views", *views, *tiny))
     assert [r["view"] for r in arm] == ["1.2,0,0.9@0.4,0,0@50", "0.45,0,1.25@0.45,0,0@40"]
     assert all(r["balls"] == 30 and 0 < r["pixels"] and 0 <= r["probe_accuracy"] <= r["xy_accuracy"] <= 1 for r in arm)
 

@@ -79,7 +79,7 @@ def test_miniworld_touch_is_a_real_contact_and_ends_the_episode():
 
 def test_the_room_camera_height_decides_whether_a_box_ahead_is_seen():
     """A 0.6 m box about a metre ahead lies below MiniWorld's view from 1.5 m; the cpu preset's 0.8 m camera
-    draws it (benchmarks/room_view.py), in the env's frames and in the bank's frames of stored poses alike."""
+    draws it (benchmarks/archive/room_view.py), in the env's frames and in the bank's frames of stored poses alike."""
     task = next(t for t in range(200) if layout(MiniWorldConfig(), t)["boxes"][0][0] > 1.6)
     red = {}
     for h in (1.5, 0.8):
@@ -111,7 +111,7 @@ def test_miniworld_actions_and_timeout():
 
 def test_the_arm_field_of_view_draws_its_balls_larger_when_narrower():
     """``--reacher.cam-fov``: the same state drawn with a narrower view shows more ball pixels (the
-    benchmark that measured it, benchmarks/arm_view.py), in the env's frames and the bank's alike."""
+    benchmark that measured it, benchmarks/archive/arm_view.py), in the env's frames and the bank's alike."""
     counts = {}
     for fov in (50.0, 30.0):
         env = URReacherEnv(cfg=ReacherConfig(obs_px=48, cam_fov=fov))

@@ -230,7 +230,7 @@ PIXEL_ENVS = ("miniworld", "reacher")
 
 
 #: The cpu preset's camera for the arm: straight down from 1.25 m over the middle of the balls' region, 40
-#: degrees of view (the whole workspace in the frame; ``benchmarks/arm_view.py``, docs/presets.md).
+#: degrees of view (the whole workspace in the frame; ``benchmarks/archive/arm_view.py``, docs/presets.md).
 ARM_TOP_CAMERA = {"cam_eye": (0.45, 0.0, 1.25), "cam_target": (0.45, 0.0, 0.0), "cam_fov": 40.0}
 
 
@@ -258,8 +258,8 @@ def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
     return dataclasses.replace(
         cfg,
         env=env,
-        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/room_view.py
-        # the arm from above (benchmarks/arm_view.py), on 10,000 training tasks (the paper's 1,000 are learnt by
+        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/archive/room_view.py
+        # the arm from above (benchmarks/archive/arm_view.py), on 10,000 training tasks (the paper's 1,000 are learnt by
         # heart: held out, 0.66 against 0.80 by the fifth episode at 2M steps; docs/results/pixel-recovery.md)
         reacher=dataclasses.replace(cfg.reacher, obs_px=48, num_train_tasks=10_000, **ARM_TOP_CAMERA),
         total_steps=6_000_000,

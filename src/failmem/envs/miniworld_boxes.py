@@ -56,7 +56,7 @@ class MiniWorldConfig:
     cam_height: float = 1.5
     """Height of the agent's camera, metres (MiniWorld's agent: 1.5, level, 60 degrees of view). From 1.5 m
     a box of 0.6 m near the agent lies mostly below the view: the ``cpu`` preset lowers it to 0.8, where
-    the boxes in front are drawn 4.8 times larger (docs/presets.md, ``benchmarks/room_view.py``)."""
+    the boxes in front are drawn 4.8 times larger (docs/presets.md, ``benchmarks/archive/room_view.py``)."""
     max_episode_steps: int = 80
     num_train_tasks: int = 10_000
     num_test_tasks: int = 1_000

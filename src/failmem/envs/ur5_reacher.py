@@ -128,7 +128,7 @@ class ReacherConfig:
     obs_px: int = 64
     cam_fov: float = 50.0
     """The camera's vertical field of view, degrees (a smaller one draws the balls larger:
-    ``benchmarks/arm_view.py``)."""
+    ``benchmarks/archive/arm_view.py``)."""
     cam_eye: tuple[float, float, float] = (1.2, 0.0, 0.9)
     """Where the camera is, metres (the arm's base at the origin, the balls' region in +x): by default in
     front of the table, facing the arm, and above it."""

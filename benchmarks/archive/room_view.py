@@ -12,7 +12,7 @@ anywhere in the room, not inside a box):
   frequent move. One frame cannot show a box behind the agent, so no height reaches 1; a height where the
   probe stays at the majority answer is one where the encoder does not find the boxes at all.
 
-    python benchmarks/room_view.py [--heights 1.5 0.8] [--px 48] [--frames 6000] [--epochs 6]
+    python benchmarks/archive/room_view.py [--heights 1.5 0.8] [--px 48] [--frames 6000] [--epochs 6]
 
 Prints one markdown table (and ``--json``). About 50 s per height at the defaults on one thread.
 """

@@ -1,6 +1,6 @@
 """Measured size of the paper-scale memory bank: 40,000 tasks x 8 episodes x L steps.
 
-    python benchmarks/memory_bank_size.py [--length 6]
+    python benchmarks/archive/memory_bank_size.py [--length 6]
 
 Prints the bytes held by the stored arrays and the whole allocation (tracemalloc), against the raw-pixel
 figure (64x64x3 uint8 frames) that storing observations would need.

@@ -6,7 +6,7 @@ steps in training. This probe trains encoder + MLP head by cross-entropy to imit
 towards the nearest block (any shortest-path move counts as right) on frames of random training tasks with
 the agent at a random free cell, and reports the accuracy on held-out tasks after each budget of frames.
 
-    python benchmarks/navigation_probe.py [--encoders small,small-coords,...] [--steps 600] [--threads 1]
+    python benchmarks/archive/navigation_probe.py [--encoders small,small-coords,...] [--steps 600] [--threads 1]
 
 With ``--run RUN_DIR`` it instead measures a trained policy on the same question: on 2,000 frames of
 held-out tasks (agent at a random free cell, first step of an episode, empty bank), how often its most

@@ -1,6 +1,6 @@
 """fp32 against bf16 autocast for the pixel encoders on this CPU: what ``--model.bf16 auto`` decides.
 
-    python benchmarks/bf16_convs.py [--frames 256] [--threads 1] [--repeats 5] [--encoders nature impala]
+    python benchmarks/archive/bf16_convs.py [--frames 256] [--threads 1] [--repeats 5] [--encoders nature impala]
 
 Times one forward and backward of each encoder (the DQN CNN of the room's and the arm's cpu preset at
 48x48, the IMPALA-CNN of the paper preset at 64x64) over a batch of uint8 frames, in fp32 and under bf16

@@ -12,7 +12,7 @@ of random training tasks:
   answers scored on the move's part in the table's plane only (one of 9: is the tip shown where it is
   against the ball), against its most frequent part.
 
-    python benchmarks/arm_view.py [--views 1.2,0,0.9@0.4,0,0@50 0.45,0,1.25@0.45,0,0@40] [--px 48]  (default:
+    python benchmarks/archive/arm_view.py [--views 1.2,0,0.9@0.4,0,0@50 0.45,0,1.25@0.45,0,0@40] [--px 48]  (default:
                                   the paper preset's camera against the cpu preset's, ARM_TOP_CAMERA)
                                   [--frames 6000] [--epochs 6]
 """

@@ -1,7 +1,7 @@
 """Training rollouts of a run's checkpoint with its weights frozen: how much of the rollout-to-rollout
 swing of the training return is the tasks drawn, and how much is the policy? (a diagnostic)
 
-    python benchmarks/fixed_weight_rollouts.py RUN_DIR [--rollouts 6] [--threads 1]
+    python benchmarks/archive/fixed_weight_rollouts.py RUN_DIR [--rollouts 6] [--threads 1]
 
 First it draws fresh tasks for each rollout (as training does, banks as saved, not written); then it
 repeats one draw of tasks. For each rollout it prints the mean trial return and how many of the B trials
@@ -10,7 +10,12 @@ returned more than 5 (more than one goal hit).
 
 from __future__ import annotations
 
-from run_cli import emit, parse, run_parser
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/, for run_cli
+
+from run_cli import emit, parse, run_parser  # noqa: E402
 
 from failmem.algos.agents import NetAgent
 from failmem.train import trainer_from_run

@@ -5,7 +5,7 @@ random actions) and of the whole training loop with the learner running (``failm
 env's CPU preset, banks full). Each figure is one run of the command shown; run this with the machine
 otherwise idle.
 
-    python benchmarks/env_workers.py [--envs miniworld,reacher] [--workers 0,1,2] [--num-envs 16]
+    python benchmarks/archive/env_workers.py [--envs miniworld,reacher] [--workers 0,1,2] [--num-envs 16]
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ MiniWorld draws its observations into a framebuffer with 8 MSAA samples. This sw
 whether the frames differ from the env's own (under llvmpipe, the software rasteriser of a CPU machine,
 they do not: the samples are not a lever there).
 
-    python benchmarks/room_render.py [--px 48] [--frames 300] [--samples 1 2 4 8]
+    python benchmarks/archive/room_render.py [--px 48] [--frames 300] [--samples 1 2 4 8]
 """
 
 from __future__ import annotations
