@@ -57,7 +57,7 @@ def _rollout(write: str):
     env = GridworldBatch(cfg, 4)
     spec = agent_spec("memory")
     banks = make_banks(spec, env, 8, 4)
-    net = make_policy(spec, env, TINY, 24, 4, goal_classes=3, hit_classes=4, path_head=True)
+    net = make_policy(spec, env, TINY, 24, 4, goal_classes=3, hit_classes=4, path_head=True, reach_classes=3)
     gen = torch.Generator().manual_seed(0)
     tasks = np.array([0, 1, 2, 3])
     for _ in range(2):
@@ -116,7 +116,7 @@ def test_the_heads_leave_the_policy_and_the_cached_step_unchanged():
         logits2, values2, heads = net(*args, aux=True)
     assert torch.equal(logits, logits2) and torch.equal(values, values2)
     assert heads["goal"].shape == (24, 4, 3) and heads["hit"][0].shape == (8, 4, 4)
-    assert heads["path"].shape == (24, 4, 4)
+    assert heads["path"].shape == (24, 4, 4) and heads["reach"].shape == (24, 4, 3, 4)
     # The rollout's log-probabilities (the cached step) are the full pass's: the first ratio is 1.
     ppo = PPO(net, PPOConfig(epochs=1, minibatch_trials=4, goal_coef=0.5, hit_coef=0.5, path_coef=0.5))
     moves = path_labels(env, batch, "goal", own_record=False)
@@ -559,3 +559,69 @@ def test_the_goal_loss_skips_the_trials_without_a_label():
     torch.testing.assert_close(out["goal_loss"], F.cross_entropy(kept, target))
     none = aux_losses({"goal": logits}, torch.tensor([-1, -1, -1]), [])
     assert none["goal_loss"].item() == 0.0 and none["goal_acc"].item() == 0.0
+
+
+def _reach_record():
+    """One trial, by hand: trap 0, trap 1, then the goal 2, and a step cut by the trial's end."""
+    from test_trials_and_eval import _record
+
+    N, S, TR, C = Outcome.NONE, Outcome.SUCCESS, Outcome.TRAP, Outcome.CUT
+    return _record(outcome=[[N, TR, N, TR, N, N, S, C]], hit=[[-1, 0, -1, 1, -1, -1, 2, -1]])
+
+
+def test_the_reach_labels_come_from_the_record_alone():
+    """Each step's label is the object its episode ended on (none for the cut one), and the target is the one
+    object the trial has not shown to fail: after both traps, and after the goal was found, object 2."""
+    from failmem.algos.labels import reach_labels
+
+    batch = _reach_record()
+    ended_on, target = reach_labels(batch, 3, own_record=True)
+    assert ended_on[:, 0].tolist() == [0, 0, 1, 1, 2, 2, 2, -1]
+    assert target[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, 2]
+    _, unseen = reach_labels(batch, 3, own_record=False)  # a context that does not span the trial, no bank
+    assert (unseen == -1).all()
+
+
+def test_the_reach_loss_and_its_distillation_by_hand():
+    from failmem.algos.losses import reach_distil_loss, reach_losses
+
+    gen = torch.Generator().manual_seed(3)
+    t, b, x, a = 4, 2, 3, 4
+    reach = torch.randn(t, b, x, a, generator=gen)
+    logits = torch.randn(t, b, a, generator=gen)
+    actions = torch.randint(0, a, (t, b), generator=gen)
+    ended_on = torch.tensor([[0, -1], [0, 2], [1, 2], [-1, 2]])
+    out = reach_losses(reach, actions, ended_on)
+    rows = [(i, j) for i in range(t) for j in range(b) if ended_on[i, j] >= 0]
+    want = sum(F.cross_entropy(reach[i, j, ended_on[i, j]][None], actions[i, j][None]) for i, j in rows) / len(rows)
+    torch.testing.assert_close(out["reach_loss"], want)
+    target = torch.tensor([[-1, 1], [-1, -1], [2, -1], [-1, -1]])
+    got = reach_distil_loss(logits, reach, target)
+    want = (
+        sum(
+            distil_loss(
+                logits[i, j][None, None], reach[i, j, target[i, j]][None, None], torch.ones(1, 1, dtype=torch.bool)
+            )
+            for i, j in [(0, 1), (2, 0)]
+        )
+        / 2
+    )
+    torch.testing.assert_close(got, want)
+
+
+def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path):
+    """On a small grid whose episodes end on blocks: the reach head's loss and its distillation are logged, and
+    the first epoch still replays the rollout exactly."""
+    import csv
+    from dataclasses import replace
+
+    from failmem.config import preset
+    from failmem.train import Trainer
+
+    cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
+    cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
+    cfg = replace(cfg, ppo=replace(cfg.ppo, trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5))
+    Trainer(cfg, quiet=True).run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
+    assert any(float(r["reach_loss"]) > 0 for r in rows) and all(r["reach_distil_loss"] != "" for r in rows)

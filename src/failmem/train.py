@@ -19,7 +19,7 @@ import torch
 
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
-from failmem.algos.labels import path_labels
+from failmem.algos.labels import path_labels, reach_labels
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
@@ -163,7 +163,12 @@ class Trainer:
     def rollout_tensors(self, batch, share_frames: bool = True) -> RolloutTensors:
         """A rollout as the PPO update takes it, with the path head's labels where the run trains one."""
         moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
-        return RolloutTensors.from_batch(batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves)
+        reach = None
+        if self.cfg.ppo.reach_coef > 0:
+            reach = reach_labels(batch, self.env.num_objects, own_record=self.net.context == "trial")
+        return RolloutTensors.from_batch(
+            batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
+        )
 
     def iterate(self) -> dict:
         t0 = time.perf_counter()

@@ -102,15 +102,18 @@ class TrialBatch:
             yield int(b), int(first[b]), int(t), Outcome(int(self.outcome[t, b]))
             first[b] = t + 1
 
-    def shown_outcomes(self, num_objects: int, own_record: bool) -> np.ndarray:
+    def shown_outcomes(self, num_objects: int, own_record: bool, goal: np.ndarray | None = None) -> np.ndarray:
         """What the agent had been shown about each object at each step: int8 [T, B, X], 1 where a stored or
         earlier episode ended on the object as a trap, 2 where one ended on it as the goal, 0 elsewhere.
 
         The stored episodes are those of the bank snapshots the step's episode read (``memory_by_episode``,
         else ``memory``) and their ``hits``; with ``own_record`` (a context that spans the trial), also the
-        trial's earlier episodes that ended on an object. Telling the goal from a trap reads ``goal``: a
-        privileged label for training only (``--ppo.path-target untried``)."""
-        if self.goal is None:
+        trial's earlier episodes that ended on an object. Telling the goal from a trap reads ``goal`` (default:
+        the env's, a privileged label for training only, ``--ppo.path-target untried``); given the record's
+        own, :meth:`found_goal`, the same array comes from what was shown alone (an object shown by a success
+        is the goal, by a failure a trap)."""
+        goal = self.goal if goal is None else goal
+        if goal is None:
             raise ValueError("shown_outcomes needs each trial's goal (the env reports no goal)")
         objects = np.arange(num_objects)
         shown = np.zeros((self.num_steps, self.num_trials, num_objects), bool)
@@ -125,7 +128,7 @@ class TrialBatch:
             ended = (self.outcome == Outcome.TRAP) | (self.outcome == Outcome.SUCCESS)
             hits = (self.hit[..., None] == objects) & ended[..., None]  # [T, B, X]
             shown |= np.cumsum(hits, 0) - hits > 0  # known from the step after the hit
-        is_goal = objects == self.goal[:, None]  # [B, X]
+        is_goal = objects == np.asarray(goal)[:, None]  # [B, X]
         return np.where(shown, np.where(is_goal, 2, 1), 0).astype(np.int8)
 
     def found_goal(self) -> np.ndarray:
@@ -139,6 +142,16 @@ class TrialBatch:
         cols = np.flatnonzero(any_won)
         found[cols] = self.hit[first[cols], cols]
         return found
+
+    def ended_on(self) -> np.ndarray:
+        """int64 [T, B]: the object each step's episode ended on (the hit of its last step, success or trap),
+        -1 where it timed out, was cut by the trial's end, or on padding. Hindsight: every step of a walk
+        that ended on object j is a step of a walk to j (the reach head's label)."""
+        out = np.full(self.hit.shape, -1, np.int64)
+        for b, first, last, outcome in self.episodes():
+            if outcome in (Outcome.SUCCESS, Outcome.TRAP):
+                out[first : last + 1, b] = self.hit[last, b]
+        return out
 
     def avoidable_failures(self) -> np.ndarray:
         """bool [T, B]: the steps that end a failure the trial's own record shows was avoidable: a timeout,

@@ -123,6 +123,7 @@ def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
         goal_classes=x if cfg.ppo.goal_coef > 0 else 0,
         hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
         path_head=cfg.ppo.path_coef > 0,
+        reach_classes=x if cfg.ppo.reach_coef > 0 else 0,
     )  # fmt: skip
 
 
@@ -152,6 +153,7 @@ def make_policy(
     goal_classes: int = 0,
     hit_classes: int = 0,
     path_head: bool = False,
+    reach_classes: int = 0,
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
@@ -172,6 +174,7 @@ def make_policy(
         goal_classes=goal_classes,
         hit_classes=hit_classes,
         path_head=path_head,
+        reach_classes=reach_classes,
     )
 
 

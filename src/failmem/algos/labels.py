@@ -31,11 +31,33 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
             f"--ppo.hit-coef reads the memory reader's trajectory vectors; --agent {agent} has none "
             "(use memory, memory-sf or memory-sf-mix)"
         )
+    if ppo.reach_coef > 0 and not env.num_objects:
+        raise ConfigError(
+            f"--ppo.reach-coef relabels each episode by the object it ended on and needs an env that names them "
+            f"(num_objects, info 'hit'); {env_name} does not"
+        )
     if ppo.path_coef > 0 and not callable(getattr(env, TEACHER_METHOD, None)):
         raise ConfigError(
             f"--ppo.path-coef needs an env that offers a teacher ({TEACHER_METHOD}: the built-in envs do, a user's env "
             f"through GymTaskAdapter(..., teacher=fn)); --env {env_name} does not (use --recipe paper)"
         )
+
+
+def reach_labels(batch, num_objects: int, own_record: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The reach head's labels of a rollout, from the record alone (no teacher, no hidden goal): the object
+    each step's episode ended on, int64 [T, B] (-1: none; :meth:`failmem.trials.TrialBatch.ended_on`), and
+    the one object what the agent was shown leaves not shown to fail, int64 [T, B] (-1 where none or
+    several are left: the distillation's target). What was shown is its bank snapshots and, with
+    ``own_record`` (a context that spans the trial), the trial's earlier episodes, the goal told from a trap
+    by the trial's own success (:meth:`failmem.trials.TrialBatch.found_goal`)."""
+    known = batch.shown_outcomes(num_objects, own_record=own_record, goal=batch.found_goal())  # [T, B, X]
+    goal_shown = (known == 2).any(-1, keepdims=True)
+    candidate = np.where(goal_shown, known == 2, known != 1)
+    one = candidate.sum(-1) == 1
+    target = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
+    if batch.valid is not None:
+        target[~batch.valid] = -1
+    return batch.ended_on(), target
 
 
 def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:

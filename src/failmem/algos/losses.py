@@ -78,25 +78,71 @@ def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Te
     return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
 
 
+def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Tensor, mask=None) -> dict:
+    """The reach head's cross-entropy: at every step of an episode that ended on an object, the move the
+    agent took, given that object as the target (hindsight: each walk relabelled by where it ended).
+
+    Args:
+        reach: the head's logits [T, B, X, A].
+        actions: int64 [T, B], the moves taken.
+        ended_on: int64 [T, B], the object the step's episode ended on (-1: none, no loss).
+        mask: bool [T, B], the steps inside the trials (None: all).
+
+    Returns ``reach_loss`` and ``reach_acc`` (how often the head's top move is the one taken), means over the
+    labelled steps (0 where none is)."""
+    keep = ended_on >= 0 if mask is None else (ended_on >= 0) & mask
+    x = reach.shape[-2]
+    picked = reach.float().gather(
+        -2, ended_on.clamp(0, x - 1)[..., None, None].expand(*ended_on.shape, 1, reach.shape[-1])
+    )
+    picked = picked[..., 0, :][keep]  # [n, A]
+    n = max(int(picked.shape[0]), 1)
+    return {
+        "reach_loss": F.cross_entropy(picked, actions[keep], reduction="sum") / n,
+        "reach_acc": (picked.argmax(-1) == actions[keep]).float().sum() / n,
+    }
+
+
+def reach_distil_loss(logits: torch.Tensor, reach: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """KL(reach head toward ``target`` || policy), mean over the steps with a target, the head held fixed.
+
+    Args:
+        logits: the policy's logits [T, B, A].
+        reach: the reach head's logits [T, B, X, A].
+        target: int64 [T, B], the one object the trial's record has not shown to fail (-1: none or several)."""
+    x = reach.shape[-2]
+    toward = reach.gather(-2, target.clamp(0, x - 1)[..., None, None].expand(*target.shape, 1, reach.shape[-1]))
+    return distil_loss(logits, toward[..., 0, :], target >= 0)
+
+
 def uses_heads(ppo) -> bool:
     """Whether a PPOConfig trains any auxiliary head (the forward pass then returns their logits)."""
-    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0
+    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0 or ppo.reach_coef > 0
 
 
 def add_recovery_losses(
-    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None, reach=None
 ) -> tuple[torch.Tensor, dict]:
-    """``loss`` plus the recipe's part of it: the heads' losses and the distillation, each weighted by its
-    coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``); and
-    each part's statistics, detached."""
-    extra = aux_losses(heads, goal, memory, path_moves, mask)
+    """``loss`` plus the recipe's part of it: the heads' losses and the distillations, each weighted by its
+    coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``,
+    ``reach_coef``, ``reach_distil_coef``); and each part's statistics, detached. ``reach``: (actions
+    [T, B], the object each step's episode ended on [T, B], each step's one target [T, B]) for the reach
+    head."""
+    extra = aux_losses({k: v for k, v in heads.items() if k != "reach"}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
+    if ppo.reach_coef > 0:
+        actions, ended_on, target = reach
+        extra |= reach_losses(heads["reach"], actions, ended_on, mask)
+        if ppo.reach_distil_coef > 0:
+            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target)
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),
         ("path", ppo.path_coef),
         ("distil", ppo.distil_coef),
+        ("reach", ppo.reach_coef),
+        ("reach_distil", ppo.reach_distil_coef),
     ):
         loss = loss + coef * extra.get(f"{name}_loss", 0.0)
     return loss, {k: v.detach() for k, v in extra.items()}

@@ -101,6 +101,16 @@ class PPOConfig:
     (``--ppo.path-coef`` above 0); the head, not the label, is the target, so the policy learns only what
     the agent's own inputs determine. 0: off, the paper."""
 
+    reach_coef: float = 0.0
+    """Weight of the reach head's cross-entropy: at every step of an episode that ended on an object, the
+    move the agent took there, given that object as the target (hindsight relabelling of the agent's own
+    walks: each taught as a walk to where it ended; from the env's ``hit``, no teacher). It asks the trunk
+    for "the way to object j" for every j (0: off, the paper)."""
+    reach_distil_coef: float = 0.0
+    """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
+    steps where the trial's record leaves one object not shown to fail (both traps shown, or the goal found):
+    j (the head held fixed). It needs the reach head (0: off, the paper)."""
+
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
         check_positive(
@@ -120,8 +130,15 @@ class PPOConfig:
                 "--ppo.hit-coef": self.hit_coef,
                 "--ppo.path-coef": self.path_coef,
                 "--ppo.distil-coef": self.distil_coef,
+                "--ppo.reach-coef": self.reach_coef,
+                "--ppo.reach-distil-coef": self.reach_distil_coef,
             }
         )
+        if self.reach_distil_coef > 0 and self.reach_coef <= 0:
+            raise ConfigError(
+                f"--ppo.reach-distil-coef {self.reach_distil_coef} distils the reach head into the policy and needs "
+                "the reach head: set --ppo.reach-coef above 0 (or --ppo.reach-distil-coef 0)"
+            )
         if self.minibatch_trials > self.num_trials:
             raise ConfigError(
                 f"--ppo.minibatch-trials ({self.minibatch_trials}) must be at most --ppo.num-trials "
@@ -197,13 +214,24 @@ class RolloutTensors:
     path_moves: torch.Tensor | None = None
     """bool [T, B, A], the moves from each step's cell that start a shortest walk to the goal (the path
     head's label; ``--ppo.path-coef``)."""
+    reach_on: torch.Tensor | None = None
+    """int64 [T, B], the object each step's episode ended on (-1: none; the reach head's label)."""
+    reach_target: torch.Tensor | None = None
+    """int64 [T, B], the one object the trial's record leaves not shown to fail (-1: none or several; the
+    reach distillation's target)."""
     valid: torch.Tensor | None = None
     """bool [T, B], the steps inside the trials where trials end after K episodes (``--ppo.trial-episodes``;
     the loss is over these only, and the trial's end is terminal); None: every step."""
 
     @classmethod
     def from_batch(
-        cls, batch: TrialBatch, cfg: PPOConfig, device, share_frames: bool = True, path_moves: np.ndarray | None = None
+        cls,
+        batch: TrialBatch,
+        cfg: PPOConfig,
+        device,
+        share_frames: bool = True,
+        path_moves: np.ndarray | None = None,
+        reach: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
@@ -241,6 +269,8 @@ class RolloutTensors:
             frames=None if frames is None else t(frames),
             goal=_goal_label(batch, cfg.goal_label, t),
             path_moves=None if path_moves is None else t(path_moves),
+            reach_on=None if reach is None else t(reach[0]),
+            reach_target=None if reach is None else t(reach[1]),
             valid=valid,
         )
 
@@ -392,7 +422,10 @@ class PPO:
         if aux:
             goal = None if data.goal is None else data.goal[idx]
             moves = None if data.path_moves is None else data.path_moves[ts, idx]
-            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask)
+            reach = None
+            if data.reach_on is not None:
+                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_target[ts, idx])
+            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach)
             stats.update(extra)
         return loss, stats
 

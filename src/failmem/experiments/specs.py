@@ -71,6 +71,8 @@ UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "
 
 #: Trials shaped like the test protocol: a trial ends after 5 episodes (at most 5 x 80 steps).
 K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
+#: The reach head and its distillation (issue 53): a path head taught by the agent's own walks.
+REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
@@ -294,6 +296,10 @@ SPECS: dict[str, CompareSpec] = {
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
             Variant("snail-k5-avoid", "snail", (*K5, "--ppo.avoidable-penalty", "1.0")),
             Variant("memory-k5-avoid", "memory", (*K5, "--ppo.avoidable-penalty", "1.0")),
+            # ... and the reach head: each walk relabelled by the object it ended on, distilled into the policy
+            # where the record leaves one object (the label-free stand-in for the teacher's path head).
+            Variant("snail-k5-reach", "snail", (*K5, *REACH)),
+            Variant("memory-k5-reach", "memory", (*K5, *REACH)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -304,7 +310,8 @@ SPECS: dict[str, CompareSpec] = {
         "memory-k5's bank empty at each trial's start); snail-k5-goal adds the goal head on its hindsight label "
         "(the object the trial's success ended on), snail-k5-avoid and memory-k5-avoid a penalty of 1 on each "
         "failure the trial's record shows avoidable (a timeout, a trap shown before, a failure after the goal was "
-        "found)",
+        "found); snail-k5-reach and memory-k5-reach a reach head (the move taken at each step of a walk, given the "
+        "object the walk ended on) distilled into the policy where the record leaves one object not shown to fail",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     "smoke": CompareSpec(

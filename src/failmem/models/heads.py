@@ -20,16 +20,23 @@ class RecoveryHeads(nn.Module):
         hit_classes: X + 1 > 0 builds the hit head: logits of which object each stored episode ended on
             (class X: none).
         path_head: builds the path head: logits [T, B, A] of the teacher's move.
+        reach_classes: X > 0 builds the reach head: logits [T, B, X, A] of the move toward each object, taught
+            by the agent's own episodes, each relabelled by the object it ended on (no teacher).
     """
 
-    def __init__(self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False):
+    def __init__(
+        self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False, reach_classes=0
+    ):
         super().__init__()
         self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
         self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
         self.path = nn.Linear(hidden, num_actions) if path_head else None
+        self.reach = nn.Linear(hidden, reach_classes * num_actions) if reach_classes else None
+        self.reach_classes, self.num_actions = reach_classes, num_actions
 
     def forward(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
-        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read) and ``path`` [T, B, A], where built,
+        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read), ``path`` [T, B, A] and ``reach``
+        [T, B, X, A], where built,
         from the trunk h [T, B, hidden] and the banks' trajectory vectors, each [N, B, E]."""
         out = {}
         if self.goal is not None:
@@ -38,6 +45,8 @@ class RecoveryHeads(nn.Module):
             out["hit"] = [self.hit(v) for v in trajs]
         if self.path is not None:
             out["path"] = self.path(h)
+        if self.reach is not None:
+            out["reach"] = self.reach(h).unflatten(-1, (self.reach_classes, self.num_actions))
         return out
 
 

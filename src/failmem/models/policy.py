@@ -221,7 +221,7 @@ class TrialPolicy(nn.Module):
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
             (:func:`failmem.models.memory_input.memory_input_class`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
-        goal_classes, hit_classes, path_head: the recovery recipe's auxiliary heads
+        goal_classes, hit_classes, path_head, reach_classes: the recovery recipe's auxiliary heads
             (:class:`failmem.recovery.RecoveryHeads`; training only, ``forward(..., aux=True)``; the hit head
             only where the net reads a bank through memory readers).
     """
@@ -241,6 +241,7 @@ class TrialPolicy(nn.Module):
         goal_classes: int = 0,
         hit_classes: int = 0,
         path_head: bool = False,
+        reach_classes: int = 0,
     ):
         super().__init__()
         if context not in ("trial", "episode"):
@@ -268,7 +269,7 @@ class TrialPolicy(nn.Module):
             self.film = nn.Linear(self.memory.read_dim, 2 * cfg.hidden)
         # The recovery recipe's auxiliary heads (training only; the policy and value never read them).
         hit_classes = hit_classes if self.memory.read_dim else 0
-        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, goal_classes, hit_classes, path_head)
+        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, goal_classes, hit_classes, path_head, reach_classes)
         self._orthogonal_init()  # CleanRL's convention; PyTorch's defaults did not learn here (docs/presets.md)
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
