@@ -312,13 +312,10 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
 
 
 def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("corridor_bench", ROOT / "benchmarks" / "corridor.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    out = bench.main(["--steps", "10", "--runs", str(tmp_path), "--", "--preset", "smoke", "--eval.tasks", "8"])
-    runs = out["runs"]
+    """In a process of its own (the user's factory it loads is registered there only)."""
+    printed = run("benchmarks/corridor.py", "--steps", "10", "--runs", str(tmp_path), "--", "--preset", "smoke",
+                  "--eval.tasks", "8")  # fmt: skip
+    runs = json.loads(printed.strip().splitlines()[-1])["runs"]
     assert [r["recipe"] for r in runs] == ["paper", "label-free"]
     for r in runs:
         assert len(r["success_by_episode"]) == len(r["optimum"]) and r["optimum"][-1] == 1.0

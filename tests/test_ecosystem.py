@@ -12,7 +12,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
-from conftest import run_cli
 
 from failmem.envs.trial_wrapper import TrialWrapper
 
@@ -247,7 +246,9 @@ def test_a_users_env_without_a_teacher_trains_by_the_default_and_says_which_rule
     best = corridor.optimal_curve(env.test_tasks)
     assert 0.2 < best[0] < 0.5 and 0.55 < best[1] < 0.8 and best[2:] == [1.0, 1.0, 1.0]
     run = tmp_path / "run"
-    proc = run_cli("train", "--env", "corridor:make", "--preset", "smoke", "--run-dir", str(run), "--threads", "1")
+    env = dict(os.environ, PYTHONPATH=f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    # A process of its own, as a user runs it: the factory it loads is registered in that process only.
+    proc = cli("train", "--env", "corridor:make", "--preset", "smoke", "--run-dir", str(run), "--threads", "1", env=env)
     rule = default_recipe("cpu", "corridor:make")
     assert json.loads((run / "config.json").read_text())["recipe"] == rule
     assert f"offers no teacher (the scripted oracle's move, untried_moves), so it trains by the {rule} rule" in (
