@@ -764,6 +764,7 @@ def test_the_memory_agent_trains_on_trials_shaped_like_its_test(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
     assert all(len(bank) == 0 for bank in trainer.banks)
+    assert any(int(r["bank_episodes"]) > 0 for r in rows)  # the trials' own banks, as the rollout left them
     batch = trainer.collect()
     assert len(set(batch.task_ids.tolist())) == len(batch.task_ids)  # one trial per task: a bank each
     assert not batch.memory[0].slot_mask.any()  # empty at the trial's start

@@ -65,6 +65,7 @@ class Trainer:
         self.env_steps, self.rollouts, self.wall_s = 0, 0, 0.0
         self._last_kept = 0
         self._last_eval = 0
+        self._rollout_banks = None  # the last rollout's banks, where each trial has its own
 
     # -- checkpoints ----------------------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -131,6 +132,7 @@ class Trainer:
             for bank in self.banks:
                 bank.clear(task)
         banks = banks_for(cfg, self.spec, self.env) if self.trial_banks else self.banks  # per trial: empty
+        self._rollout_banks = banks if self.trial_banks else None
         memory = [bank.read(tasks, self.env.render_states) for bank in banks]
         agent = NetAgent(self.net, cfg.ppo.num_trials, cfg.ppo.trial_steps, self.gen)
         each_episode = cfg.memory.write == "episode" and bool(banks)
@@ -199,7 +201,8 @@ class Trainer:
             "train_success_all": batch.success_rate_all(),
             "trial_return": batch.trial_return(),
             "episodes_per_trial": float(ended),
-            "bank_episodes": sum(bank.num_episodes() for bank in self.banks),
+            # the episodes the banks hold: the run's, or with banks per trial the rollout's trials' at their end
+            "bank_episodes": sum(bank.num_episodes() for bank in self._rollout_banks or self.banks),
             "lr": lr,
             "rollout_s": t1 - t0,
             "update_s": t2 - t1,
