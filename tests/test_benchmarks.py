@@ -313,7 +313,7 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
 
 def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path):
     """In a process of its own (the user's factory it loads is registered there only)."""
-    printed = run("benchmarks/corridor.py", "--steps", "10", "--runs", str(tmp_path), "--", "--preset", "smoke",
+    printed = run("benchmarks/corridor_rules.py", "--steps", "10", "--runs", str(tmp_path), "--", "--preset", "smoke",
                   "--eval.tasks", "8")  # fmt: skip
     runs = json.loads(printed.strip().splitlines()[-1])["runs"]
     assert [r["recipe"] for r in runs] == ["paper", "label-free"]

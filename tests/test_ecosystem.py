@@ -235,11 +235,14 @@ def test_a_users_env_without_a_teacher_trains_by_the_default_and_says_which_rule
     """tests/corridor.py, a task written from docs/tasks.md alone (no teacher, no goal label, a hit label):
     it is a TaskEnv with disjoint splits, its optimum is 1/3, 2/3, 1, 1, 1, and ``failmem train --env
     corridor:make`` trains it by the rule for envs without a teacher, its log line naming the rule."""
-    import corridor
+    import importlib.util
 
     from failmem.envs.base import check_task_env
     from failmem.recovery import default_recipe
 
+    spec = importlib.util.spec_from_file_location("corridor", ROOT / "tests" / "corridor.py")  # by path: no clash
+    corridor = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(corridor)
     env = corridor.make(None, 4)
     check_task_env(env)
     assert len(env.val_tasks) == corridor.NUM_VAL and not hasattr(env, "untried_moves")

@@ -1,6 +1,6 @@
 """A user's task without a teacher (tests/corridor.py) trained by each rule: how near its optimum it gets.
 
-    python benchmarks/corridor.py [--recipes paper,label-free] [--agents memory] [--steps 300000]
+    python benchmarks/corridor_rules.py [--recipes paper,label-free] [--agents memory] [--steps 300000]
         [--seed 0] [--threads 1] [--out FILE] [-- FAILMEM TRAIN FLAGS]
 
 For each agent and recipe: ``failmem train --env corridor:make --agent A --recipe R`` for ``--steps`` env
