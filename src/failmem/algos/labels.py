@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from failmem.envs.base import TEACHER_METHOD
+from failmem.envs.base import TEACHER_METHOD, candidates
 from failmem.errors import ConfigError
 
 #: The labels of the path head (``--ppo.path-target``): the way to the task's goal (privileged: the teacher
@@ -51,8 +51,7 @@ def reach_labels(batch, num_objects: int, own_record: bool) -> tuple[np.ndarray,
     ``own_record`` (a context that spans the trial), the trial's earlier episodes, the goal told from a trap
     by the trial's own success (:meth:`failmem.trials.TrialBatch.found_goal`)."""
     known = batch.shown_outcomes(num_objects, own_record=own_record, goal=batch.found_goal())  # [T, B, X]
-    goal_shown = (known == 2).any(-1, keepdims=True)
-    candidate = np.where(goal_shown, known == 2, known != 1)
+    candidate = candidates(known)
     one = candidate.sum(-1) == 1
     target = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
     if batch.valid is not None:

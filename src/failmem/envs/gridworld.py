@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, task_splits
+from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, candidates, task_splits
 from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 #: RGB colours of the blocks, in order; block i has colour PALETTE[i].
@@ -393,8 +393,7 @@ class GridworldBatch:
         col = np.broadcast_to(np.arange(b), cells.shape[:-1])[..., None]  # [..., B, 1]
         obj = np.arange(self.num_objects)
         here = dist[col, obj, cells[..., None, 0], cells[..., None, 1]]  # [..., B, X]
-        goal_shown = (known == 2).any(-1, keepdims=True)
-        candidate = np.where(goal_shown, known == 2, known != 1) & (here < UNREACHABLE)
+        candidate = candidates(known) & (here < UNREACHABLE)
         near = np.where(candidate, here, UNREACHABLE)
         target = candidate & (near == near.min(-1, keepdims=True)) & (here > 0)  # [..., B, X]
         nxt = np.clip(cells[..., None, :] + MOVES, 0, w - 1)  # [..., B, A, 2]
