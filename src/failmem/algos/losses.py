@@ -78,6 +78,13 @@ def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Te
     return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
 
 
+def _toward(reach: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
+    """The reach head's logits [T, B, A] toward ``objects`` int64 [T, B] from its logits [T, B, X, A] (an
+    object of -1 reads object 0: the callers mask those steps out)."""
+    index = objects.clamp(0, reach.shape[-2] - 1)[..., None, None].expand(*objects.shape, 1, reach.shape[-1])
+    return reach.gather(-2, index)[..., 0, :]
+
+
 def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Tensor, mask=None) -> dict:
     """The reach head's cross-entropy: at every step of an episode that ended on an object, the move the
     agent took, given that object as the target (hindsight: each walk relabelled by where it ended).
@@ -91,11 +98,7 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
     Returns ``reach_loss`` and ``reach_acc`` (how often the head's top move is the one taken), means over the
     labelled steps (0 where none is)."""
     keep = ended_on >= 0 if mask is None else (ended_on >= 0) & mask
-    x = reach.shape[-2]
-    picked = reach.float().gather(
-        -2, ended_on.clamp(0, x - 1)[..., None, None].expand(*ended_on.shape, 1, reach.shape[-1])
-    )
-    picked = picked[..., 0, :][keep]  # [n, A]
+    picked = _toward(reach.float(), ended_on)[keep]  # [n, A]
     n = max(int(picked.shape[0]), 1)
     return {
         "reach_loss": F.cross_entropy(picked, actions[keep], reduction="sum") / n,
@@ -110,9 +113,7 @@ def reach_distil_loss(logits: torch.Tensor, reach: torch.Tensor, target: torch.T
         logits: the policy's logits [T, B, A].
         reach: the reach head's logits [T, B, X, A].
         target: int64 [T, B], the one object the trial's record has not shown to fail (-1: none or several)."""
-    x = reach.shape[-2]
-    toward = reach.gather(-2, target.clamp(0, x - 1)[..., None, None].expand(*target.shape, 1, reach.shape[-1]))
-    return distil_loss(logits, toward[..., 0, :], target >= 0)
+    return distil_loss(logits, _toward(reach, target), target >= 0)
 
 
 def uses_heads(ppo) -> bool:
