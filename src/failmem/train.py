@@ -216,9 +216,7 @@ class Trainer:
     def evaluate(self, tasks: int, episodes: int, context: str | None = None, split: str = "test") -> dict:
         """The protocol on the first ``tasks`` tasks of ``split`` (``test``, or ``val``: the validation split)."""
         pool = self.env.test_tasks if split == "test" else val_tasks_of(self.env)
-        return evaluate_policy(
-            self.cfg, self.net, min(tasks, len(pool)), episodes, context or eval_context(self.cfg), pool
-        )
+        return evaluate_policy(self.cfg, self.net, tasks, episodes, context or eval_context(self.cfg), pool)
 
     @property
     def during_split(self) -> str:
@@ -344,7 +342,7 @@ def trainer_from_run(run_dir: Path, bf16: str = "saved", device: str = "auto") -
     near the run (for diagnostics that roll out a trained agent as training would: ``failmem probe``,
     benchmarks/). The config is the checkpoint's own, on ``device`` here (``--device``: auto, cpu or cuda;
     not the run's own, so a run trained on a GPU is probed on a laptop) with ``bf16`` as
-    :func:`failmem.report.trained.with_bf16`."""
+    :func:`failmem.runs.with_bf16`."""
     import tempfile
     from dataclasses import replace
 

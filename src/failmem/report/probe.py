@@ -169,7 +169,7 @@ def _shares(end: np.ndarray, k: np.ndarray, goal: np.ndarray) -> dict:
 def probe_run(run_dir, tasks: int | None = None, bf16: str = "saved", device: str = "auto") -> dict:
     """``failmem probe RUN_DIR``: the probe with a run's latest weights (or a checkpoint file's), frozen,
     greedy, on its first ``tasks`` held-out tasks (None: all of them), on ``device`` (auto, cpu or cuda;
-    ``bf16``: see :func:`failmem.report.trained.with_bf16`). ConfigError for a run on an env without a
+    ``bf16``: see :func:`failmem.runs.with_bf16`). ConfigError for a run on an env without a
     teacher."""
     import torch
 
