@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the user's module, as a user's package would be importable
 
 import corridor  # noqa: E402
+from run_cli import emit  # noqa: E402
 
 from failmem.config import parse_train_config  # noqa: E402
 from failmem.train import Trainer  # noqa: E402
@@ -70,9 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
             results.append(train_one(agent, recipe, args.steps, args.seed, args.threads, run_dir, extra))
             print(json.dumps(results[-1]), flush=True)
     out = {"runs": results, "extra_flags": extra}
-    print(json.dumps(out))
-    if args.out is not None:
-        args.out.write_text(json.dumps(out, indent=2))
+    emit(out, args.out, indent=2)
     return out
 
 

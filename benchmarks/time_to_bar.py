@@ -19,6 +19,8 @@ import json
 import time
 from pathlib import Path
 
+from run_cli import emit
+
 from failmem.config import parse_train_config
 from failmem.envs.base import val_tasks_of
 from failmem.train import Trainer
@@ -105,9 +107,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = parse_train_config(train_flags)
     bar = [float(x) for x in args.bar.split(",")]
     result = time_to_bar(Trainer(cfg, quiet=True), args.every, args.val_tasks, bar, args.end_same, args.test_tasks)
-    print(json.dumps(result))
-    if args.out is not None:
-        args.out.write_text(json.dumps(result, indent=2))
+    emit(result, args.out, indent=2)
     return result
 
 

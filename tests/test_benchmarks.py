@@ -293,11 +293,12 @@ def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_prob
     assert all(r["balls"] == 30 and 0 < r["pixels"] and 0 <= r["probe_accuracy"] <= r["xy_accuracy"] <= 1 for r in arm)
 
 
-def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar(tmp_path):
+def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar(tmp_path, monkeypatch):
     """A bar every agent meets stops at the first evaluation (on the validation tasks), then reads the test
     once; a bar none meets trains the whole budget. Minutes, env steps and gradient steps are reported."""
     import importlib.util
 
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # its run_cli, as when run as a script
     spec = importlib.util.spec_from_file_location("time_to_bar", ROOT / "benchmarks" / "time_to_bar.py")
     ttb = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ttb)
