@@ -57,6 +57,7 @@ SPEC_KEYS = (
     "state_space",
     "train_tasks",
     "test_tasks",
+    "val_tasks",
     "num_objects",
     "max_episode_steps",
     "draws_frames",
@@ -154,7 +155,6 @@ class SubprocTaskEnv:
 def _spec_worker(make_adapter, conn) -> None:
     adapter = make_adapter(1)
     spec = {key: getattr(adapter, key) for key in SPEC_KEYS}
-    spec["val_tasks"] = getattr(adapter, "val_tasks", np.zeros(0, np.int64))
     if callable(getattr(adapter, "untried_moves", None)):  # pure geometry: the parent process calls it
         spec["untried_moves"] = adapter.untried_moves
     conn.send(spec)
