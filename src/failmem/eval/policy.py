@@ -20,14 +20,15 @@ def evaluate_policy(
     tasks: int,
     episodes: int,
     context: str,
-    test_tasks: np.ndarray,
+    pool: np.ndarray,
     batch: int | None = None,
     greedy: bool | None = None,
     seed: int = 0,
     tracer=None,
 ) -> dict:
-    """The protocol on the first ``tasks`` held-out tasks: the policy's most probable actions when
-    ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with a generator seeded by ``seed``.
+    """The protocol on the first ``tasks`` tasks of ``pool`` (a split's ids: test, validation or train): the
+    policy's most probable actions when ``greedy`` (default: ``cfg.eval.greedy``), else actions sampled with
+    a generator seeded by ``seed``.
     The summary's ``wall_s`` is the evaluation's wall time (the fine-tuning agents' per-task PPO included).
     A :class:`failmem.eval.trace.Tracer` records every step (its ``result`` is set to the EvalResult)."""
     start = time.perf_counter()
@@ -56,7 +57,7 @@ def evaluate_policy(
             make_agent,
             ecfg,
             lambda: banks_for(cfg, spec, probe),
-            test_tasks,
+            pool,
         )
     finally:
         net.train(was_training)
