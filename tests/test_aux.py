@@ -13,7 +13,7 @@ from failmem.algos.labels import goal_shown as shown_the_goal
 from failmem.algos.labels import path_labels
 from failmem.algos.losses import aux_losses, distil_loss
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
-from failmem.config import TrainConfig, smoke_preset, validate
+from failmem.config import TrainConfig, preset, validate
 from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
 from failmem.errors import ConfigError
 from failmem.memory.bank import MemoryBank, pool_by_episode
@@ -299,7 +299,7 @@ def test_the_hit_head_learns_to_read_which_block_failed():
 
 
 def test_bad_aux_options_are_one_line_errors():
-    cfg = smoke_preset()
+    cfg = preset("smoke")
     with pytest.raises(ConfigError, match="--ppo.goal-coef"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(goal_coef=-1.0)}))
     from failmem.train import Trainer
@@ -330,7 +330,7 @@ def test_the_failure_probe_shows_the_oracle_a_trap_it_then_avoids():
     """The scripted oracle reads its bank: shown a failure on trap k, it never ends its first episode on k;
     shown a failure on every trap, it goes to the goal; with an empty bank it walks to the nearest block,
     which is sometimes k."""
-    from failmem.eval.scripted import GridworldOracle
+    from failmem.envs.gridworld import GridworldOracle
     from failmem.report.probe import failure_probe, teacher_walks
 
     cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=50, num_test_tasks=40)
@@ -513,7 +513,7 @@ def test_shown_outcomes_follow_the_banks_and_the_trials_own_record():
 def test_the_oracles_moves_are_untried_moves():
     """The scripted oracle, rolled out over trials with its banks, moves along the untried label at every
     step from which a candidate can be reached (the label is the oracle's rule, from the same facts)."""
-    from failmem.eval.scripted import GridworldOracle
+    from failmem.envs.gridworld import GridworldOracle
 
     cfg = GridworldConfig(size=8, cell_px=1, num_train_tasks=64, num_test_tasks=8, max_episode_steps=40)
     env = GridworldBatch(cfg, 16)

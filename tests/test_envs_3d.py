@@ -127,7 +127,8 @@ def test_the_cpu_preset_looks_down_on_the_arms_table():
     """``--reacher.cam-eye`` / ``--reacher.cam-target``: the cpu preset's camera is over the table, the
     image's top towards the arm's base (-x) and its right +y, so each ball is drawn where its xy says; the
     frames draw back from their states; a camera the image's up cannot be set for is refused in one line."""
-    from failmem.config import ARM_TOP_CAMERA, preset
+    from failmem.config import preset
+    from failmem.envs.ur5_reacher import ARM_TOP_CAMERA
 
     cfg = preset("cpu", "reacher").reacher
     assert (cfg.cam_eye, cfg.cam_target, cfg.cam_fov) == tuple(ARM_TOP_CAMERA.values())

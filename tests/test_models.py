@@ -126,10 +126,10 @@ def test_read_pool_and_trunk_layers_are_checked_by_name():
         replace(TINY, read_pool="sum").validate()
     with pytest.raises(ConfigError, match="--model.trunk-layers"):
         replace(TINY, trunk_layers=0).validate()
-    from failmem.config import smoke_preset, validate
+    from failmem.config import preset, validate
 
     with pytest.raises(ConfigError, match="--model.read-film needs an agent with a memory reader"):
-        validate(replace(smoke_preset(), agent="snail", model=replace(smoke_preset().model, read_film=True)))
+        validate(replace(preset("smoke"), agent="snail", model=replace(preset("smoke").model, read_film=True)))
     with pytest.raises(ConfigError, match="--model.read-film needs a memory reader"):
         TrialPolicy((16, 16, 3), 4, replace(TINY, read_film=True), trial_steps=4, memory_length=2, num_banks=0)
 

@@ -411,7 +411,7 @@ def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, conte
     assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
     assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate and the path label come with the heads
     assert cfg.ppo.path_target == ("untried" if any(heads) else "goal")
-    arm = cfg.env == "reacher"  # the arm takes all but the distillation (recovery.ENV_EXCEPTIONS)
+    arm = cfg.env == "reacher"  # the arm takes all but the distillation (its spec's recipe_exceptions)
     assert cfg.ppo.distil_coef == (0.5 if heads[2] and not arm else 0.0)  # it comes with the path head
 
 
@@ -554,7 +554,7 @@ def test_the_recipe_is_one_option(argv, recipe):
 
 
 def test_the_arm_takes_the_recipe_but_the_distillation():
-    """recovery.ENV_EXCEPTIONS: the arm's recipe leaves out the distillation (measured: with it the arm
+    """The arm's spec (recipe_exceptions): the arm's recipe leaves out the distillation (measured: with it the arm
     touched no ball in 0.25M steps); the room and the grid take all of it; an option given still wins."""
     from failmem.recovery import RULES
 

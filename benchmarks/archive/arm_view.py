@@ -26,7 +26,7 @@ import time
 import numpy as np
 from room_view import fit_probe, parse_view_args
 
-from failmem.config import ARM_TOP_CAMERA
+from failmem.envs.ur5_reacher import ARM_TOP_CAMERA
 from failmem.envs.base import colour_mask
 from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
 
@@ -90,7 +90,7 @@ def view_of(cam: dict) -> str:
 
 
 #: The cameras compared by default: the paper preset's (the env's default, in front of the table) and the
-#: cpu preset's (:data:`failmem.config.ARM_TOP_CAMERA`, above it).
+#: cpu preset's (:data:`failmem.envs.ur5_reacher.ARM_TOP_CAMERA`, above it).
 DEFAULT_VIEWS = [
     view_of({f: getattr(ReacherConfig(), f) for f in ("cam_eye", "cam_target", "cam_fov")}),
     view_of(ARM_TOP_CAMERA),

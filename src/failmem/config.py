@@ -26,14 +26,11 @@ from pathlib import Path
 from failmem.algos.agents import DEVICES
 from failmem.algos.finetune import FinetuneConfig
 from failmem.algos.ppo import PPOConfig
-from failmem.envs.gridworld import GridworldConfig
-from failmem.envs.miniworld_boxes import MiniWorldConfig
-from failmem.envs.registry import EnvConfig
-from failmem.envs.ur5_reacher import ReacherConfig
+from failmem.envs import registry
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.eval.protocol import EvalConfig
 from failmem.models.policy import ModelConfig
-from failmem.recovery import RULES, apply_recipe, check_recipe, default_recipe, recipe_of, rule_fields
+from failmem.recovery import RULES, check_recipe, default_recipe, recipe_fields, recipe_of, rule_fields, with_fields
 
 
 @dataclass
@@ -71,25 +68,30 @@ class MemoryConfig:
 MEMORY_WRITE_RULES = ("trial", "episode")
 
 
+#: One block of settings per built-in env (``--gridworld.*``, ``--miniworld.*``, ``--reacher.*``), at the cpu
+#: preset's sizes: the env registry's (:data:`failmem.envs.registry.BUILTIN`), each env's settings class and
+#: sizes in its own module.
+EnvBlocks = dataclasses.make_dataclass(
+    "EnvBlocks", registry.settings_fields("cpu"), namespace={"__doc__": "The built-in envs' settings."}
+)
+
+
 @dataclass
-class TrainConfig:
+class TrainConfig(EnvBlocks):
     """One training run: an agent trained with PPO over trials on one environment.
 
     Its field defaults are ``failmem train``'s: the ``cpu`` preset, the memory agent on the gridworld,
-    trained by the recovery recipe. :func:`preset` gives every other preset, env, agent and recipe (the
+    trained by the recovery recipe, and each is set here once (a sub-config's, where it differs from its
+    class's default, in its field's factory; each built-in env's settings by its module's spec). Every other
+    preset, env, agent and recipe is a named set of fields over these, applied by :func:`preset` (the
     recipe's fields depend on the agent); a config.json written before a field existed reads back with the
-    paper's rule for it (:func:`from_dict`)."""
+    paper's rule for it (:func:`from_dict`). Besides the fields below, one block per built-in env:
+    ``gridworld`` (the 2D gridworld), ``miniworld`` (the 3D MiniWorld room), ``reacher`` (the UR5 arm)."""
 
     env: str = "gridworld"
     """Environment: gridworld, miniworld, reacher, a factory as ``package.module:function``, or the name
     of an entry point of the ``failmem.envs`` group (docs/tasks.md). The presets adapt to it:
     ``--env miniworld`` alone gives the CPU preset of the 3D room."""
-    gridworld: GridworldConfig = field(default_factory=lambda: GridworldConfig(cell_px=1, num_train_tasks=10_000))
-    """Settings of the 2D gridworld (--env gridworld)."""
-    miniworld: MiniWorldConfig = field(default_factory=MiniWorldConfig)
-    """Settings of the 3D MiniWorld room (--env miniworld)."""
-    reacher: ReacherConfig = field(default_factory=ReacherConfig)
-    """Settings of the UR5 reacher (--env reacher)."""
     env_workers: int = 0
     """Subprocesses stepping the MiniWorld / reacher envs (0: in the training process)."""
     agent: str = "memory"
@@ -153,15 +155,10 @@ class TrainConfig:
     """Plain log lines (when stdout is not a terminal) at most this often."""
 
     @property
-    def env_config(self) -> EnvConfig:
-        """The environment's name and settings, as the env registry takes them."""
-        return EnvConfig(
-            name=self.env,
-            gridworld=self.gridworld,
-            miniworld=self.miniworld,
-            reacher=self.reacher,
-            workers=self.env_workers,
-        )
+    def env_config(self):
+        """The environment's name and settings, as the env registry takes them (an ``EnvConfig``)."""
+        blocks = {name: getattr(self, name) for name in registry.BUILTIN if hasattr(self, name)}
+        return registry.EnvConfig(name=self.env, workers=self.env_workers, **blocks)
 
     def resolved_run_dir(self) -> Path:
         return (
@@ -171,31 +168,32 @@ class TrainConfig:
         )
 
 
-def cpu_preset() -> TrainConfig:
-    """The field defaults of TrainConfig."""
-    return TrainConfig()
-
-
-def paper_preset() -> TrainConfig:
-    return TrainConfig(
-        gridworld=GridworldConfig(cell_px=4),
-        preset="paper",
-        total_steps=100_000_000,
-        ppo=PPOConfig(num_trials=48, minibatch_trials=12, epochs=4, lr=2.5e-4, ent_coef=0.004, gamma=0.999),
-        model=ModelConfig(encoder="impala", cnn_dim=256, hidden=256, invert=True),
-        keep_every_steps=10_000_000,
-    )
-
-
-def smoke_preset() -> TrainConfig:
-    return TrainConfig(
-        gridworld=GridworldConfig(
-            cell_px=1, num_train_tasks=64, num_test_tasks=16, num_val_tasks=16, max_episode_steps=20
-        ),
-        preset="smoke",
-        total_steps=2 * 4 * 20,
-        ppo=PPOConfig(num_trials=4, trial_steps=20, minibatch_trials=2, epochs=2),
-        model=ModelConfig(
+#: Each preset as the fields it sets over TrainConfig's defaults (the ``cpu`` preset), dotted; each built-in
+#: env adds its own sizes under the preset (its spec's ``presets``: the gridworld's cells, the room's camera,
+#: the pixel envs' CNN). ``paper`` is the paper's settings, its training rule included (:func:`default_recipe`).
+PRESETS: dict[str, dict] = {
+    "cpu": {},
+    "paper": {
+        "total_steps": 100_000_000,
+        "keep_every_steps": 10_000_000,
+        "ppo.num_trials": 48,
+        "ppo.minibatch_trials": 12,
+        "ppo.epochs": 4,
+        "ppo.reward_scale": 1.0,
+        "ppo.clip_vloss": True,
+        "model.encoder": "impala",
+        "model.cnn_dim": 256,
+        "model.hidden": 256,
+    },
+    "smoke": {
+        "total_steps": 2 * 4 * 20,
+        "ppo.num_trials": 4,
+        "ppo.trial_steps": 20,
+        "ppo.minibatch_trials": 2,
+        "ppo.epochs": 2,
+        "ppo.reward_scale": 1.0,
+        "ppo.clip_vloss": True,
+        "model": ModelConfig(
             cnn_dim=16,
             embed_dim=16,
             tc_filters=4,
@@ -207,15 +205,14 @@ def smoke_preset() -> TrainConfig:
             decoder_layers=1,
             hidden=16,
         ),
-        eval=EvalConfig(tasks=16, episodes=3, context="agent"),
-        eval_during_tasks=8,
-        checkpoint_every_s=0.0,
-        keep_every_steps=80,
-        log_every_s=0.0,
-    )
-
-
-PRESETS = {"cpu": cpu_preset, "paper": paper_preset, "smoke": smoke_preset}
+        "eval.tasks": 16,
+        "eval.episodes": 3,
+        "eval_during_tasks": 8,
+        "checkpoint_every_s": 0.0,
+        "keep_every_steps": 80,
+        "log_every_s": 0.0,
+    },
+}
 #: Earlier preset names: name -> (preset, recipe).
 PRESET_ALIASES = {"cpu-paper-rule": ("cpu", "paper")}
 
@@ -225,70 +222,25 @@ EVAL_DURING_SPLITS = ("val", "test")
 #: The evaluation's context rules at training time (``agent``: the agent's own).
 EVAL_CONTEXTS = ("agent", "episode", "trial")
 
-#: Python-stepped envs (64x64 first-person or camera images, milliseconds per step).
-PIXEL_ENVS = ("miniworld", "reacher")
-
-
-#: The cpu preset's camera for the arm: straight down from 1.25 m over the middle of the balls' region, 40
-#: degrees of view (the whole workspace in the frame; ``benchmarks/archive/arm_view.py``, docs/presets.md).
-ARM_TOP_CAMERA = {"cam_eye": (0.45, 0.0, 1.25), "cam_target": (0.45, 0.0, 0.0), "cam_fov": 40.0}
-
-
-def _pixel_env_preset(cfg: TrainConfig, env: str) -> TrainConfig:
-    """The 3D room and the arm: 64x64 images of a textured scene, not a white-floored grid.
-
-    cpu: 48x48 views (the paper's are 64x64), the room's camera at 0.8 m (MiniWorld's 1.5 hides the boxes),
-    the arm's camera straight down over the table (from the front the tip leaves the frame) and 10,000
-    training tasks for it (the paper's 1,000 are learnt by heart),
-    the DQN CNN (bf16 where native; IMPALA is 8x dearer), 32 trials per rollout, 6M steps (docs/presets.md);
-    paper: the paper's settings on that env, its 64x64 views and MiniWorld's camera; smoke: tiny, for CI."""
-    if cfg.preset == "smoke":
-        tiny = dict(max_episode_steps=20, num_train_tasks=16, num_test_tasks=8, num_val_tasks=8)
-        return dataclasses.replace(
-            cfg,
-            env=env,
-            miniworld=MiniWorldConfig(**tiny),
-            reacher=ReacherConfig(**tiny),
-            model=dataclasses.replace(cfg.model, invert=False),
-            eval=EvalConfig(tasks=8, episodes=3, context="agent"),
-            eval_during_tasks=4,
-        )
-    if cfg.preset == "paper":
-        return dataclasses.replace(cfg, env=env, model=dataclasses.replace(cfg.model, invert=False))
-    return dataclasses.replace(
-        cfg,
-        env=env,
-        miniworld=dataclasses.replace(cfg.miniworld, obs_px=48, cam_height=0.8),  # benchmarks/archive/room_view.py
-        # the arm from above (benchmarks/archive/arm_view.py), on 10,000 training tasks (the paper's 1,000 are learnt by
-        # heart: held out, 0.66 against 0.80 by the fifth episode at 2M steps; docs/results/pixel-recovery.md)
-        reacher=dataclasses.replace(cfg.reacher, obs_px=48, num_train_tasks=10_000, **ARM_TOP_CAMERA),
-        total_steps=6_000_000,
-        ppo=PPOConfig(
-            num_trials=32, minibatch_trials=8, epochs=3, lr=2.5e-4, ent_coef=0.01, reward_scale=0.2, clip_vloss=False
-        ),
-        # bf16 where the CPU computes it natively (AVX-512 BF16, AMX), fp32 elsewhere: on an AVX2 CPU emulated
-        # bf16 made the DQN CNN's forward and backward 10.7x slower (docs/performance.md)
-        model=ModelConfig(encoder="nature", cnn_dim=256, hidden=128, invert=False, bf16="auto"),
-        eval=EvalConfig(tasks=1000 if env == "miniworld" else 200, episodes=5, context="agent", batch=100),
-        eval_during_tasks=100,
-        keep_every_steps=1_000_000,
-        eval_every_steps=500_000,
-        env_workers=2 if env == "reacher" else 0,  # measured: docs/performance.md
-    )
-
 
 def preset(name: str, env: str = "gridworld", agent: str = "memory", recipe: str | None = None) -> TrainConfig:
-    """The preset ``name``'s sizes for ``env`` (the gridworld's, adapted for the 3D room and the arm), trained
-    by ``recipe`` as far as ``agent`` takes it (:func:`failmem.recovery.apply_recipe`; None: the default,
-    ``recovery`` where the env offers a teacher and the preset is not ``paper``)."""
+    """The preset ``name`` for ``env``, trained by ``recipe`` as far as ``agent`` takes it (None: the
+    default, ``recovery`` where the env offers a teacher and the preset is not ``paper``): TrainConfig's
+    defaults with, in this order, the preset's fields, every built-in env's settings under the preset, the
+    env's own sizes under it (its spec), and the recipe's fields (:func:`failmem.recovery.recipe_fields`).
+    The one place the presets and recipes are applied."""
     from failmem.algos.agents import AGENTS
 
     name, alias_recipe = PRESET_ALIASES.get(name, (name, None))
     if name not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)} (got {name!r})")
-    cfg = PRESETS[name]()
-    cfg = _pixel_env_preset(cfg, env) if env in PIXEL_ENVS else dataclasses.replace(cfg, env=env)
-    return apply_recipe(cfg, recipe or alias_recipe or default_recipe(name, env), AGENTS.get(agent))
+    spec = registry.builtin(env)
+    recipe = recipe or alias_recipe or default_recipe(name, env)
+    fields = {"env": env, "preset": name, **PRESETS[name]}
+    fields |= {s.name: s.settings_at(name) for s in registry.BUILTIN.values()}
+    fields |= spec.training_fields(name) if spec is not None else {}
+    fields |= recipe_fields(recipe, env, AGENTS.get(agent))
+    return with_fields(TrainConfig(), fields)
 
 
 def eval_context(cfg: TrainConfig) -> str:
@@ -311,9 +263,8 @@ def validate(cfg: TrainConfig) -> None:
 
     spec = agent_spec(cfg.agent)
     check_env_name(cfg.env)
-    env_cfg = {"gridworld": cfg.gridworld, "miniworld": cfg.miniworld, "reacher": cfg.reacher}.get(cfg.env)
-    if env_cfg is not None:
-        env_cfg.validate()
+    if registry.builtin(cfg.env) is not None:
+        getattr(cfg, cfg.env).validate()
     check_choice("--preset", cfg.preset, tuple(PRESETS))
     check_recipe(cfg.recipe, cfg.env)
     cfg.ppo.validate()
@@ -441,7 +392,10 @@ def from_dict(data: dict) -> TrainConfig:
                 f"this run was trained with --{section}.{name.replace('_', '-')} {value}, an option failmem no longer "
                 'has (docs/presets.md, "Options removed"); train it with failmem 0.1 of before 2026-12-21'
             )
-    cfg = build(TrainConfig, data, apply_recipe(TrainConfig(), "paper"))
+    # what a config.json lacks it was written without: the paper's rule, and an env's settings class defaults
+    classes = {s.name: s.settings() for s in registry.BUILTIN.values()}
+    base = with_fields(TrainConfig(), {"recipe": "paper", **recipe_fields("paper", "gridworld"), **classes})
+    cfg = build(TrainConfig, data, base)
     if "eval_during_split" not in data:  # written before the validation split: its curves read the test split
         cfg = dataclasses.replace(cfg, eval_during_split="test")
     name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))

@@ -17,10 +17,10 @@ budget in docs/presets.md:
   the 3D room and the arm have one, a user's env offers one through ``GymTaskAdapter(..., teacher=fn)``);
 - the path head **distilled into the policy** (KL from the head, held fixed): imitation of the oracle on
   the agent's own states, through a teacher that sees only what the agent's inputs determine (not on the
-  arm: :data:`ENV_EXCEPTIONS`);
+  arm: its spec's ``recipe_exceptions``, :data:`failmem.envs.ur5_reacher.SPEC`);
 - Adam's rate twice the paper's (5e-4).
 
-This module holds the rules (:data:`RULES`, :func:`apply_recipe`): the config layer. The heads are
+This module holds the rules (:data:`RULES`, :func:`recipe_fields`): the config layer. The heads are
 :mod:`failmem.models.heads`, their labels :mod:`failmem.algos.labels`, their losses
 :mod:`failmem.algos.losses`.
 """
@@ -75,22 +75,10 @@ RULES = {
 }
 
 
-#: Parts of the recovery recipe an env does not take, as RULES fields set to another value, each with the
-#: measurement that says why (docs/results/pixel-recovery.md, "The arm"). The arm: distilled into its policy
-#: from the start, the path head's first guesses (the marginal of the teacher's moves in the plane) became
-#: the policy within 20k steps and the tip stopped going down: no ball touched in 0.25M steps. Without the
-#: distillation the path head still shapes the trunk and PPO finds the balls (touching from 0.05M steps).
-ENV_EXCEPTIONS = {"reacher": {"ppo.distil_coef": 0.0}}
-
-
 def rule_fields(recipe: str, section: str) -> dict:
     """The fields of one sub-config (``ppo``, ``memory``) that ``recipe`` sets, by field name."""
     head = section + "."
     return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
-
-
-#: Built-in envs, each of which offers a teacher (any other env is asked: :func:`env_offers_teacher`).
-TEACHER_ENVS = ("gridworld", "miniworld", "reacher")
 
 
 #: The log line of a run on an env without a teacher (the paper's rule, not by choice).
@@ -101,9 +89,12 @@ NO_TEACHER = (
 
 
 def env_offers_teacher(env_name: str) -> bool:
-    """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher): the
-    built-in envs do; any other env is built once, one copy, and asked (:func:`failmem.envs.base.has_teacher`)."""
-    return env_name in TEACHER_ENVS or _built_env_has_teacher(env_name)
+    """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher): a built-in
+    env's spec says; any other env is built once, one copy, and asked (:func:`failmem.envs.base.has_teacher`)."""
+    from failmem.envs.registry import builtin
+
+    spec = builtin(env_name)
+    return spec.teacher if spec is not None else _built_env_has_teacher(env_name)
 
 
 @functools.cache
@@ -145,23 +136,27 @@ def check_recipe(recipe: str, env_name: str) -> None:
         )
 
 
-def apply_recipe(cfg, recipe: str, spec=None):
-    """``cfg`` (a TrainConfig) trained by ``recipe``: every field of :data:`RULES` set to the recipe's value
-    where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else to the paper's.
-    The hit head needs a memory reader (stored episodes to label) and writing the bank each episode only
-    matters with one; an agent whose bank is the start of its context (snail-cat) keeps the paper's context
-    and bank rule, which it requires (``config.validate``); an env in :data:`ENV_EXCEPTIONS` leaves out what
-    it lists. ``spec`` None (an unknown agent name) takes everything (validate names it)."""
-    check_recipe(recipe, cfg.env)
+def recipe_fields(recipe: str, env: str, spec=None) -> dict:
+    """The fields (dotted) that training by ``recipe`` sets on ``env``: every field of :data:`RULES` at the
+    recipe's value where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else at
+    the paper's. The hit head needs a memory reader (stored episodes to label) and writing the bank each
+    episode only matters with one; an agent whose bank is the start of its context (snail-cat) keeps the
+    paper's context and bank rule, which it requires (``config.validate``); a built-in env leaves out what
+    its spec's ``recipe_exceptions`` list (the arm's distillation). ``spec`` None (an unknown agent name)
+    takes everything (validate names it). :func:`failmem.config.preset` applies them."""
+    from failmem.envs.registry import builtin
+
+    check_recipe(recipe, env)
     reader = spec is None or spec.has_reader
     prefix = spec is not None and spec.memory_input == "concat"
     untaken = set() if reader else {"ppo.hit_coef", "memory.write"}
     if prefix:
         untaken |= {"train_context", "memory.write"}
     values = {k: RULES["paper" if k in untaken else recipe][k] for k in RULES[recipe]}
-    if recipe == "recovery":
-        values |= ENV_EXCEPTIONS.get(cfg.env, {})
-    return with_fields(cfg, {"recipe": recipe, **values})
+    env_spec = builtin(env)
+    if env_spec is not None:
+        values |= env_spec.recipe_exceptions.get(recipe, {})
+    return {"recipe": recipe, **values}
 
 
 def field_of(cfg, key: str):

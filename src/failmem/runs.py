@@ -223,12 +223,12 @@ RESUMABLE_CHANGES = {
 def check_resumable(cfg: TrainConfig, saved: TrainConfig, target: Path) -> None:
     """ConfigError unless ``cfg`` differs from the checkpoint's ``saved`` config only in RESUMABLE_CHANGES or
     in the settings of envs the run does not use (the room's run resumes after the arm's preset changed)."""
-    from failmem.envs.registry import ENVS
+    from failmem.envs.registry import BUILTIN
 
     allowed = with_fields(cfg, {k: field_of(saved, k) for k in RESUMABLE_CHANGES})
     # as JSON, so that a config read from config.json (lists) equals one from flags (tuples)
     mine, theirs = (json.loads(json.dumps(to_dict(c))) for c in (allowed, saved))
-    for other in (name for name in ENVS if name != saved.env):  # another env's settings: never read by the run
+    for other in (name for name in BUILTIN if name != saved.env):  # another env's settings: never read by the run
         mine.pop(other, None)
         theirs.pop(other, None)
     if mine != theirs:

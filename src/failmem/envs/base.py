@@ -22,7 +22,9 @@ recovery``, :mod:`failmem.recovery`) distils into the policy; an env without one
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -232,3 +234,63 @@ def check_task_env(env: Any) -> None:
     val = val_tasks_of(env)
     if np.intersect1d(val, env.train_tasks).size or np.intersect1d(val, env.test_tasks).size:
         raise ValueError(f"{type(env).__name__}: the validation task ids overlap the train or test ids")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """A built-in env as the core sees it: everything failmem needs to train, test and report on it, kept
+    in the env's own module (its ``SPEC``) and listed by one line of :mod:`failmem.envs.registry`. The core
+    config names no env: ``TrainConfig`` gets a ``--NAME.*`` block of ``settings`` for every spec listed.
+
+    ``presets`` are the env's sizes under each preset (``cpu``, ``paper``, ``smoke``), as the fields they
+    set, dotted: a key under ``NAME.`` sets the env's own settings (over the class's defaults); any other
+    (``ppo.num_trials``, ``model.encoder``, ``eval.tasks``) sets the training config's field when the run
+    trains on this env, after the preset's own values (:func:`failmem.config.preset`)."""
+
+    name: str
+    """``--env NAME``, and the name of its block of settings (``--NAME.field``)."""
+    settings: type
+    """Its settings, a dataclass with a ``validate()`` that raises ConfigError naming the option."""
+    make: Callable[[Any, int], Any]
+    """``make(settings, num_envs)`` -> a :class:`TaskEnv` stepping in this process."""
+    subprocesses: bool = False
+    """Whether ``--env-workers N`` steps it in N subprocesses (``make`` and the settings must pickle)."""
+    presets: dict = field(default_factory=dict)
+    """preset name -> {dotted field: value}: this env's sizes under that preset (see above)."""
+    teacher: bool = False
+    """Whether it offers a teacher (:class:`Teacher`), which the recovery recipe needs."""
+    oracle: Callable[[Any, int], Any] | None = None
+    """``oracle(settings, num_envs)`` -> the scripted oracle agent of ``failmem eval --agent oracle``."""
+    recipe_exceptions: dict = field(default_factory=dict)
+    """recipe -> {dotted field: value}: parts of a training rule this env leaves out, each with its reason
+    where it is defined (the arm's distillation)."""
+
+    def settings_at(self, preset: str):
+        """The env's settings under ``preset``: the class's defaults with the preset's ``NAME.`` fields."""
+        head = self.name + "."
+        own = {k[len(head) :]: v for k, v in self.presets.get(preset, {}).items() if k.startswith(head)}
+        return dataclasses.replace(self.settings(), **own)
+
+    def training_fields(self, preset: str) -> dict:
+        """The training config's fields (dotted) this env sets under ``preset``, its own settings aside."""
+        return {k: v for k, v in self.presets.get(preset, {}).items() if not k.startswith(self.name + ".")}
+
+
+#: The training sizes of an env of images of a textured scene (the 3D room, the arm), not a white-floored
+#: grid, under the cpu preset (docs/presets.md): the DQN CNN (bf16 where the CPU computes it natively, AVX-512
+#: BF16 or AMX: emulated on an AVX2 CPU it made the CNN's forward and backward 10.7x slower; IMPALA is 8x
+#: dearer), 32 trials per rollout, entropy 0.01, evaluations on 100-task batches, every 0.5M steps.
+PIXEL_CPU = {
+    "ppo.num_trials": 32,
+    "ppo.minibatch_trials": 8,
+    "ppo.ent_coef": 0.01,
+    "model.encoder": "nature",
+    "model.cnn_dim": 256,
+    "model.invert": False,
+    "eval.batch": 100,
+    "eval_every_steps": 500_000,
+    "eval_during_tasks": 100,
+}
+#: ... under the paper preset (its settings; the scene is not inverted) and the smoke preset (tiny, for CI).
+PIXEL_PAPER = {"model.invert": False}
+PIXEL_SMOKE = {"model.invert": False, "eval.tasks": 8, "eval_during_tasks": 4}

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, candidates, task_splits
+from failmem.envs.base import INFO_HIT, INFO_IS_SUCCESS, INFO_STATE, EnvSpec, candidates, task_splits
 from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 #: RGB colours of the blocks, in order; block i has colour PALETTE[i].
@@ -372,7 +372,7 @@ class GridworldBatch:
     def untried_moves(self, task_ids: np.ndarray, cells: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Privileged training label (``--ppo.path-target untried``): which moves start a shortest walk to
         the nearest block that may still be the goal, given what the agent was shown (the scripted oracle's
-        rule, :class:`failmem.eval.scripted.GridworldOracle`).
+        rule, :class:`GridworldOracle`).
 
         Args:
             task_ids: int [B].
@@ -513,3 +513,90 @@ class GridworldEnv(gym.Env):
 
     def render(self):
         return self.batch.render_layout(self.batch.task_ids, self.batch.pos)[0]
+
+
+class GridworldOracle:
+    """Shortest path to the nearest block not yet failed on.
+
+    It reads the privileged state (its own cell, the blocks' cells) from the env's info, but learns which
+    blocks are traps only from what the protocol gives it: the failed episodes in its memory bank (the last
+    step of each shows the move onto the trap), or, when the context spans episodes, its own record of the
+    earlier episodes of the trial. It walks a shortest path, around the other blocks, to the nearest block
+    it has not failed on: min(k / X, 1) by episode k with X blocks and a uniform goal."""
+
+    def __init__(self, num_envs: int, size: int, num_blocks: int):
+        self.num_envs, self.size, self.num_blocks = num_envs, size, num_blocks
+        self.failed_cells = np.full((num_envs, 0, 2), -1, np.int64)  # cells the bank says were traps
+        self.record = np.zeros((num_envs, num_blocks), bool)  # traps seen in this context
+        self._forget = np.zeros(num_envs, bool)  # slots whose context was just wiped
+        self._fields = None
+        self._fields_of = None
+
+    @staticmethod
+    def _trap_cells(memory: list, b: int) -> np.ndarray:
+        """[b, N, 2] cell entered by the last step of every stored failed episode (-1 for empty slots)."""
+        cells = [np.full((b, 0, 2), -1, np.int64)]
+        for read in memory:
+            last = read.states[-1].astype(np.int64) + MOVES[read.actions[-1]]  # [b, N, 2]
+            failed = read.slot_mask & (read.rewards[-1] < 0)
+            cells.append(np.where(failed[..., None], last, -1))
+        return np.concatenate(cells, axis=1)
+
+    def start(self, task_ids, memory):
+        self.failed_cells = self._trap_cells(memory, self.num_envs)
+        self.record[:] = False
+
+    def restart(self, mask, memory, keep_context):
+        if keep_context:
+            return
+        cells = self._trap_cells(memory, int(np.sum(mask)))
+        if cells.shape[1] > self.failed_cells.shape[1]:
+            pad = np.full((self.num_envs, cells.shape[1] - self.failed_cells.shape[1], 2), -1, np.int64)
+            self.failed_cells = np.concatenate([self.failed_cells, pad], axis=1)
+        self.failed_cells[mask] = -1
+        self.failed_cells[mask, : cells.shape[1]] = cells
+        self.record[mask] = False
+        self._forget |= mask  # the hit that ended the episode is no longer remembered
+
+    def observe(self, reward, done):
+        pass
+
+    def act(self, obs, prev_action, prev_reward, episode_start, info):
+        pos, blocks = info["agent_pos"].astype(np.int64), info["block_pos"].astype(np.int64)
+        b = self.num_envs
+        # Own record: the transition that produced this observation hit a trap.
+        trap = (info[INFO_HIT] >= 0) & ~info[INFO_IS_SUCCESS] & ~self._forget
+        self._forget[:] = False
+        self.record[np.arange(b)[trap], info[INFO_HIT][trap]] = True
+        failed = self.record | (self.failed_cells[:, :, None, :] == blocks[:, None]).all(-1).any(1)
+        if self._fields_of is None or not np.array_equal(self._fields_of, blocks):
+            self._fields, self._fields_of = distance_fields(blocks, self.size), blocks.copy()
+        rows = np.arange(b)
+        here = self._fields[rows, :, pos[:, 0], pos[:, 1]]  # [B, X]
+        here = np.where(failed, here + UNREACHABLE, here)  # untried blocks first
+        target = here.argmin(1)
+        field = self._fields[rows, target]  # [B, W, W]
+        nxt = np.clip(pos[:, None, :] + MOVES[None], 0, self.size - 1)  # [B, 4, 2]
+        cost = field[rows[:, None], nxt[..., 0], nxt[..., 1]]
+        return cost.argmin(1), {}
+
+
+SPEC = EnvSpec(
+    name="gridworld",
+    settings=GridworldConfig,
+    make=GridworldBatch,
+    presets={
+        # 16x16x3 pixels (a cell a pixel: the keypoint encoder reads them) on 10,000 training tasks
+        "cpu": {"gridworld.cell_px": 1, "gridworld.num_train_tasks": 10_000},
+        "paper": {},  # the class's defaults: 64x64x3 pixels, 40,000 training tasks
+        "smoke": {
+            "gridworld.cell_px": 1,
+            "gridworld.max_episode_steps": 20,
+            "gridworld.num_train_tasks": 64,
+            "gridworld.num_test_tasks": 16,
+            "gridworld.num_val_tasks": 16,
+        },
+    },
+    teacher=True,
+    oracle=lambda cfg, n: GridworldOracle(n, cfg.size, cfg.num_blocks),
+)

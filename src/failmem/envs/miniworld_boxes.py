@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import LayoutTeacher, task_splits
+from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, task_splits
 from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
@@ -381,3 +381,26 @@ class MiniWorldOracle:
         tried = self.failed | self._bank_failed
         untried = np.where(tried.all(-1, keepdims=True), True, ~tried)
         return oracle_moves(self.cfg, self._boxes, info["priv_agent"], untried), {}
+
+
+SPEC = EnvSpec(
+    name="miniworld",
+    settings=MiniWorldConfig,
+    make=make_adapter,
+    subprocesses=True,
+    presets={
+        # 48x48 views (the paper's are 64x64) from 0.8 m (MiniWorld's 1.5 m hides the boxes:
+        # benchmarks/archive/room_view.py), evaluated on 1,000 held-out tasks
+        "cpu": {**PIXEL_CPU, "miniworld.obs_px": 48, "miniworld.cam_height": 0.8, "eval.tasks": 1000},
+        "paper": PIXEL_PAPER,  # the class's defaults: 64x64 views, MiniWorld's camera
+        "smoke": {
+            **PIXEL_SMOKE,
+            "miniworld.max_episode_steps": 20,
+            "miniworld.num_train_tasks": 16,
+            "miniworld.num_test_tasks": 8,
+            "miniworld.num_val_tasks": 8,
+        },
+    },
+    teacher=True,
+    oracle=lambda cfg, n: MiniWorldOracle(n, cfg),
+)

@@ -1,70 +1,82 @@
-"""Environments by name, so that configs and the command line can name them."""
+"""Environments by name, so that configs and the command line can name them.
+
+The built-in envs are the lines that register their module's ``SPEC`` (:class:`failmem.envs.base.EnvSpec`)
+below: an env's settings, its sizes under each preset, its teacher and its oracle live in its own module,
+and the core reaches them only through :data:`BUILTIN`. ``TrainConfig`` and :data:`EnvConfig` get one block
+of settings per built-in env (``--gridworld.size``); a user's env is a factory found by
+``--env package.module:factory`` or an entry point (docs/tasks.md) and has no block.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
 
-from failmem.envs.base import TaskEnv, check_task_env
-from failmem.envs.gridworld import GridworldBatch, GridworldConfig
-from failmem.envs.miniworld_boxes import MiniWorldConfig
-from failmem.envs.ur5_reacher import ReacherConfig
+from failmem.envs import gridworld, miniworld_boxes, ur5_reacher
+from failmem.envs.base import EnvSpec, TaskEnv, check_task_env
 from failmem.errors import ConfigError
 
+#: name -> spec of each built-in env, in the order of the lines that register them.
+BUILTIN: dict[str, EnvSpec] = {}
+#: name -> factory(EnvConfig, num_envs) -> TaskEnv: the built-in envs, those registered in this process and
+#: those loaded by name.
+ENVS: dict[str, Callable[[Any, int], TaskEnv]] = {}
 
-@dataclass
-class EnvConfig:
-    """Which environment, and the settings of each built-in one."""
-
-    name: str = "gridworld"
-    """Environment name: gridworld, miniworld, reacher, ``package.module:factory``, or an entry point of the
-    ``failmem.envs`` group."""
-    gridworld: GridworldConfig = field(default_factory=GridworldConfig)
-    """Settings of the 2D gridworld."""
-    miniworld: MiniWorldConfig = field(default_factory=MiniWorldConfig)
-    """Settings of the 3D MiniWorld room."""
-    reacher: ReacherConfig = field(default_factory=ReacherConfig)
-    """Settings of the UR5 reacher."""
-    workers: int = 0
-    """Subprocesses that step the envs (MiniWorld, reacher); 0 steps them in this process."""
+_ENV_CONFIG_DOC = """Which environment, and the settings of each built-in one (a block per :data:`BUILTIN` spec,
+named by it: ``cfg.gridworld``), at each env's class defaults. Fields: ``name`` (gridworld, miniworld,
+reacher, ``package.module:factory`` or an entry point of the ``failmem.envs`` group), one block per built-in
+env, and ``workers`` (subprocesses that step an env whose spec allows it; 0 steps it in this process)."""
 
 
-def _gridworld(cfg: EnvConfig, num_envs: int) -> TaskEnv:
-    return GridworldBatch(cfg.gridworld, num_envs)
+def settings_fields(preset: str | None = None) -> list[tuple[str, type, Any]]:
+    """One dataclass field per built-in env: its settings, at the class's defaults or at ``preset``'s."""
+    return [
+        (s.name, s.settings, dataclasses.field(default_factory=partial(s.settings_at, preset) if preset else s.settings))
+        for s in BUILTIN.values()
+    ]
 
 
-def _python_env(make_adapter, settings, cfg: EnvConfig, num_envs: int) -> TaskEnv:
-    """An env of Python gym envs: in this process, or over ``cfg.workers`` subprocesses."""
-    from functools import partial
+def _env_config_class() -> type:
+    fields = [("name", str, dataclasses.field(default="gridworld")), *settings_fields(), ("workers", int, 0)]
+    return dataclasses.make_dataclass("EnvConfig", fields, namespace={"__doc__": _ENV_CONFIG_DOC, "__module__": __name__})
 
+
+def _make_builtin(spec: EnvSpec, cfg: Any, num_envs: int) -> TaskEnv:
+    """The built-in env ``spec`` at ``cfg``'s settings for it: in this process, or over ``cfg.workers``
+    subprocesses where the spec allows it."""
+    settings = getattr(cfg, spec.name)
     settings.validate()
     if cfg.workers < 0:
         raise ConfigError(f"--env-workers must be zero or positive (got {cfg.workers})")
-    if cfg.workers:
+    if cfg.workers and spec.subprocesses:
         from failmem.envs.subproc import SubprocTaskEnv
 
-        return SubprocTaskEnv(partial(make_adapter, settings), num_envs, cfg.workers)
-    return make_adapter(settings, num_envs)
+        return SubprocTaskEnv(partial(spec.make, settings), num_envs, cfg.workers)
+    return spec.make(settings, num_envs)
 
 
-def _miniworld(cfg: EnvConfig, num_envs: int) -> TaskEnv:
-    from failmem.envs import miniworld_boxes
-
-    return _python_env(miniworld_boxes.make_adapter, cfg.miniworld, cfg, num_envs)
-
-
-def _reacher(cfg: EnvConfig, num_envs: int) -> TaskEnv:
-    from failmem.envs import ur5_reacher
-
-    return _python_env(ur5_reacher.make_adapter, cfg.reacher, cfg, num_envs)
+def register_builtin(spec: EnvSpec) -> None:
+    """List ``spec`` as a built-in env: ``--env NAME``, and a ``--NAME.*`` block of settings in every
+    :data:`EnvConfig` and ``TrainConfig`` defined after it (so before :mod:`failmem.config` is imported, as
+    the lines below are)."""
+    global EnvConfig
+    BUILTIN[spec.name] = spec
+    ENVS[spec.name] = partial(_make_builtin, spec)
+    EnvConfig = _env_config_class()
 
 
-#: name -> factory(EnvConfig, num_envs) -> TaskEnv
-ENVS: dict[str, Callable[[EnvConfig, int], TaskEnv]] = {
-    "gridworld": _gridworld,
-    "miniworld": _miniworld,
-    "reacher": _reacher,
-}
+#: The env settings that make_env and the factories take (a dataclass made by register_builtin).
+EnvConfig: type
+register_builtin(gridworld.SPEC)
+register_builtin(miniworld_boxes.SPEC)
+register_builtin(ur5_reacher.SPEC)
+
+
+def builtin(name: str) -> EnvSpec | None:
+    """The spec of the built-in env ``name`` (None for a user's env)."""
+    return BUILTIN.get(name)
 
 
 ENTRY_POINT_GROUP = "failmem.envs"
@@ -72,13 +84,13 @@ ENTRY_POINT_GROUP = "failmem.envs"
 ``[project.entry-points."failmem.envs"] mine = "my_package.tasks:make_my_tasks"``)."""
 
 
-def register_env(name: str, factory: Callable[[EnvConfig, int], TaskEnv]) -> None:
+def register_env(name: str, factory: Callable[[Any, int], TaskEnv]) -> None:
     """Make ``factory`` available as ``--env NAME`` to code in this process (the ``failmem`` command finds
     envs by ``--env package.module:factory`` or through the ``failmem.envs`` entry-point group)."""
     ENVS[name] = factory
 
 
-def _load(name: str, target: str, origin: str) -> Callable[[EnvConfig, int], TaskEnv]:
+def _load(name: str, target: str, origin: str) -> Callable[[Any, int], TaskEnv]:
     import importlib
 
     module_name, _, attr = target.partition(":")
@@ -97,7 +109,7 @@ def _entry_points() -> dict:
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
-def resolve_env(name: str) -> Callable[[EnvConfig, int], TaskEnv] | None:
+def resolve_env(name: str) -> Callable[[Any, int], TaskEnv] | None:
     """The factory of ``--env name``: a built-in or registered env, ``package.module:factory``, or an entry
     point of the ``failmem.envs`` group; None if there is none."""
     if name in ENVS:
@@ -121,7 +133,7 @@ def check_env_name(name: str) -> None:
         raise ConfigError(f"--env must be one of {', '.join(known)} or package.module:factory (got {name!r})")
 
 
-def make_env(cfg: EnvConfig, num_envs: int) -> TaskEnv:
+def make_env(cfg: Any, num_envs: int) -> TaskEnv:
     """Build ``num_envs`` batched copies of the environment ``cfg.name``."""
     check_env_name(cfg.name)
     env = resolve_env(cfg.name)(cfg, num_envs)

@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import LayoutTeacher, task_splits
+from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, task_splits
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
@@ -454,3 +454,45 @@ class ReacherOracle:
         self.failed[np.flatnonzero(trap), hit[trap]] = True
         untried = np.where(self.failed.all(-1, keepdims=True), True, ~self.failed)
         return oracle_moves(balls, tip, untried), {}
+
+
+#: The cpu preset's camera for the arm: straight down from 1.25 m over the middle of the balls' region, 40
+#: degrees of view (the whole workspace in the frame; from the front the tip leaves it:
+#: ``benchmarks/archive/arm_view.py``, docs/presets.md).
+ARM_TOP_CAMERA = {"cam_eye": (0.45, 0.0, 1.25), "cam_target": (0.45, 0.0, 0.0), "cam_fov": 40.0}
+
+SPEC = EnvSpec(
+    name="reacher",
+    settings=ReacherConfig,
+    make=make_adapter,
+    subprocesses=True,
+    presets={
+        # 48x48 views from above, on 10,000 training tasks (the paper's 1,000 are learnt by heart: held out,
+        # 0.66 against 0.80 by the fifth episode at 2M steps; docs/results/pixel-recovery.md), 200 held-out
+        # tasks, stepped in 2 subprocesses (measured: docs/performance.md)
+        "cpu": {
+            **PIXEL_CPU,
+            "reacher.obs_px": 48,
+            "reacher.num_train_tasks": 10_000,
+            **{"reacher." + k: v for k, v in ARM_TOP_CAMERA.items()},
+            "eval.tasks": 200,
+            "env_workers": 2,
+        },
+        "paper": PIXEL_PAPER,  # the class's defaults: 64x64 views from the front, 1,000 training tasks
+        "smoke": {
+            **PIXEL_SMOKE,
+            "reacher.max_episode_steps": 20,
+            "reacher.num_train_tasks": 16,
+            "reacher.num_test_tasks": 8,
+            "reacher.num_val_tasks": 8,
+        },
+    },
+    teacher=True,
+    oracle=lambda cfg, n: ReacherOracle(n, cfg),
+    # The recovery recipe without its distillation (measured, docs/results/pixel-recovery.md, "The arm"):
+    # distilled into its policy from the start, the path head's first guesses (the marginal of the teacher's
+    # moves in the plane) became the policy within 20k steps and the tip stopped going down: no ball touched in
+    # 0.25M steps. Without the distillation the path head still shapes the trunk and PPO finds the balls
+    # (touching from 0.05M steps).
+    recipe_exceptions={"recovery": {"ppo.distil_coef": 0.0}},
+)

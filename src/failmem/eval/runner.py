@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from failmem.envs.base import has_teacher
-from failmem.envs.registry import EnvConfig, check_env_name, make_env
+from failmem.envs import registry
+from failmem.envs.registry import BUILTIN, builtin, check_env_name, make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
-from failmem.eval.scripted import GridworldOracle, RandomAgent, TeacherAgent
+from failmem.eval.scripted import RandomAgent, TeacherAgent
 from failmem.memory.bank import MemoryBank
 
 #: Memory bank of the scripted oracle in the protocol: the paper's N = 8 failures of L = 6 steps.
@@ -19,7 +20,7 @@ def evaluate_scripted(
     """The protocol's summary for the ``oracle``, ``teacher`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
     batch = 500 if env == "gridworld" else 50  # a Python-stepped env costs ~15 MB and a GL context per copy
-    return evaluate_scripted_cfg(agent, EnvConfig(name=env, workers=workers), tasks, episodes, seed, context, batch)
+    return evaluate_scripted_cfg(agent, registry.EnvConfig(name=env, workers=workers), tasks, episodes, seed, context, batch)
 
 
 def evaluate_scripted_cfg(
@@ -35,26 +36,17 @@ def evaluate_scripted_cfg(
     env = env_cfg.name
     probe = make_env(env_cfg, 1)
     if agent == "oracle":
-        if env == "gridworld":
-            g = env_cfg.gridworld
-
-            def make(n):
-                return GridworldOracle(n, g.size, g.num_blocks)
-        elif env == "miniworld":
-            from failmem.envs.miniworld_boxes import MiniWorldOracle
-
-            def make(n):
-                return MiniWorldOracle(n, env_cfg.miniworld)
-        elif env == "reacher":
-            from failmem.envs.ur5_reacher import ReacherOracle
-
-            def make(n):
-                return ReacherOracle(n, env_cfg.reacher)
-        else:
+        spec = builtin(env)
+        if spec is None or spec.oracle is None:
+            with_oracle = ", ".join(n for n, s in BUILTIN.items() if s.oracle is not None)
             raise ConfigError(
-                f"--agent oracle supports --env gridworld, miniworld, reacher (got {env!r}; "
+                f"--agent oracle supports --env {with_oracle} (got {env!r}; "
                 "--agent teacher acts by the teacher of any env that offers one)"
             )
+        settings = getattr(env_cfg, env)
+
+        def make(n):
+            return spec.oracle(settings, n)
     elif agent == "teacher":
         if not has_teacher(probe):
             raise ConfigError(f"--agent teacher needs an env that offers a teacher (untried_moves); {env} does not")
