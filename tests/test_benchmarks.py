@@ -321,3 +321,17 @@ def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path)
     for r in runs:
         assert len(r["success_by_episode"]) == len(r["optimum"]) and r["optimum"][-1] == 1.0
         assert r["gap_ep3"] == round(r["optimum"][2] - r["success_by_episode"][2], 3)
+
+
+@slow
+def test_the_context_cost_benchmark_measures_both_phases_per_agent_and_k():
+    """Each (agent, K) in its own process: the test phase steps K episodes of every task, the train phase
+    one rollout of K-episode trials."""
+    printed = run("benchmarks/context_cost.py", "--agents", "memory,snail", "--episodes", "2,3", "--blocks", "3",
+                  "--tasks", "4", "--trials", "4", "--", "--preset", "smoke")  # fmt: skip
+    out = json.loads(printed.strip().splitlines()[-1])
+    assert [(r["agent"], r["episodes"]) for r in out["rows"]] == [("memory", 2), ("memory", 3), ("snail", 2), ("snail", 3)]
+    for r in out["rows"]:
+        assert 0 < r["test"]["steps"] <= 4 * r["episodes"] * 20 and r["test"]["ms_per_step"] > 0  # smoke: 20 steps
+        assert 0 < r["train"]["steps"] <= 4 * r["episodes"] * 80 and r["train"]["env_steps_per_s"] > 0
+        assert r["test"]["peak_mb"] > 0 and r["train"]["peak_mb"] > 0
