@@ -330,7 +330,8 @@ def test_the_context_cost_benchmark_measures_both_phases_per_agent_and_k():
     printed = run("benchmarks/context_cost.py", "--agents", "memory,snail", "--episodes", "2,3", "--blocks", "3",
                   "--tasks", "4", "--trials", "4", "--", "--preset", "smoke")  # fmt: skip
     out = json.loads(printed.strip().splitlines()[-1])
-    assert [(r["agent"], r["episodes"]) for r in out["rows"]] == [("memory", 2), ("memory", 3), ("snail", 2), ("snail", 3)]
+    pairs = [(r["agent"], r["episodes"]) for r in out["rows"]]
+    assert pairs == [("memory", 2), ("memory", 3), ("snail", 2), ("snail", 3)]
     for r in out["rows"]:
         assert 0 < r["test"]["steps"] <= 4 * r["episodes"] * 20 and r["test"]["ms_per_step"] > 0  # smoke: 20 steps
         assert 0 < r["train"]["steps"] <= 4 * r["episodes"] * 80 and r["train"]["env_steps_per_s"] > 0

@@ -4,10 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from failmem.envs.gridworld import GridworldBatch, distance_fields
+from failmem.envs.gridworld import GridworldBatch, GridworldOracle, distance_fields
 from failmem.eval.metrics import error_modes, summarize, wilson_interval
 from failmem.eval.protocol import EvalConfig, evaluate, evaluate_batch
-from failmem.envs.gridworld import GridworldOracle
 from failmem.eval.scripted import RandomAgent
 from failmem.memory import MemoryBank
 from failmem.trials import Outcome, run_trials, write_trials

@@ -26,9 +26,8 @@ import time
 import numpy as np
 from room_view import fit_probe, parse_view_args
 
-from failmem.envs.ur5_reacher import ARM_TOP_CAMERA
 from failmem.envs.base import colour_mask
-from failmem.envs.ur5_reacher import ACTIONS, ReacherConfig, URReacherEnv, layout, oracle_moves
+from failmem.envs.ur5_reacher import ACTIONS, ARM_TOP_CAMERA, ReacherConfig, URReacherEnv, layout, oracle_moves
 
 
 def samples(cfg: ReacherConfig, n: int, seed: int) -> list[tuple[int, np.ndarray]]:

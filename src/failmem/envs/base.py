@@ -294,3 +294,9 @@ PIXEL_CPU = {
 #: ... under the paper preset (its settings; the scene is not inverted) and the smoke preset (tiny, for CI).
 PIXEL_PAPER = {"model.invert": False}
 PIXEL_SMOKE = {"model.invert": False, "eval.tasks": 8, "eval_during_tasks": 4}
+
+
+def smoke_splits(name: str) -> dict:
+    """The smoke preset's episodes and task splits of a Python-stepped env ``name``: tiny, for CI."""
+    sizes = {"max_episode_steps": 20, "num_train_tasks": 16, "num_test_tasks": 8, "num_val_tasks": 8}
+    return {f"{name}.{k}": v for k, v in sizes.items()}

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, task_splits
+from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, smoke_splits, task_splits
 from failmem.errors import ConfigError, check_non_negative, check_positive_fields
 
 COLOURS = ("red", "green", "blue")
@@ -393,13 +393,7 @@ SPEC = EnvSpec(
         # benchmarks/archive/room_view.py), evaluated on 1,000 held-out tasks
         "cpu": {**PIXEL_CPU, "miniworld.obs_px": 48, "miniworld.cam_height": 0.8, "eval.tasks": 1000},
         "paper": PIXEL_PAPER,  # the class's defaults: 64x64 views, MiniWorld's camera
-        "smoke": {
-            **PIXEL_SMOKE,
-            "miniworld.max_episode_steps": 20,
-            "miniworld.num_train_tasks": 16,
-            "miniworld.num_test_tasks": 8,
-            "miniworld.num_val_tasks": 8,
-        },
+        "smoke": {**PIXEL_SMOKE, **smoke_splits("miniworld")},
     },
     teacher=True,
     oracle=lambda cfg, n: MiniWorldOracle(n, cfg),

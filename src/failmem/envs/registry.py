@@ -32,15 +32,17 @@ env, and ``workers`` (subprocesses that step an env whose spec allows it; 0 step
 
 def settings_fields(preset: str | None = None) -> list[tuple[str, type, Any]]:
     """One dataclass field per built-in env: its settings, at the class's defaults or at ``preset``'s."""
-    return [
-        (s.name, s.settings, dataclasses.field(default_factory=partial(s.settings_at, preset) if preset else s.settings))
-        for s in BUILTIN.values()
-    ]
+
+    def default(spec: EnvSpec):
+        return dataclasses.field(default_factory=partial(spec.settings_at, preset) if preset else spec.settings)
+
+    return [(spec.name, spec.settings, default(spec)) for spec in BUILTIN.values()]
 
 
 def _env_config_class() -> type:
     fields = [("name", str, dataclasses.field(default="gridworld")), *settings_fields(), ("workers", int, 0)]
-    return dataclasses.make_dataclass("EnvConfig", fields, namespace={"__doc__": _ENV_CONFIG_DOC, "__module__": __name__})
+    namespace = {"__doc__": _ENV_CONFIG_DOC, "__module__": __name__}
+    return dataclasses.make_dataclass("EnvConfig", fields, namespace=namespace)
 
 
 def _make_builtin(spec: EnvSpec, cfg: Any, num_envs: int) -> TaskEnv:

@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, task_splits
+from failmem.envs.base import PIXEL_CPU, PIXEL_PAPER, PIXEL_SMOKE, EnvSpec, LayoutTeacher, smoke_splits, task_splits
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive_fields
 
 COLOURS = {"red": (0.9, 0.1, 0.1, 1), "green": (0.1, 0.7, 0.15, 1), "blue": (0.12, 0.25, 0.9, 1)}
@@ -479,13 +479,7 @@ SPEC = EnvSpec(
             "env_workers": 2,
         },
         "paper": PIXEL_PAPER,  # the class's defaults: 64x64 views from the front, 1,000 training tasks
-        "smoke": {
-            **PIXEL_SMOKE,
-            "reacher.max_episode_steps": 20,
-            "reacher.num_train_tasks": 16,
-            "reacher.num_test_tasks": 8,
-            "reacher.num_val_tasks": 8,
-        },
+        "smoke": {**PIXEL_SMOKE, **smoke_splits("reacher")},
     },
     teacher=True,
     oracle=lambda cfg, n: ReacherOracle(n, cfg),

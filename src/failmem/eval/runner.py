@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from failmem.envs.base import has_teacher
 from failmem.envs import registry
+from failmem.envs.base import has_teacher
 from failmem.envs.registry import BUILTIN, builtin, check_env_name, make_env
 from failmem.errors import ConfigError
 from failmem.eval.protocol import EvalConfig, evaluate
@@ -19,20 +19,22 @@ def evaluate_scripted(
 ) -> dict:
     """The protocol's summary for the ``oracle``, ``teacher`` or ``random`` agent on ``env`` (default settings)."""
     check_env_name(env)
-    batch = 500 if env == "gridworld" else 50  # a Python-stepped env costs ~15 MB and a GL context per copy
-    return evaluate_scripted_cfg(agent, registry.EnvConfig(name=env, workers=workers), tasks, episodes, seed, context, batch)
+    spec = builtin(env)
+    vectorised = spec is not None and not spec.subprocesses  # a Python-stepped env: ~15 MB and a GL context a copy
+    env_cfg = registry.EnvConfig(name=env, workers=workers)
+    return evaluate_scripted_cfg(agent, env_cfg, tasks, episodes, seed, context, 500 if vectorised else 50)
 
 
 def evaluate_scripted_cfg(
     agent: str,
-    env_cfg: EnvConfig,
+    env_cfg,
     tasks: int,
     episodes: int,
     seed: int = 0,
     context: str = "episode",
     batch: int = 500,
 ) -> dict:
-    """The protocol's summary for a scripted agent on the environment ``env_cfg``."""
+    """The protocol's summary for a scripted agent on the environment ``env_cfg`` (an ``EnvConfig``)."""
     env = env_cfg.name
     probe = make_env(env_cfg, 1)
     if agent == "oracle":
