@@ -33,6 +33,18 @@ def test_eval_oracle_json_reproduces_the_optimal_curve():
     assert len(out["return_by_episode"]) == 5
 
 
+def test_eval_oracle_takes_the_envs_settings_and_a_run_refuses_them(tmp_path):
+    """--gridworld.num-blocks 5 --episodes 6: the oracle's curve is min(k / 5, 1); a run is evaluated on its own
+    config, so the env flags beside a RUN_DIR are refused in one line."""
+    five = ("--gridworld.num-blocks", "5", "--episodes", "6")
+    out = json.loads(run("eval", "--agent", "oracle", *five, "--json").stdout)
+    for k, p in enumerate([0.2, 0.4, 0.6, 0.8, 1, 1]):
+        lo, hi = out["success_by_episode_ci95"][k]
+        assert lo <= p <= hi
+    proc = run("eval", str(tmp_path), "--gridworld.num-blocks", "5", check=False)
+    assert proc.returncode == 2 and "the env flags are for a scripted agent" in proc.stderr
+
+
 def test_eval_random_table(capsys):
     assert main(["eval", "--agent", "random", "--tasks", "20", "--episodes", "2", "--seed", "3"]) == 0
     text = capsys.readouterr().out

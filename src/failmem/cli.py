@@ -17,6 +17,7 @@ from typing import Annotated
 import tyro
 
 from failmem.console import emit_json, json_stdout
+from failmem.envs import registry
 from failmem.errors import CheckpointNotWritten, ConfigError, RunsFailed, RunStopped, TrainingDiverged, check_choice
 
 USAGE = """usage: failmem COMMAND [OPTIONS]
@@ -109,6 +110,8 @@ def set_threads(threads: int) -> None:
 
 # -- eval --------------------------------------------------------------------------------------------
 SCRIPTED_AGENTS = ("oracle", "teacher", "random")
+#: A scripted agent's env settings by default: each built-in env's class defaults.
+DEFAULT_ENV_SETTINGS = registry.EnvSettings()
 
 
 def eval_command(
@@ -128,6 +131,7 @@ def eval_command(
     offset: int = 0,
     trace: Path | None = None,
     bf16: str = "saved",
+    settings: Annotated[registry.EnvSettings, tyro.conf.arg(name="")] = DEFAULT_ENV_SETTINGS,
 ) -> dict:
     """Evaluate on held-out tasks: K episodes each, the memory bank empty at the start.
 
@@ -154,6 +158,7 @@ def eval_command(
             ``failmem.eval.trace`` describes the arrays).
         bf16: how the run's convolutions compute here (as --device says where): saved (the run's own
             --model.bf16), auto (bf16 where this device computes it natively, fp32 elsewhere), on or off.
+        settings: a scripted agent's env settings (``--gridworld.num-blocks 8``; a run evaluates on its own).
     """
 
     from failmem.eval.report import print_table
@@ -169,6 +174,11 @@ def eval_command(
 
         trace = check_output_path(trace, (".npz",), "--trace")
         tracer = Tracer(episodes)
+    if run_dir is not None and settings != DEFAULT_ENV_SETTINGS:
+        raise ConfigError(
+            f"{run_dir} is evaluated on its own env settings (its config.json); the env flags are for "
+            "a scripted agent (--agent oracle, teacher or random without a RUN_DIR)"
+        )
     if run_dir is not None:
         summary = evaluate_checkpoint(
             run_dir,
@@ -197,6 +207,7 @@ def eval_command(
             seed=seed,
             context=context or "episode",
             workers=workers,
+            settings=settings,
         )
     if json_out:
         emit_json(summary)

@@ -63,14 +63,19 @@ def register_builtin(spec: EnvSpec) -> None:
     """List ``spec`` as a built-in env: ``--env NAME``, and a ``--NAME.*`` block of settings in every
     :data:`EnvConfig` and ``TrainConfig`` defined after it (so before :mod:`failmem.config` is imported, as
     the lines below are)."""
-    global EnvConfig
+    global EnvConfig, EnvSettings
     BUILTIN[spec.name] = spec
     ENVS[spec.name] = partial(_make_builtin, spec)
     EnvConfig = _env_config_class()
+    EnvSettings = dataclasses.make_dataclass(
+        "EnvSettings", settings_fields(), namespace={"__doc__": "Each built-in env's settings.", "__module__": __name__}
+    )
 
 
 #: The env settings that make_env and the factories take (a dataclass made by register_builtin).
 EnvConfig: type
+#: Only the built-in envs' blocks of settings, at their classes' defaults (``failmem eval``'s for scripted agents).
+EnvSettings: type
 register_builtin(gridworld.SPEC)
 register_builtin(miniworld_boxes.SPEC)
 register_builtin(ur5_reacher.SPEC)

@@ -15,13 +15,22 @@ ORACLE_BANK = {"capacity": 8, "length": 6}
 
 
 def evaluate_scripted(
-    agent: str, env: str, tasks: int, episodes: int, seed: int = 0, context: str = "episode", workers: int = 0
+    agent: str,
+    env: str,
+    tasks: int,
+    episodes: int,
+    seed: int = 0,
+    context: str = "episode",
+    workers: int = 0,
+    settings=None,
 ) -> dict:
-    """The protocol's summary for the ``oracle``, ``teacher`` or ``random`` agent on ``env`` (default settings)."""
+    """The protocol's summary for the ``oracle``, ``teacher`` or ``random`` agent on ``env``, at its settings in
+    ``settings`` (a ``registry.EnvSettings``; default: each env's class defaults)."""
     check_env_name(env)
     spec = builtin(env)
     vectorised = spec is not None and not spec.subprocesses  # a Python-stepped env: ~15 MB and a GL context a copy
-    env_cfg = registry.EnvConfig(name=env, workers=workers)
+    blocks = {name: getattr(settings, name) for name in BUILTIN} if settings is not None else {}
+    env_cfg = registry.EnvConfig(name=env, workers=workers, **blocks)
     return evaluate_scripted_cfg(agent, env_cfg, tasks, episodes, seed, context, 500 if vectorised else 50)
 
 
