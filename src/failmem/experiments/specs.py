@@ -74,6 +74,31 @@ K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
 #: The reach head and its distillation (issue 53): a path head taught by the agent's own walks.
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 
+
+def _piles(blocks: int, episodes: int) -> CompareSpec:
+    """Issue 54 part 3: a grid of ``blocks`` objects tested over ``episodes`` episodes (enough for the oracle
+    to reach 1: docs/results/piles-of-failures/), every agent trained on trials shaped like that test, so that
+    a context that times out runs to ``80 * episodes`` steps."""
+    k = ("--ppo.trial-episodes", str(episodes), "--ppo.trial-steps", str(80 * episodes))
+    return CompareSpec(
+        (
+            Variant(f"memory-k{episodes}", "memory", k),
+            Variant(f"snail-k{episodes}", "snail", k),
+            Variant(f"rl2-k{episodes}", "rl2", k),
+        ),
+        recipe="recovery",
+        total_steps=6_000_000,
+        eval_every_steps=1_000_000,
+        extra_args=("--gridworld.num-blocks", str(blocks), "--eval.episodes", str(episodes)),
+        description=f"issue 54 part 3: where failures pile up, {blocks} objects and {episodes} test episodes on the "
+        f"16x16 grid (the oracle reaches 1 by episode {blocks}); the memory agent (its bank empty at each trial's "
+        f"start, as at test), SNAIL and RL² on trials of {episodes} episodes, by the recovery recipe; the cost side "
+        "by side: benchmarks/context_cost.py",
+        claims_of=f"memory-k{episodes}",
+        claims_against=(f"snail-k{episodes}", f"rl2-k{episodes}"),
+    )
+
+
 SPECS: dict[str, CompareSpec] = {
     "gridworld-cpu": CompareSpec(
         PAPER_GRIDWORLD,
@@ -300,6 +325,7 @@ SPECS: dict[str, CompareSpec] = {
             # where the record leaves one object (the label-free stand-in for the teacher's path head).
             Variant("snail-k5-reach", "snail", (*K5, *REACH)),
             Variant("memory-k5-reach", "memory", (*K5, *REACH)),
+            Variant("rl2-k5-reach", "rl2", (*K5, *REACH)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -310,10 +336,12 @@ SPECS: dict[str, CompareSpec] = {
         "memory-k5's bank empty at each trial's start); snail-k5-goal adds the goal head on its hindsight label "
         "(the object the trial's success ended on), snail-k5-avoid and memory-k5-avoid a penalty of 1 on each "
         "failure the trial's record shows avoidable (a timeout, a trap shown before, a failure after the goal was "
-        "found); snail-k5-reach and memory-k5-reach a reach head (the move taken at each step of a walk, given the "
-        "object the walk ended on) distilled into the policy where the record leaves one object not shown to fail",
+        "found); snail-k5-reach, memory-k5-reach and rl2-k5-reach a reach head (the move taken at each step of a "
+        "walk, given the object the walk ended on) distilled into the policy where the record leaves one object not "
+        "shown to fail",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
+    **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
     "smoke": CompareSpec(
         (
             Variant("memory", "memory"),
