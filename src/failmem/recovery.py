@@ -48,6 +48,8 @@ RULES = {
         "ppo.path_coef": 0.0,
         "ppo.path_target": "goal",
         "ppo.distil_coef": 0.0,
+        "ppo.reach_coef": 0.0,
+        "ppo.reach_distil_coef": 0.0,
         "ppo.lr": 2.5e-4,
     },
     "recovery": {
@@ -59,6 +61,8 @@ RULES = {
         "ppo.path_coef": 0.5,
         "ppo.path_target": "untried",
         "ppo.distil_coef": 0.5,
+        "ppo.reach_coef": 0.0,
+        "ppo.reach_distil_coef": 0.0,
         "ppo.lr": 5e-4,
     },
     "label-free": {
@@ -70,6 +74,10 @@ RULES = {
         "ppo.path_coef": 0.0,
         "ppo.path_target": "goal",
         "ppo.distil_coef": 0.0,
+        # the reach head, the label-free stand-in for the path head: without it the memory agent did not learn
+        # to walk (NoHit 0.87 at 2M), with it 0.636 by the third episode at 6M (docs/results/label-free.md)
+        "ppo.reach_coef": 0.5,
+        "ppo.reach_distil_coef": 0.5,
         "ppo.lr": 5e-4,
     },
 }

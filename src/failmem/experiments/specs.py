@@ -73,6 +73,8 @@ UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "
 K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
 #: The reach head and its distillation (issue 53): a path head taught by the agent's own walks.
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
+#: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
+NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -309,36 +311,41 @@ SPECS: dict[str, CompareSpec] = {
     ),
     "label-free": CompareSpec(
         (
-            Variant("memory", "memory"),
-            Variant("snail", "snail"),
-            Variant("rl2", "rl2"),
-            Variant("snail-k5", "snail", K5),
-            Variant("rl2-k5", "rl2", K5),
-            Variant("memory-k5", "memory", K5),
-            # Candidate signals (issue 53 part 3), each the rule plus one part that needs no label:
+            # The rule without the reach head (what it was until 2026-12-24) ...
+            Variant("memory", "memory", NOREACH),
+            Variant("snail", "snail", NOREACH),
+            Variant("rl2", "rl2", NOREACH),
+            Variant("snail-k5", "snail", (*K5, *NOREACH)),
+            Variant("rl2-k5", "rl2", (*K5, *NOREACH)),
+            Variant("memory-k5", "memory", (*K5, *NOREACH)),
+            # candidate signals (issue 53 part 3), each that rule plus one part that needs no label:
             # the goal head on its hindsight label (the object the trial's success ended on) ...
-            Variant("snail-k5-goal", "snail", (*K5, "--ppo.goal-coef", "0.5")),
+            Variant("snail-k5-goal", "snail", (*K5, *NOREACH, "--ppo.goal-coef", "0.5")),
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
-            Variant("snail-k5-avoid", "snail", (*K5, "--ppo.avoidable-penalty", "1.0")),
-            Variant("memory-k5-avoid", "memory", (*K5, "--ppo.avoidable-penalty", "1.0")),
+            Variant("snail-k5-avoid", "snail", (*K5, *NOREACH, "--ppo.avoidable-penalty", "1.0")),
+            Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, "--ppo.avoidable-penalty", "1.0")),
             # ... and the reach head: each walk relabelled by the object it ended on, distilled into the policy
-            # where the record leaves one object (the label-free stand-in for the teacher's path head).
+            # where the record leaves one object (the label-free stand-in for the teacher's path head); the rule
+            # itself since 2026-12-24, named here as before.
             Variant("snail-k5-reach", "snail", (*K5, *REACH)),
             Variant("memory-k5-reach", "memory", (*K5, *REACH)),
             Variant("rl2-k5-reach", "rl2", (*K5, *REACH)),
+            Variant("memory-reach", "memory", REACH),
         ),
         recipe="label-free",
         total_steps=6_000_000,
         eval_every_steps=1_000_000,
-        description="issue 53: who recovers on the 16x16 grid at 6M steps when nothing is labelled by a teacher "
-        "or by hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with "
-        "a reader), lr 5e-4; snail-k5, rl2-k5 and memory-k5 on trials shaped like their test (5 episodes; "
-        "memory-k5's bank empty at each trial's start); snail-k5-goal adds the goal head on its hindsight label "
-        "(the object the trial's success ended on), snail-k5-avoid and memory-k5-avoid a penalty of 1 on each "
-        "failure the trial's record shows avoidable (a timeout, a trap shown before, a failure after the goal was "
-        "found); snail-k5-reach, memory-k5-reach and rl2-k5-reach a reach head (the move taken at each step of a "
-        "walk, given the object the walk ended on) distilled into the policy where the record leaves one object not "
-        "shown to fail",
+        description="issue 53: who recovers on the 16x16 grid at 6M steps when nothing is labelled by a teacher or by "
+        "hidden state (--recipe label-free, failmem.recovery): trained as tested, the hit head (agents with a"
+        " reader), lr 5e-4, and since 2026-12-24 the reach head (the variants without -reach turn it off, as "
+        "the rule was when they ran; memory-reach is the default agent by the rule); snail-k5, rl2-k5 and "
+        "memory-k5 on trials shaped like their test (5 episodes; memory-k5's bank empty at each trial's "
+        "start); snail-k5-goal adds the goal head on its hindsight label (the object the trial's success "
+        "ended on), snail-k5-avoid and memory-k5-avoid a penalty of 1 on each failure the trial's record "
+        "shows avoidable (a timeout, a trap shown before, a failure after the goal was found); "
+        "snail-k5-reach, memory-k5-reach and rl2-k5-reach the reach head (the move taken at each step of a "
+        "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
+        "object not shown to fail",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
