@@ -152,7 +152,7 @@ def test_a_users_env_trains_and_evaluates_through_the_command(tmp_path, name):
 
 
 def test_a_users_env_gets_the_recovery_training_if_it_offers_a_teacher_and_says_so_if_not(tmp_path):
-    """No silent fallback: an env without a teacher trains by the paper's rule with one log line naming how to
+    """No silent fallback: an env without a teacher trains by the label-free rule with one log line naming how to
     offer one, and refuses --recipe recovery in one line; the same env with a teacher gets the recipe."""
     env = _user_package(tmp_path)
     plain, taught = tmp_path / "plain", tmp_path / "taught"
@@ -163,7 +163,7 @@ def test_a_users_env_gets_the_recovery_training_if_it_offers_a_teacher_and_says_
     assert "offers no teacher" in out and "GymTaskAdapter(..., teacher=fn)" in out
     # An env without a validation split: the evaluations during training read the test split, and say so.
     assert "has no validation split" in out and "test" in (plain / "eval_during.csv").read_text().splitlines()[1]
-    assert json.loads((plain / "config.json").read_text())["recipe"] == "paper"
+    assert json.loads((plain / "config.json").read_text())["recipe"] == "label-free"
     proc = cli("train", "--env", "doors_pkg:make", "--recipe", "recovery", "--run-dir", str(tmp_path / "r"),
                *common, env=env, check=False)  # fmt: skip
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1

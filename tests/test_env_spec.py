@@ -69,7 +69,7 @@ def test_an_env_built_like_the_built_in_ones_gets_its_flags_its_sizes_and_trains
     config = json.loads((run / "config.json").read_text())
     assert config["corridor"] == {"num_train_tasks": 40, "num_test_tasks": 8}  # the flag, and the preset's size
     assert config["ppo"]["trial_steps"] == 40 and config["ppo"]["num_trials"] == 4  # its size, then the preset's
-    assert config["recipe"] == "paper"  # no teacher: the rule for envs without one, and the log says so
+    assert config["recipe"] == "label-free"  # no teacher: the rule for envs without one, and the log says so
     assert "--env corridor offers no teacher" in proc.stdout
     rows = (run / "progress.csv").read_text().strip().splitlines()
     assert len(rows) == 2  # the header and the one rollout (4 trials of 40 steps)

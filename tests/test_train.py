@@ -397,7 +397,7 @@ def test_the_cpu_presets_recovery_training_trains_end_to_end(tmp_path):
         (["--preset", "paper"], "agent", "trial", (0.0, 0.0, 0.0)),
         (["--env", "miniworld"], "episode", "episode", (0.5, 0.5, 0.5)),  # the room's teacher
         (["--env", "reacher", "--agent", "snail"], "trial", "trial", (0.5, 0.0, 0.5)),  # the arm's
-        (["--env", "my_pkg.envs:make"], "agent", "trial", (0.0, 0.0, 0.0)),  # cannot be asked: the paper's rule
+        (["--env", "my_pkg.envs:make"], "episode", "episode", (0.0, 0.5, 0.0)),  # cannot be asked: label-free
         (["--ppo.path-coef", "0", "--ppo.distil-coef", "0"], "episode", "episode", (0.5, 0.5, 0.0)),  # flags override
     ],
 )
@@ -410,7 +410,8 @@ def test_the_cpu_presets_recovery_training_follows_the_agent_and_env(argv, conte
     assert (train_context(cfg), cfg.memory.write) == (context, write)
     assert (cfg.ppo.goal_coef, cfg.ppo.hit_coef, cfg.ppo.path_coef) == heads
     assert cfg.ppo.lr == (5e-4 if any(heads) else 2.5e-4)  # the rate and the path label come with the heads
-    assert cfg.ppo.path_target == ("untried" if any(heads) else "goal")
+    assert cfg.ppo.path_target == ("untried" if cfg.recipe == "recovery" else "goal")
+    assert cfg.recipe == ("label-free" if ":" in cfg.env else "recovery" if any(heads) else "paper")
     arm = cfg.env == "reacher"  # the arm takes all but the distillation (its spec's recipe_exceptions)
     assert cfg.ppo.distil_coef == (0.5 if heads[2] and not arm else 0.0)  # it comes with the path head
 

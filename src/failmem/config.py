@@ -11,7 +11,8 @@ every field can be overridden on the command line (``failmem train --help`` list
 
 Recipes (:mod:`failmem.recovery`, where the recovery recipe is defined): ``recovery`` (the default where the
 env offers a teacher: trained as tested, the goal, hit and path heads, the path head distilled into the
-policy) or ``paper`` (the paper's rule; the default of the ``paper`` preset and of envs without a teacher).
+policy), ``label-free`` (what needs no teacher and no hidden label: trained as tested, the hit and reach heads;
+the default of envs without a teacher) or ``paper`` (the paper's rule; the default of the ``paper`` preset).
 ``--preset cpu-paper-rule``, the name runs before 2026-12-21 used, is ``--preset cpu --recipe paper``.
 ``docs/presets.md`` says what each differs from the paper and why.
 """
@@ -100,8 +101,9 @@ class TrainConfig(EnvBlocks):
     recipe: str = "recovery"
     """The training rule the rule's fields came from (:mod:`failmem.recovery`): ``recovery`` (trained as
     tested, the goal, hit and path heads, the path head distilled into the policy, Adam 5e-4; the default
-    where the env offers a teacher) or ``paper`` (the paper's rule; the default of ``--preset paper`` and of
-    envs without a teacher). The fields it sets can still be overridden one by one."""
+    where the env offers a teacher), ``label-free`` (the hit and reach heads, no teacher and no hidden label;
+    the default of envs without a teacher) or ``paper`` (the paper's rule; the default of ``--preset paper``).
+    The fields it sets can still be overridden one by one."""
     train_context: str = RULES["recovery"]["train_context"]
     """What the history core sees in training: ``agent`` (the agent's training rule: the whole trial for
     memory, snail, rl2), ``test`` (the agent's test-time rule: the current episode for the memory agents,

@@ -89,10 +89,11 @@ def rule_fields(recipe: str, section: str) -> dict:
     return {k[len(head) :]: v for k, v in RULES[recipe].items() if k.startswith(head)}
 
 
-#: The log line of a run on an env without a teacher (the paper's rule, not by choice).
+#: The log line of a run on an env without a teacher (the rule it trains by instead of the recovery recipe).
 NO_TEACHER = (
     "--env {env} offers no teacher (the scripted oracle's move, untried_moves), so it trains by the {rule} rule "
-    "(--recipe label-free: all that needs no label); to offer one, pass GymTaskAdapter(..., teacher=fn) (docs/tasks.md)"
+    "(label-free: what needs no teacher and no hidden label); to offer one, pass GymTaskAdapter(..., teacher=fn) "
+    "(docs/tasks.md)"
 )
 
 
@@ -124,9 +125,11 @@ def _built_env_has_teacher(env_name: str) -> bool:
 
 
 def default_recipe(preset: str, env_name: str) -> str:
-    """``recovery`` where the env offers a teacher, else ``paper``; the ``paper`` preset is the paper's
-    setting throughout, its training rule included."""
-    return "recovery" if preset != "paper" and env_offers_teacher(env_name) else "paper"
+    """``recovery`` where the env offers a teacher, else ``label-free`` (the best rule without one measured:
+    docs/results/label-free.md); the ``paper`` preset is the paper's setting throughout, its rule included."""
+    if preset == "paper":
+        return "paper"
+    return "recovery" if env_offers_teacher(env_name) else "label-free"
 
 
 def check_recipe(recipe: str, env_name: str) -> None:

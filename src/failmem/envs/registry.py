@@ -136,7 +136,7 @@ def resolve_env(name: str) -> Callable[[Any, int], TaskEnv] | None:
 
 def check_env_name(name: str) -> None:
     if resolve_env(name) is None:
-        known = sorted(set(ENVS) | set(_entry_points()))
+        known = sorted({n for n in ENVS if ":" not in n} | set(_entry_points()))  # not the module paths loaded
         raise ConfigError(f"--env must be one of {', '.join(known)} or package.module:factory (got {name!r})")
 
 
