@@ -153,9 +153,12 @@ class AttentionBlock(nn.Module):
         valid bool [P, B]) of a primed prefix, attended to before the context, or None."""
         keys[t], values[t] = self.key(x), self.value(x)
         q = self.query(x)  # [B, K]
-        k, v = keys[: t + 1].transpose(0, 1), values[: t + 1].transpose(0, 1)  # [B, t+1, *]
-        steps = torch.arange(t + 1, device=x.device)
-        allowed = steps[None, :] >= start[:, None]  # [B, t+1]
+        # Keys before every slot's context start are masked out anyway: attend from the oldest start only, so
+        # that a per-episode context costs its episode's length a step, not the whole trial's.
+        lo = int(start.min()) if t else 0
+        k, v = keys[lo : t + 1].transpose(0, 1), values[lo : t + 1].transpose(0, 1)  # [B, t+1-lo, *]
+        steps = torch.arange(lo, t + 1, device=x.device)
+        allowed = steps[None, :] >= start[:, None]  # [B, t+1-lo]
         if prefix is not None:
             pk, pv, pvalid = prefix
             k, v = torch.cat([pk.transpose(0, 1), k], 1), torch.cat([pv.transpose(0, 1), v], 1)
