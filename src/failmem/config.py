@@ -72,9 +72,7 @@ MEMORY_WRITE_RULES = ("trial", "episode")
 #: One block of settings per built-in env (``--gridworld.*``, ``--miniworld.*``, ``--reacher.*``), at the cpu
 #: preset's sizes: the env registry's (:data:`failmem.envs.registry.BUILTIN`), each env's settings class and
 #: sizes in its own module.
-EnvBlocks = dataclasses.make_dataclass(
-    "EnvBlocks", registry.settings_fields("cpu"), namespace={"__doc__": "The built-in envs' settings."}
-)
+EnvBlocks = registry.settings_class("EnvBlocks", "cpu", "The built-in envs' settings.")
 
 
 @dataclass
@@ -159,8 +157,7 @@ class TrainConfig(EnvBlocks):
     @property
     def env_config(self):
         """The environment's name and settings, as the env registry takes them (an ``EnvConfig``)."""
-        blocks = {name: getattr(self, name) for name in registry.BUILTIN if hasattr(self, name)}
-        return registry.EnvConfig(name=self.env, workers=self.env_workers, **blocks)
+        return registry.env_config(self.env, self.env_workers, self)
 
     def resolved_run_dir(self) -> Path:
         return (

@@ -39,10 +39,16 @@ def settings_fields(preset: str | None = None) -> list[tuple[str, type, Any]]:
     return [(spec.name, spec.settings, default(spec)) for spec in BUILTIN.values()]
 
 
-def _env_config_class() -> type:
-    fields = [("name", str, dataclasses.field(default="gridworld")), *settings_fields(), ("workers", int, 0)]
-    namespace = {"__doc__": _ENV_CONFIG_DOC, "__module__": __name__}
-    return dataclasses.make_dataclass("EnvConfig", fields, namespace=namespace)
+def settings_class(name: str, preset: str | None = None, doc: str = "Each built-in env's settings.") -> type:
+    """A dataclass of one block of settings per built-in env (:func:`settings_fields`), named ``name``."""
+    return dataclasses.make_dataclass(name, settings_fields(preset), namespace={"__doc__": doc, "__module__": __name__})
+
+
+def env_config(name: str, workers: int = 0, settings: Any = None):
+    """An :data:`EnvConfig` for ``--env name``, with the built-in envs' blocks that ``settings`` holds (a
+    TrainConfig, an EnvSettings; None: each env's class defaults)."""
+    blocks = {n: getattr(settings, n) for n in BUILTIN if hasattr(settings, n)} if settings is not None else {}
+    return EnvConfig(name=name, workers=workers, **blocks)
 
 
 def _make_builtin(spec: EnvSpec, cfg: Any, num_envs: int) -> TaskEnv:
@@ -66,9 +72,10 @@ def register_builtin(spec: EnvSpec) -> None:
     global EnvConfig, EnvSettings
     BUILTIN[spec.name] = spec
     ENVS[spec.name] = partial(_make_builtin, spec)
-    EnvConfig = _env_config_class()
-    EnvSettings = dataclasses.make_dataclass(
-        "EnvSettings", settings_fields(), namespace={"__doc__": "Each built-in env's settings.", "__module__": __name__}
+    EnvSettings = settings_class("EnvSettings")
+    fields = [("name", str, dataclasses.field(default="gridworld")), ("workers", int, 0)]
+    EnvConfig = dataclasses.make_dataclass(
+        "EnvConfig", fields, bases=(EnvSettings,), namespace={"__doc__": _ENV_CONFIG_DOC, "__module__": __name__}
     )
 
 

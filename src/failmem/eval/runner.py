@@ -29,8 +29,7 @@ def evaluate_scripted(
     check_env_name(env)
     spec = builtin(env)
     vectorised = spec is not None and not spec.subprocesses  # a Python-stepped env: ~15 MB and a GL context a copy
-    blocks = {name: getattr(settings, name) for name in BUILTIN} if settings is not None else {}
-    env_cfg = registry.EnvConfig(name=env, workers=workers, **blocks)
+    env_cfg = registry.env_config(env, workers, settings)
     return evaluate_scripted_cfg(agent, env_cfg, tasks, episodes, seed, context, 500 if vectorised else 50)
 
 
