@@ -15,7 +15,7 @@ import torch
 from conftest import run_cli
 
 from failmem.algos.agents import NetAgent
-from failmem.config import TrainConfig, parse_train_config, preset
+from failmem.config import TrainConfig, parse_train_config, preset, validate
 from failmem.errors import ConfigError, TrainingDiverged
 from failmem.runs import load_checkpoint
 from failmem.train import Trainer
@@ -787,6 +787,29 @@ def test_the_memory_agent_trains_on_trials_shaped_like_its_test(tmp_path):
     assert pad.any() and (batch.rewards[pad] == 0).all() and (batch.outcome[pad] == Outcome.NONE).all()
     data = trainer.rollout_tensors(batch)
     assert data.valid is not None and data.valid.sum().item() == batch.num_valid_steps
+
+
+def test_an_agent_with_a_bank_has_one_network_whatever_its_trials_episodes():
+    """--model.tc-span context: where the history core sees one episode (the memory agent), SNAIL's
+    dilations are sized for an episode's step limit, so its network (and its cost per step) is the same for
+    trials of 5 or 40 episodes; SNAIL over the whole trial grows with it; a config.json written before the
+    option loads with SNAIL sized to the trial (``trial``), the network its checkpoint holds."""
+    from failmem.config import from_dict, to_dict
+
+    def params(agent, k, tc_span="context"):
+        cfg = preset("smoke", agent=agent)
+        cfg = replace(cfg, agent=agent, model=replace(cfg.model, tc_span=tc_span))
+        cfg = replace(cfg, ppo=replace(cfg.ppo, trial_episodes=k, trial_steps=k * cfg.gridworld.max_episode_steps))
+        return sum(p.numel() for p in Trainer(cfg, quiet=True).net.parameters())
+
+    assert params("memory", 2) == params("memory", 40)
+    assert params("memory", 2, "trial") < params("memory", 40, "trial")
+    assert params("snail", 2) < params("snail", 40)
+    old = to_dict(preset("smoke"))
+    del old["model"]["tc_span"]
+    assert from_dict(old).model.tc_span == "trial" and from_dict(to_dict(preset("smoke"))).model.tc_span == "context"
+    with pytest.raises(ConfigError, match="--model.tc-span must be one of context, trial"):
+        validate(replace(preset("smoke"), model=replace(preset("smoke").model, tc_span="episode")))
 
 
 def _full_disk_run(run_dir: Path):

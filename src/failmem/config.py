@@ -395,6 +395,8 @@ def from_dict(data: dict) -> TrainConfig:
     classes = {s.name: s.settings() for s in registry.BUILTIN.values()}
     base = with_fields(TrainConfig(), {"recipe": "paper", **recipe_fields("paper", "gridworld"), **classes})
     cfg = build(TrainConfig, data, base)
+    if "tc_span" not in data.get("model", {}):  # written before it: SNAIL sized to the trial in every context
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, tc_span="trial"))
     if "eval_during_split" not in data:  # written before the validation split: its curves read the test split
         cfg = dataclasses.replace(cfg, eval_during_split="test")
     name, recipe = PRESET_ALIASES.get(cfg.preset, (cfg.preset, None))

@@ -167,6 +167,7 @@ def make_policy(
         trial_steps,
         memory_length,
         len(spec.banks),
+        episode_steps=env.max_episode_steps,
         core=spec.core,
         context=context,
         memory_input=spec.memory_input,

@@ -54,6 +54,12 @@ class ModelConfig:
     """Value size of SNAIL's attention blocks."""
     snail_pairs: int = 2
     """SNAIL = this many (TC block, attention block) pairs."""
+    tc_span: str = "context"
+    """The steps SNAIL's TC blocks' dilations are sized for (1, 2, 4, ... up to half of it): ``context``, the
+    history core's context (the trial where it sees the trial; an episode's step limit where it sees one
+    episode, so that an agent with a bank has the same network whatever the number of episodes in its
+    trial), or ``trial``, the trial's steps whatever the context (how every run before 2026-12-24 was
+    built; a config.json without this field loads so)."""
     heads: int = 4
     """Heads of the memory reader's attention layers."""
     encoder_layers: int = 2
@@ -101,11 +107,15 @@ class ModelConfig:
         check_choice("--model.encoder", self.encoder, tuple(ENCODERS))
         check_choice("--model.bf16", self.bf16, BF16_MODES)
         check_choice("--model.read-pool", self.read_pool, READ_POOLS)
+        check_choice("--model.tc-span", self.tc_span, TC_SPANS)
         if self.embed_dim % self.heads:
             raise ConfigError(
                 f"--model.embed-dim ({self.embed_dim}) must be a multiple of --model.heads ({self.heads})"
             )
 
+
+#: Allowed values of ModelConfig.tc_span.
+TC_SPANS = ("context", "trial")
 
 #: Allowed values of ModelConfig.bf16.
 BF16_MODES = ("auto", "on", "off")
@@ -211,9 +221,11 @@ class TrialPolicy(nn.Module):
         obs_shape: (H, W, C).
         num_actions: size of the discrete action space.
         cfg: network sizes.
-        trial_steps: T, which sizes SNAIL's dilations.
+        trial_steps: T, which sizes SNAIL's dilations (``cfg.tc_span``).
         memory_length: L of the stored trajectories.
         num_banks: memory banks read (1: Memory; 2: Memory S&F; 0: none).
+        episode_steps: an episode's step limit, which sizes them instead where the context is an episode
+            (``cfg.tc_span`` ``context``; None: T).
         core: the history model (:mod:`failmem.models.cores`): snail, attn, gru or none.
         context: ``trial`` (the core sees the whole trial) or ``episode`` (it sees the current episode only;
             the previous action and reward are blanked at an episode's first step).
@@ -234,6 +246,7 @@ class TrialPolicy(nn.Module):
         trial_steps: int,
         memory_length: int,
         num_banks: int = 1,
+        episode_steps: int | None = None,
         core: str = "snail",
         context: str = "trial",
         memory_input: str = "reader",
@@ -253,7 +266,10 @@ class TrialPolicy(nn.Module):
         kind = memory_input_class(memory_input, num_banks, core)
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1 + kind.marks_memory_steps)
-        self.core = make_core(core, e, trial_steps + kind.prefix_len(memory_capacity, memory_length), cfg)
+        span = trial_steps
+        if context == "episode" and cfg.tc_span == "context" and episode_steps is not None:
+            span = min(trial_steps, episode_steps)
+        self.core = make_core(core, e, span + kind.prefix_len(memory_capacity, memory_length), cfg)
         self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
         self.memory = kind(num_banks, cfg.cnn_dim, num_actions, e, memory_length, memory_capacity, cfg)
         trunk = [nn.Linear(cfg.hidden + self.memory.read_dim, cfg.hidden), nn.ReLU()]
