@@ -75,6 +75,9 @@ K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
 NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
+#: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
+#: label-free spec's memory-k5 runs were built before --model.tc-span (2026-12-24), kept so that its seeds match.
+TC_TRIAL = ("--model.tc-span", "trial")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -317,18 +320,18 @@ SPECS: dict[str, CompareSpec] = {
             Variant("rl2", "rl2", NOREACH),
             Variant("snail-k5", "snail", (*K5, *NOREACH)),
             Variant("rl2-k5", "rl2", (*K5, *NOREACH)),
-            Variant("memory-k5", "memory", (*K5, *NOREACH)),
+            Variant("memory-k5", "memory", (*K5, *NOREACH, *TC_TRIAL)),
             # candidate signals (issue 53 part 3), each that rule plus one part that needs no label:
             # the goal head on its hindsight label (the object the trial's success ended on) ...
             Variant("snail-k5-goal", "snail", (*K5, *NOREACH, "--ppo.goal-coef", "0.5")),
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
             Variant("snail-k5-avoid", "snail", (*K5, *NOREACH, "--ppo.avoidable-penalty", "1.0")),
-            Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, "--ppo.avoidable-penalty", "1.0")),
+            Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, *TC_TRIAL, "--ppo.avoidable-penalty", "1.0")),
             # ... and the reach head: each walk relabelled by the object it ended on, distilled into the policy
             # where the record leaves one object (the label-free stand-in for the teacher's path head); the rule
             # itself since 2026-12-24, named here as before.
             Variant("snail-k5-reach", "snail", (*K5, *REACH)),
-            Variant("memory-k5-reach", "memory", (*K5, *REACH)),
+            Variant("memory-k5-reach", "memory", (*K5, *REACH, *TC_TRIAL)),
             Variant("rl2-k5-reach", "rl2", (*K5, *REACH)),
             Variant("memory-reach", "memory", REACH),
         ),
