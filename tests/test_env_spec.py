@@ -68,11 +68,13 @@ def test_an_env_built_like_the_built_in_ones_gets_its_flags_its_sizes_and_trains
     assert proc.returncode == 0, proc.stderr[-2000:]
     config = json.loads((run / "config.json").read_text())
     assert config["corridor"] == {"num_train_tasks": 40, "num_test_tasks": 8}  # the flag, and the preset's size
-    assert config["ppo"]["trial_steps"] == 40 and config["ppo"]["num_trials"] == 4  # its size, then the preset's
+    assert config["ppo"]["num_trials"] == 4  # the preset's size
     assert config["recipe"] == "label-free"  # no teacher: the rule for envs without one, and the log says so
     assert "--env corridor offers no teacher" in proc.stdout
+    # the rule's trials of 5 episodes, each at most the env's step limit (its spec's 40-step trials give way)
+    assert config["ppo"]["trial_episodes"] == 5 and config["ppo"]["trial_steps"] == 5 * 20
     rows = (run / "progress.csv").read_text().strip().splitlines()
-    assert len(rows) == 2  # the header and the one rollout (4 trials of 40 steps)
+    assert len(rows) >= 2 and int(rows[1].split(",")[0]) <= 4 * 100  # rollouts of 4 trials of at most 100 steps
     assert json.loads((run / "eval.json").read_text())["n_tasks"] == 8
     assert "--corridor.num-train-tasks" in _failmem("train", "--help").stdout
 

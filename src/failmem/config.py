@@ -226,8 +226,9 @@ def preset(name: str, env: str = "gridworld", agent: str = "memory", recipe: str
     """The preset ``name`` for ``env``, trained by ``recipe`` as far as ``agent`` takes it (None: the
     default, ``recovery`` where the env offers a teacher and the preset is not ``paper``): TrainConfig's
     defaults with, in this order, the preset's fields, every built-in env's settings under the preset, the
-    env's own sizes under it (its spec), and the recipe's fields (:func:`failmem.recovery.recipe_fields`).
-    The one place the presets and recipes are applied."""
+    env's own sizes under it (its spec), and the recipe's fields (:func:`failmem.recovery.recipe_fields`);
+    where the recipe trains on trials of K episodes, ``ppo.trial_steps`` is K times the env's episode step
+    limit. The one place the presets and recipes are applied."""
     from failmem.algos.agents import AGENTS
 
     name, alias_recipe = PRESET_ALIASES.get(name, (name, None))
@@ -239,7 +240,11 @@ def preset(name: str, env: str = "gridworld", agent: str = "memory", recipe: str
     fields |= {s.name: s.settings_at(name) for s in registry.BUILTIN.values()}
     fields |= spec.training_fields(name) if spec is not None else {}
     fields |= recipe_fields(recipe, env, AGENTS.get(agent))
-    return with_fields(TrainConfig(), fields)
+    cfg = with_fields(TrainConfig(), fields)
+    limit = registry.episode_limit(env, cfg) if cfg.ppo.trial_episodes else None
+    if limit:  # a trial of K episodes takes at most K of the env's longest
+        cfg = with_fields(cfg, {"ppo.trial_steps": cfg.ppo.trial_episodes * limit})
+    return cfg
 
 
 def eval_context(cfg: TrainConfig) -> str:

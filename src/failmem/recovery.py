@@ -50,6 +50,7 @@ RULES = {
         "ppo.distil_coef": 0.0,
         "ppo.reach_coef": 0.0,
         "ppo.reach_distil_coef": 0.0,
+        "ppo.trial_episodes": 0,
         "ppo.lr": 2.5e-4,
     },
     "recovery": {
@@ -63,6 +64,7 @@ RULES = {
         "ppo.distil_coef": 0.5,
         "ppo.reach_coef": 0.0,
         "ppo.reach_distil_coef": 0.0,
+        "ppo.trial_episodes": 0,
         "ppo.lr": 5e-4,
     },
     "label-free": {
@@ -78,6 +80,10 @@ RULES = {
         # to walk (NoHit 0.87 at 2M), with it 0.636 by the third episode at 6M (docs/results/label-free.md)
         "ppo.reach_coef": 0.5,
         "ppo.reach_distil_coef": 0.5,
+        # trials shaped like the test (5 episodes, each at most the env's step limit: config.preset sets
+        # --ppo.trial-steps): on the corridor 0.995 by the third episode in 300k steps against 0.28 on 80-step
+        # trials; every grid result of the rule used them (docs/results/label-free.md)
+        "ppo.trial_episodes": 5,
         "ppo.lr": 5e-4,
     },
 }
@@ -152,7 +158,7 @@ def recipe_fields(recipe: str, env: str, spec=None) -> dict:
     recipe's value where the agent (``spec``, its :class:`failmem.algos.agents.AgentSpec`) takes it, else at
     the paper's. The hit head needs a memory reader (stored episodes to label) and writing the bank each
     episode only matters with one; an agent whose bank is the start of its context (snail-cat) keeps the
-    paper's context and bank rule, which it requires (``config.validate``); a built-in env leaves out what
+    paper's context, bank rule and trials, which it requires (``config.validate``); a built-in env leaves out what
     its spec's ``recipe_exceptions`` list (the arm's distillation). ``spec`` None (an unknown agent name)
     takes everything (validate names it). :func:`failmem.config.preset` applies them."""
     from failmem.envs.registry import builtin
@@ -162,7 +168,7 @@ def recipe_fields(recipe: str, env: str, spec=None) -> dict:
     prefix = spec is not None and spec.memory_input == "concat"
     untaken = set() if reader else {"ppo.hit_coef", "memory.write"}
     if prefix:
-        untaken |= {"train_context", "memory.write"}
+        untaken |= {"train_context", "memory.write", "ppo.trial_episodes"}
     values = {k: RULES["paper" if k in untaken else recipe][k] for k in RULES[recipe]}
     env_spec = builtin(env)
     if env_spec is not None:

@@ -10,6 +10,7 @@ of settings per built-in env (``--gridworld.size``); a user's env is a factory f
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -153,3 +154,34 @@ def make_env(cfg: Any, num_envs: int) -> TaskEnv:
     env = resolve_env(cfg.name)(cfg, num_envs)
     check_task_env(env)
     return env
+
+
+def episode_limit(name: str, settings: Any = None) -> int | None:
+    """The step limit of an episode of ``--env name`` (``max_episode_steps``): a built-in env's from its
+    block of ``settings`` (a TrainConfig; None: its class defaults) where the block has it, else from one
+    copy of the env, built and closed (a user's env, once per name). None where the env cannot be built
+    (:func:`check_env_name` and the env's own checks say why at validation)."""
+    spec = builtin(name)
+    if spec is not None:
+        block = getattr(settings, name, None) or spec.settings()
+        if hasattr(block, "max_episode_steps"):
+            return int(block.max_episode_steps)
+        return _built_limit(env_config(name, 0, settings))
+    return _user_env_limit(name)
+
+
+@functools.cache
+def _user_env_limit(name: str) -> int | None:
+    return _built_limit(EnvConfig(name=name))
+
+
+def _built_limit(cfg: Any) -> int | None:
+    try:
+        env = make_env(cfg, 1)
+    except (ConfigError, TypeError, ValueError):
+        return None
+    try:
+        return int(env.max_episode_steps)
+    finally:
+        if hasattr(env, "close"):
+            env.close()

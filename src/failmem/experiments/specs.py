@@ -71,6 +71,9 @@ UNTRIED_LR5E4 = (*TESTED, *AUX, "--ppo.path-coef", "0.5", "--ppo.path-target", "
 
 #: Trials shaped like the test protocol: a trial ends after 5 episodes (at most 5 x 80 steps).
 K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
+#: Trials of T = 80 steps (the paper's), turned on explicitly where a rule's default is K-episode trials (the
+#: label-free rule's since 2026-12-24).
+T80 = ("--ppo.trial-episodes", "0", "--ppo.trial-steps", "80")
 #: The reach head and its distillation (issue 53): a path head taught by the agent's own walks.
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
@@ -315,9 +318,9 @@ SPECS: dict[str, CompareSpec] = {
     "label-free": CompareSpec(
         (
             # The rule without the reach head (what it was until 2026-12-24) ...
-            Variant("memory", "memory", NOREACH),
-            Variant("snail", "snail", NOREACH),
-            Variant("rl2", "rl2", NOREACH),
+            Variant("memory", "memory", (*T80, *NOREACH)),
+            Variant("snail", "snail", (*T80, *NOREACH)),
+            Variant("rl2", "rl2", (*T80, *NOREACH)),
             Variant("snail-k5", "snail", (*K5, *NOREACH)),
             Variant("rl2-k5", "rl2", (*K5, *NOREACH)),
             Variant("memory-k5", "memory", (*K5, *NOREACH, *TC_TRIAL)),
@@ -333,7 +336,7 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5-reach", "snail", (*K5, *REACH)),
             Variant("memory-k5-reach", "memory", (*K5, *REACH, *TC_TRIAL)),
             Variant("rl2-k5-reach", "rl2", (*K5, *REACH)),
-            Variant("memory-reach", "memory", REACH),
+            Variant("memory-reach", "memory", (*T80, *REACH)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
