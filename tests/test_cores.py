@@ -52,6 +52,40 @@ def test_core_sees_across_segments_without_them(core):
     assert not torch.allclose(net(x2)[20], net(x)[20])  # a trial context carries step 3 to step 20
 
 
+@pytest.mark.parametrize("t", [37, 40])  # a last window cut short, and whole windows
+def test_windowed_attention_equals_the_full_pass_and_falls_back_past_its_window(t):
+    """SNAIL(window=w): with every segment at most w steps (an episode's step limit), the full pass computes
+    its attention in windows, linear in T, and gives what the T x T pass gives, steps cached one by one
+    included; a sequence with a longer segment takes the T x T pass (exact either way)."""
+    w, b = 8, 3
+    full_net = SNAIL(8, seq_len=w)
+    windowed = SNAIL(8, seq_len=w, window=w)
+    windowed.load_state_dict(full_net.state_dict())
+    x = torch.randn(t, b, 8)
+    starts = torch.zeros(t, b, dtype=torch.bool)
+    for j in range(b):  # episodes of 1..w steps
+        i = 0
+        while i < t:
+            starts[i, j] = True
+            i += int(torch.randint(1, w + 1, ()))
+    segments = torch.cumsum(starts.long(), 0)
+    ref, got = full_net(x, segments), windowed(x, segments)
+    assert (got - ref).abs().max() < 1e-5
+    cache = windowed.new_cache(b, max_len=t)
+    steps = []
+    for i in range(t):
+        cache.reset(starts[i])
+        steps.append(windowed.step(x[i], cache))
+    assert (torch.stack(steps) - got).abs().max() < 1e-5
+    x2 = x.clone()
+    x2[t // 2] += 5.0  # causal and blind to other segments on the windowed path too
+    other = segments != segments[t // 2]
+    assert (windowed(x2, segments) - got)[other].abs().max() < 1e-6
+    long = segments.clone()
+    long[:, 0] = 1  # slot 0: one segment of t steps, longer than the window
+    assert (windowed(x, long) - full_net(x, long)).abs().max() < 1e-6
+
+
 def test_primed_prefix_equals_the_full_pass_over_prefix_and_context():
     snail = SNAIL(8, seq_len=40)
     p, t, b = 12, 20, 3

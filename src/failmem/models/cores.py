@@ -87,15 +87,16 @@ class NoCore(nn.Module):
         return x
 
 
-def make_core(name: str, in_dim: int, seq_len: int, cfg) -> nn.Module:
-    """A core by name; ``cfg`` is a :class:`failmem.models.policy.ModelConfig`."""
+def make_core(name: str, in_dim: int, seq_len: int, cfg, window: int | None = None) -> nn.Module:
+    """A core by name; ``cfg`` is a :class:`failmem.models.policy.ModelConfig`; ``window``: the longest
+    segment its full pass is given, if known (:class:`failmem.models.snail.SNAIL`)."""
     if name == "snail":
         blocks = [
             b for _ in range(cfg.snail_pairs) for b in (("tc", cfg.tc_filters), ("attn", cfg.attn_key, cfg.attn_value))
         ]
-        return SNAIL(in_dim, seq_len, blocks)
+        return SNAIL(in_dim, seq_len, blocks, window)
     if name == "attn":
-        return SNAIL(in_dim, seq_len, [("attn", cfg.attn_key, cfg.attn_value)])
+        return SNAIL(in_dim, seq_len, [("attn", cfg.attn_key, cfg.attn_value)], window)
     if name == "gru":
         return GRUCore(in_dim, cfg.hidden)
     if name == "none":

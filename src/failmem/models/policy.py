@@ -266,10 +266,13 @@ class TrialPolicy(nn.Module):
         kind = memory_input_class(memory_input, num_banks, core)
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1 + kind.marks_memory_steps)
+        prefix = kind.prefix_len(memory_capacity, memory_length)
         span = trial_steps
         if context == "episode" and cfg.tc_span == "context" and episode_steps is not None:
             span = min(trial_steps, episode_steps)
-        self.core = make_core(core, e, span + kind.prefix_len(memory_capacity, memory_length), cfg)
+        # a context of one episode: the full pass's attention in windows of an episode's steps (see SNAIL)
+        window = episode_steps if context == "episode" and not prefix and episode_steps else None
+        self.core = make_core(core, e, span + prefix, cfg, window)
         self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
         self.memory = kind(num_banks, cfg.cnn_dim, num_actions, e, memory_length, memory_capacity, cfg)
         trunk = [nn.Linear(cfg.hidden + self.memory.read_dim, cfg.hidden), nn.ReLU()]

@@ -132,13 +132,17 @@ class AttentionBlock(nn.Module):
         self.value = nn.Linear(in_ch, value_size)
         self.out_ch = in_ch + value_size
 
-    def forward(self, x, key_mask: torch.Tensor | None = None, kv: list | None = None):
+    def forward(self, x, key_mask: torch.Tensor | None = None, kv: list | None = None, window=None):
         """x [T, B, C] -> [T, B, C + value_size]. key_mask bool [B, T, T] (True: may attend), optional.
-        A query always attends to itself, so no row of the softmax is empty."""
+        A query always attends to itself, so no row of the softmax is empty. ``window`` (segments int [B, T],
+        w): instead of key_mask, step t sees the earlier steps of its segment, every segment being at most w
+        steps long, computed in windows of w queries over 2w keys (the same read-out at O(T w), not O(T^2))."""
         t = x.shape[0]
         q, k, v = (m(x).transpose(0, 1) for m in (self.query, self.key, self.value))  # [B, T, *]
         if kv is not None:
             kv.append((k.transpose(0, 1), v.transpose(0, 1)))
+        if window is not None:
+            return torch.cat([x, self._windowed(q, k, v, *window).transpose(0, 1)], -1)
         scores = q @ k.transpose(1, 2) / math.sqrt(self.key_size)  # [B, T_query, T_key]
         causal = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
         allowed = causal if key_mask is None else causal & key_mask
@@ -146,6 +150,29 @@ class AttentionBlock(nn.Module):
         scores = scores.masked_fill(~allowed, float("-inf"))
         read = torch.softmax(scores, dim=-1) @ v  # softmax over keys
         return torch.cat([x, read.transpose(0, 1)], -1)
+
+    def _windowed(self, q, k, v, seg, w: int):
+        """The segment-causal read-out of q, k, v [B, T, *] where every segment of seg int [B, T] spans at
+        most w steps: queries in chunks of w, each over the keys of its chunk and the one before (a key of
+        query i's segment lies in i - w < j <= i). Returns [B, T, value_size]."""
+        b, t, _ = q.shape
+        n = -(-t // w)
+        pad = n * w - t
+
+        def chunks(z, fill):  # [B, T, *] -> [B, n, 2w, *]: chunk c holds steps (c - 1) w .. (c + 1) w - 1
+            z = F.pad(z, (0, 0, w, pad), value=fill) if z.dim() == 3 else F.pad(z, (w, pad), value=fill)
+            return torch.cat([z[:, :-w].unflatten(1, (n, w)), z[:, w:].unflatten(1, (n, w))], 2)
+
+        qc = F.pad(q, (0, 0, 0, pad)).unflatten(1, (n, w))  # [B, n, w, K]
+        kc, vc = chunks(k, 0.0), chunks(v, 0.0)  # [B, n, 2w, *]
+        sq = F.pad(seg, (0, pad), value=-1).unflatten(1, (n, w))  # [B, n, w]
+        sk = chunks(seg, -2)  # [B, n, 2w]: -2 before the start and after the end, a segment of no query's
+        query, key = torch.arange(w, device=q.device)[:, None] + w, torch.arange(2 * w, device=q.device)[None, :]
+        allowed = (key <= query) & (sk[:, :, None, :] == sq[..., None])  # [B, n, w, 2w]: causal, same segment
+        allowed = allowed | (key == query)  # itself
+        scores = qc @ kc.transpose(-1, -2) / math.sqrt(self.key_size)  # [B, n, w, 2w]
+        read = torch.softmax(scores.masked_fill(~allowed, float("-inf")), -1) @ vc  # [B, n, w, V]
+        return read.flatten(1, 2)[:, :t]
 
     def step(self, x, keys, values, start, t: int, prefix=None):
         """x [B, C] at global step t; keys [Tmax, B, K], values [Tmax, B, V] (row t written here);
@@ -176,10 +203,20 @@ class SNAIL(nn.Module):
         in_dim: input channels.
         seq_len: the sequence length the TC blocks' dilations are sized for (the trial length T).
         blocks: a sequence of ("tc", filters) and ("attn", key_size, value_size).
+        window: None, or the longest segment ``forward`` is given (an episode's step limit, for a context of
+            one episode): its attention is then computed in windows, at a cost linear in T (the same
+            read-out; a sequence with a longer segment takes the full pass).
     """
 
-    def __init__(self, in_dim: int, seq_len: int, blocks=(("tc", 16), ("attn", 32, 32), ("tc", 16), ("attn", 32, 32))):
+    def __init__(
+        self,
+        in_dim: int,
+        seq_len: int,
+        blocks=(("tc", 16), ("attn", 32, 32), ("tc", 16), ("attn", 32, 32)),
+        window: int | None = None,
+    ):
         super().__init__()
+        self.window = window
         self.blocks = nn.ModuleList()
         ch = in_dim
         for spec in blocks:
@@ -201,8 +238,12 @@ class SNAIL(nn.Module):
             prefix_valid: bool [P, B] or None: the first P steps of x are a prefix whose False entries are
                 padding (their input is zeroed and no step attends to them).
         """
-        key_mask = None
-        if segments is not None:
+        key_mask, window, w = None, None, self.window
+        if segments is not None and prefix_valid is None and w and x.shape[0] > w:
+            seg = segments.transpose(0, 1)  # [B, T]
+            if not (seg[:, w:] == seg[:, :-w]).any():  # no segment longer than w (contiguous ids)
+                window = (seg, w)
+        if segments is not None and window is None:
             seg = segments.transpose(0, 1)  # [B, T]
             key_mask = seg[:, :, None] == seg[:, None, :]
         if prefix_valid is not None:
@@ -216,7 +257,7 @@ class SNAIL(nn.Module):
             if isinstance(block, TCBlock):
                 x = block(x, segments, None if _record is None else _record["conv"])
             else:
-                x = block(x, key_mask, None if _record is None else _record["kv"])
+                x = block(x, key_mask, None if _record is None else _record["kv"], window)
         return x
 
     def new_cache(self, batch: int, max_len: int, device=None, dtype=torch.float32) -> SnailCache:
