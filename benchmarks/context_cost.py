@@ -1,7 +1,7 @@
 """What remembering costs as failures pile up: the memory agent's bank against SNAIL's and RL²'s context.
 
     python benchmarks/context_cost.py [--agents memory,snail,rl2] [--episodes 5,10,20,40] [--blocks 8]
-        [--tasks 32] [--trials 16] [--threads 1] [--out FILE] [-- FAILMEM TRAIN FLAGS]
+        [--tasks 32] [--trials 16] [--repeats 3] [--threads 1] [--out FILE] [-- FAILMEM TRAIN FLAGS]
 
 Issue 54 part 3: the paper's case for the bank is that its cost per step stays the same however many
 failures pile up, while a context's grows. For each agent and each K (episodes per trial), on the 16x16 grid
@@ -11,8 +11,11 @@ with ``--blocks`` objects (the cpu preset, ``--recipe label-free``, trials of K 
 - **test**: the protocol's K episodes on ``--tasks`` held-out tasks, greedy, by the untrained agent (which
   mostly times out, so its context is as long as K episodes make it): milliseconds per env step of the
   batch (all tasks step together) and the process's peak resident memory;
-- **train**: one PPO rollout of ``--trials`` trials and its update after one warm-up rollout: env-steps/s
+- **train**: PPO rollouts of ``--trials`` trials and their updates after one warm-up rollout: env-steps/s
   and the peak resident memory.
+
+Each phase is timed ``--repeats`` times in its process and the median kept (the machine's noise between two
+timings of a few seconds was 40% on 2026-12-24).
 
 The memory agent's bank keeps the last N = 8 failures (``--memory.capacity``) whatever K is; SNAIL and RL²
 see the whole trial. Prints one JSON object: per agent and K, both phases. A timing: run it alone on the
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -51,15 +55,21 @@ def measure(agent: str, episodes: int, phase: str, args, extra: list[str]) -> di
     trainer = Trainer(parse_train_config(flags), quiet=True)
     if phase == "test":
         trainer.evaluate(2, 1)  # warm-up: allocations, the first calls
-        start = time.perf_counter()
-        summary = trainer.evaluate(args.tasks, episodes)
-        seconds = time.perf_counter() - start
-        steps = round(sum(summary["length_by_episode"]) * args.tasks)
-        return {"ms_per_step": round(1000 * seconds / steps * args.tasks, 3), "steps": steps, "peak_mb": _peak_mb()}
-    first = trainer.iterate()["env_steps"]  # warm-up: allocations, the banks' first episodes
-    row = trainer.iterate()
-    steps = row["env_steps"] - first
-    return {"env_steps_per_s": round(row["env_steps_per_s"], 1), "steps": steps, "peak_mb": _peak_mb()}
+        times = []
+        for _ in range(args.repeats):  # the same tasks and greedy actions: the same steps each time
+            start = time.perf_counter()
+            summary = trainer.evaluate(args.tasks, episodes)
+            steps = round(sum(summary["length_by_episode"]) * args.tasks)
+            times.append(round(1000 * (time.perf_counter() - start) / steps * args.tasks, 3))
+        return {"ms_per_step": statistics.median(times), "each": times, "steps": steps, "peak_mb": _peak_mb()}
+    last = trainer.iterate()["env_steps"]  # warm-up: allocations, the banks' first episodes
+    rates, steps = [], []
+    for _ in range(args.repeats):
+        row = trainer.iterate()
+        rates.append(round(row["env_steps_per_s"], 1))
+        steps.append(row["env_steps"] - last)
+        last = row["env_steps"]
+    return {"env_steps_per_s": statistics.median(rates), "each": rates, "steps": steps, "peak_mb": _peak_mb()}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -70,6 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--tasks", type=int, default=32)
     p.add_argument("--trials", type=int, default=16)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=3, help="timed runs of each phase in its process (the median)")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--one", nargs=3, metavar=("AGENT", "K", "PHASE"), help=argparse.SUPPRESS)
     args, extra = p.parse_known_args(argv)

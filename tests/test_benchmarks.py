@@ -328,11 +328,13 @@ def test_the_context_cost_benchmark_measures_both_phases_per_agent_and_k():
     """Each (agent, K) in its own process: the test phase steps K episodes of every task, the train phase
     one rollout of K-episode trials."""
     printed = run("benchmarks/context_cost.py", "--agents", "memory,snail", "--episodes", "2,3", "--blocks", "3",
-                  "--tasks", "4", "--trials", "4", "--", "--preset", "smoke")  # fmt: skip
+                  "--tasks", "4", "--trials", "4", "--repeats", "2", "--", "--preset", "smoke")  # fmt: skip
     out = json.loads(printed.strip().splitlines()[-1])
     pairs = [(r["agent"], r["episodes"]) for r in out["rows"]]
     assert pairs == [("memory", 2), ("memory", 3), ("snail", 2), ("snail", 3)]
     for r in out["rows"]:
         assert 0 < r["test"]["steps"] <= 4 * r["episodes"] * 20 and r["test"]["ms_per_step"] > 0  # smoke: 20 steps
-        assert 0 < r["train"]["steps"] <= 4 * r["episodes"] * 80 and r["train"]["env_steps_per_s"] > 0
+        assert len(r["test"]["each"]) == 2 and min(r["test"]["each"]) <= r["test"]["ms_per_step"]
+        assert len(r["train"]["steps"]) == 2 and r["train"]["env_steps_per_s"] > 0
+        assert all(0 < s <= 4 * r["episodes"] * 80 for s in r["train"]["steps"])
         assert r["test"]["peak_mb"] > 0 and r["train"]["peak_mb"] > 0
