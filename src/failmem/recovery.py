@@ -28,7 +28,6 @@ This module holds the rules (:data:`RULES`, :func:`recipe_fields`): the config l
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 from failmem.envs.base import TEACHER_METHOD
 from failmem.errors import ConfigError
@@ -105,29 +104,21 @@ NO_TEACHER = (
 
 def env_offers_teacher(env_name: str) -> bool:
     """Whether the env ``env_name`` offers the path head's labels (the recovery recipe's teacher): a built-in
-    env's spec says; any other env is built once, one copy, and asked (:func:`failmem.envs.base.has_teacher`)."""
-    from failmem.envs.registry import builtin
+    env's spec says; any other env is built once, one copy, and asked
+    (:func:`failmem.envs.registry.user_env_facts`; False where it cannot be loaded or built: config.validate
+    names why)."""
+    from failmem.envs.registry import builtin, resolve_env, user_env_facts
 
     spec = builtin(env_name)
-    return spec.teacher if spec is not None else _built_env_has_teacher(env_name)
-
-
-@functools.cache
-def _built_env_has_teacher(env_name: str) -> bool:
-    from failmem.envs.base import has_teacher as offers
-    from failmem.envs.registry import EnvConfig, make_env, resolve_env
-
+    if spec is not None:
+        return spec.teacher
     try:
         if resolve_env(env_name) is None:
             return False
-        env = make_env(EnvConfig(name=env_name), 1)
     except ConfigError:
-        return False  # an env that cannot be loaded or built: config.validate names it
-    try:
-        return offers(env)
-    finally:
-        if hasattr(env, "close"):
-            env.close()
+        return False
+    facts = user_env_facts(env_name)
+    return bool(facts and facts["teacher"])
 
 
 def default_recipe(preset: str, env_name: str) -> str:

@@ -159,29 +159,36 @@ def make_env(cfg: Any, num_envs: int) -> TaskEnv:
 def episode_limit(name: str, settings: Any = None) -> int | None:
     """The step limit of an episode of ``--env name`` (``max_episode_steps``): a built-in env's from its
     block of ``settings`` (a TrainConfig; None: its class defaults) where the block has it, else from one
-    copy of the env, built and closed (a user's env, once per name). None where the env cannot be built
+    copy of the env (:func:`user_env_facts` for a user's env). None where the env cannot be built
     (:func:`check_env_name` and the env's own checks say why at validation)."""
     spec = builtin(name)
-    if spec is not None:
-        block = getattr(settings, name, None) or spec.settings()
-        if hasattr(block, "max_episode_steps"):
-            return int(block.max_episode_steps)
-        return _built_limit(env_config(name, 0, settings))
-    return _user_env_limit(name)
+    if spec is None:
+        facts = user_env_facts(name)
+        return facts and facts["max_episode_steps"]
+    block = getattr(settings, name, None) or spec.settings()
+    if hasattr(block, "max_episode_steps"):
+        return int(block.max_episode_steps)
+    facts = _facts(env_config(name, 0, settings))
+    return facts and facts["max_episode_steps"]
 
 
 @functools.cache
-def _user_env_limit(name: str) -> int | None:
-    return _built_limit(EnvConfig(name=name))
+def user_env_facts(name: str) -> dict | None:
+    """What the config layer asks of a user's env, from one copy built and closed once per name: its
+    episode step limit (``max_episode_steps``) and whether it offers a teacher (``teacher``,
+    :func:`failmem.envs.base.has_teacher`). None where it cannot be built."""
+    return _facts(EnvConfig(name=name))
 
 
-def _built_limit(cfg: Any) -> int | None:
+def _facts(cfg: Any) -> dict | None:
+    from failmem.envs.base import has_teacher
+
     try:
         env = make_env(cfg, 1)
     except (ConfigError, TypeError, ValueError):
         return None
     try:
-        return int(env.max_episode_steps)
+        return {"max_episode_steps": int(env.max_episode_steps), "teacher": has_teacher(env)}
     finally:
         if hasattr(env, "close"):
             env.close()
