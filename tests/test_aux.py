@@ -580,6 +580,8 @@ def test_the_reach_labels_come_from_the_record_alone():
     assert target[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, 2]
     _, unseen = reach_labels(batch, 3, own_record=False)  # a context that does not span the trial, no bank
     assert (unseen == -1).all()
+    _, eliminated = reach_labels(batch, 3, own_record=True, target="eliminated")  # before the goal was found
+    assert eliminated[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, -1]
 
 
 def test_the_reach_loss_and_its_distillation_by_hand():

@@ -167,7 +167,8 @@ class Trainer:
         moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
         reach = None
         if self.cfg.ppo.reach_coef > 0:
-            reach = reach_labels(batch, self.env.num_objects, own_record=self.net.context == "trial")
+            own = self.net.context == "trial"
+            reach = reach_labels(batch, self.env.num_objects, own_record=own, target=self.cfg.ppo.reach_target)
         return RolloutTensors.from_batch(
             batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
         )

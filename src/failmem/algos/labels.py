@@ -18,6 +18,10 @@ PATH_TARGETS = ("goal", "untried")
 #: (the object the trial's success ended on: :meth:`failmem.trials.TrialBatch.found_goal`).
 GOAL_LABELS = ("env", "hindsight")
 
+#: Where the reach head is distilled (``--ppo.reach-target``): every step whose record leaves one object not
+#: shown to fail, or only those where the traps shown leave it before the goal is found.
+REACH_TARGETS = ("left", "eliminated")
+
 
 def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
     """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""
@@ -43,16 +47,19 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
         )
 
 
-def reach_labels(batch, num_objects: int, own_record: bool) -> tuple[np.ndarray, np.ndarray]:
+def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left") -> tuple[np.ndarray, np.ndarray]:
     """The reach head's labels of a rollout, from the record alone (no teacher, no hidden goal): the object
     each step's episode ended on, int64 [T, B] (-1: none; :meth:`failmem.trials.TrialBatch.ended_on`), and
     the one object what the agent was shown leaves not shown to fail, int64 [T, B] (-1 where none or
-    several are left: the distillation's target). What was shown is its bank snapshots and, with
-    ``own_record`` (a context that spans the trial), the trial's earlier episodes, the goal told from a trap
-    by the trial's own success (:meth:`failmem.trials.TrialBatch.found_goal`)."""
+    several are left: the distillation's target; with ``target`` ``eliminated`` also -1 where what was
+    shown includes the goal). What was shown is its bank snapshots and, with ``own_record`` (a context that
+    spans the trial), the trial's earlier episodes, the goal told from a trap by the trial's own success
+    (:meth:`failmem.trials.TrialBatch.found_goal`)."""
     known = batch.shown_outcomes(num_objects, own_record=own_record, goal=batch.found_goal())  # [T, B, X]
     candidate = candidates(known)
     one = candidate.sum(-1) == 1
+    if target == "eliminated":
+        one &= ~(known == 2).any(-1)
     target = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
     if batch.valid is not None:
         target[~batch.valid] = -1

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS
+from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS, REACH_TARGETS
 from failmem.algos.losses import add_recovery_losses, uses_heads
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
@@ -108,8 +108,13 @@ class PPOConfig:
     for "the way to object j" for every j (0: off, the paper)."""
     reach_distil_coef: float = 0.0
     """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
-    steps where the trial's record leaves one object not shown to fail (both traps shown, or the goal found):
-    j (the head held fixed). It needs the reach head (0: off, the paper)."""
+    steps where the trial's record leaves one object not shown to fail (``--ppo.reach-target``): j (the head
+    held fixed). It needs the reach head (0: off, the paper)."""
+    reach_target: str = "left"
+    """Where the reach head is distilled (``algos.labels.REACH_TARGETS``): ``left``, every step whose trial's
+    record leaves one object not shown to fail (both traps shown, or the goal found); ``eliminated``, only
+    where the traps shown leave one object and the trial has not found the goal (the case the label-free
+    agents lose: after a success they go back anyway)."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
@@ -151,6 +156,7 @@ class PPOConfig:
             )
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
+        check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
                 f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"
