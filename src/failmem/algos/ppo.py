@@ -113,8 +113,9 @@ class PPOConfig:
     reach_target: str = "left"
     """Where the reach head is distilled (``algos.labels.REACH_TARGETS``): ``left``, every step whose trial's
     record leaves one object not shown to fail (both traps shown, or the goal found); ``eliminated``, only
-    where the traps shown leave one object and the trial has not found the goal (the case the label-free
-    agents lose: after a success they go back anyway)."""
+    where the traps shown leave one object and the trial has not found the goal (after a success the
+    label-free agents go back anyway). The same for an agent whose record is its bank of failures (the
+    memory agent's per-episode context): a bank shows no goal."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""

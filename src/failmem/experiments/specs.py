@@ -336,10 +336,10 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5-reach", "snail", (*K5, *REACH)),
             Variant("memory-k5-reach", "memory", (*K5, *REACH, *TC_TRIAL)),
             Variant("rl2-k5-reach", "rl2", (*K5, *REACH)),
-            # ... distilled only where the traps shown leave one object before the goal is found (where the
-            # label-free agents lose: docs/results/label-free.md, "Where the label-free agent loses")
+            # ... distilled only where the traps shown leave one object before the goal is found (SNAIL's record
+            # is its trial, successes included; the memory agent's is its bank of failures, for which the
+            # option changes nothing: docs/results/label-free.md)
             Variant("snail-k5-elim", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated")),
-            Variant("memory-k5-elim", "memory", (*K5, *REACH, *TC_TRIAL, "--ppo.reach-target", "eliminated")),
             Variant("memory-reach", "memory", (*T80, *REACH)),
         ),
         recipe="label-free",
