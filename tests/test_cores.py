@@ -21,6 +21,16 @@ def _segments(t, b):
     return torch.cumsum(starts.long(), 0), starts
 
 
+def _cached_steps(net, x, starts):
+    """The core run one step at a time over x [T, B, C], a new context where starts bool [T, B]."""
+    cache = net.new_cache(x.shape[1], max_len=x.shape[0])
+    steps = []
+    for i in range(x.shape[0]):
+        cache.reset(starts[i])
+        steps.append(net.step(x[i], cache))
+    return torch.stack(steps)
+
+
 @pytest.mark.parametrize("core", CORES)
 def test_core_is_causal_and_cached_steps_equal_the_full_pass_with_resets(core):
     net = make_core(core, 8, 24, TINY)
@@ -28,12 +38,7 @@ def test_core_is_causal_and_cached_steps_equal_the_full_pass_with_resets(core):
     x = torch.randn(t, b, 8)
     segments, starts = _segments(t, b)
     full = net(x, segments)
-    cache = net.new_cache(b, max_len=t)
-    steps = []
-    for i in range(t):
-        cache.reset(starts[i])
-        steps.append(net.step(x[i], cache))
-    assert (torch.stack(steps) - full).abs().max() < 1e-5
+    assert (_cached_steps(net, x, starts) - full).abs().max() < 1e-5
     # Causal, and blind to earlier segments: changing a step changes nothing before it, nor in other segments.
     x2 = x.clone()
     x2[10] += 5.0
@@ -71,12 +76,7 @@ def test_windowed_attention_equals_the_full_pass_and_falls_back_past_its_window(
     segments = torch.cumsum(starts.long(), 0)
     ref, got = full_net(x, segments), windowed(x, segments)
     assert (got - ref).abs().max() < 1e-5
-    cache = windowed.new_cache(b, max_len=t)
-    steps = []
-    for i in range(t):
-        cache.reset(starts[i])
-        steps.append(windowed.step(x[i], cache))
-    assert (torch.stack(steps) - got).abs().max() < 1e-5
+    assert (_cached_steps(windowed, x, starts) - got).abs().max() < 1e-5
     x2 = x.clone()
     x2[t // 2] += 5.0  # causal and blind to other segments on the windowed path too
     other = segments != segments[t // 2]
