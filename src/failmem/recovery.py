@@ -107,16 +107,11 @@ def env_offers_teacher(env_name: str) -> bool:
     env's spec says; any other env is built once, one copy, and asked
     (:func:`failmem.envs.registry.user_env_facts`; False where it cannot be loaded or built: config.validate
     names why)."""
-    from failmem.envs.registry import builtin, resolve_env, user_env_facts
+    from failmem.envs.registry import builtin, user_env_facts
 
     spec = builtin(env_name)
     if spec is not None:
         return spec.teacher
-    try:
-        if resolve_env(env_name) is None:
-            return False
-    except ConfigError:
-        return False
     facts = user_env_facts(env_name)
     return bool(facts and facts["teacher"])
 

@@ -60,10 +60,10 @@ def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left"
     one = candidate.sum(-1) == 1
     if target == "eliminated":
         one &= ~(known == 2).any(-1)
-    target = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
+    distil_to = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
     if batch.valid is not None:
-        target[~batch.valid] = -1
-    return batch.ended_on(), target
+        distil_to[~batch.valid] = -1
+    return batch.ended_on(), distil_to
 
 
 def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:

@@ -267,11 +267,12 @@ class TrialPolicy(nn.Module):
         self.encoder = make_encoder(cfg.encoder, tuple(obs_shape), cfg.cnn_dim, bf16, cfg.chunk, cfg.coords, cfg.invert)
         self.phi = StepFeatures(cfg.cnn_dim, num_actions, e, extra=1 + kind.marks_memory_steps)
         prefix = kind.prefix_len(memory_capacity, memory_length)
-        span = trial_steps
-        if context == "episode" and cfg.tc_span == "context" and episode_steps is not None:
-            span = min(trial_steps, episode_steps)
-        # a context of one episode: the full pass's attention in windows of an episode's steps (see SNAIL)
-        window = episode_steps if context == "episode" and not prefix and episode_steps else None
+        span, window = trial_steps, None
+        if context == "episode" and episode_steps:
+            if cfg.tc_span == "context":
+                span = min(trial_steps, episode_steps)
+            # a context of one episode: the full pass's attention in windows of an episode's steps (see SNAIL)
+            window = None if prefix else episode_steps
         self.core = make_core(core, e, span + prefix, cfg, window)
         self.history = nn.Sequential(nn.Linear(self.core.out_dim, cfg.hidden), nn.ReLU())
         self.memory = kind(num_banks, cfg.cnn_dim, num_actions, e, memory_length, memory_capacity, cfg)

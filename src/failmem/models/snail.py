@@ -155,7 +155,7 @@ class AttentionBlock(nn.Module):
         """The segment-causal read-out of q, k, v [B, T, *] where every segment of seg int [B, T] spans at
         most w steps: queries in chunks of w, each over the keys of its chunk and the one before (a key of
         query i's segment lies in i - w < j <= i). Returns [B, T, value_size]."""
-        b, t, _ = q.shape
+        t = q.shape[1]
         n = -(-t // w)
         pad = n * w - t
 
@@ -239,13 +239,13 @@ class SNAIL(nn.Module):
                 padding (their input is zeroed and no step attends to them).
         """
         key_mask, window, w = None, None, self.window
-        if segments is not None and prefix_valid is None and w and x.shape[0] > w:
+        if segments is not None:
             seg = segments.transpose(0, 1)  # [B, T]
-            if not (seg[:, w:] == seg[:, :-w]).any():  # no segment longer than w (contiguous ids)
+            # windows where no segment is longer than w (contiguous ids), else the T x T mask
+            if prefix_valid is None and w and x.shape[0] > w and not (seg[:, w:] == seg[:, :-w]).any():
                 window = (seg, w)
-        if segments is not None and window is None:
-            seg = segments.transpose(0, 1)  # [B, T]
-            key_mask = seg[:, :, None] == seg[:, None, :]
+            else:
+                key_mask = seg[:, :, None] == seg[:, None, :]
         if prefix_valid is not None:
             p = prefix_valid.shape[0]
             valid = torch.ones(x.shape[:2], dtype=torch.bool, device=x.device)
