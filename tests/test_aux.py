@@ -316,6 +316,8 @@ def test_bad_aux_options_are_one_line_errors():
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(distil_coef=0.5)}))
     with pytest.raises(ConfigError, match="--ppo.path-target.*goal.*untried"):
         validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(path_target="oracle")}))
+    with pytest.raises(ConfigError, match=r"--ppo.reach-discount must lie in \(0, 1\] \(got 0.0"):
+        validate(TrainConfig(**{**cfg.__dict__, "ppo": PPOConfig(reach_discount=0.0)}))
     from failmem.algos.agents import policy_for
 
     class NoWalks:  # an env that names its objects but offers no teacher
@@ -584,6 +586,28 @@ def test_the_reach_labels_come_from_the_record_alone():
     assert eliminated[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, -1]
 
 
+def test_the_reach_weights_favour_the_steps_near_their_object():
+    """discount ** (steps left to the object) on every step of an episode that ended on one; 0 on the cut
+    episode; the weighted loss is the weighted mean of the per-step cross-entropies."""
+    from failmem.algos.labels import reach_weights
+    from failmem.algos.losses import reach_losses
+
+    batch = _reach_record()
+    assert batch.steps_to_end()[:, 0].tolist() == [1, 0, 1, 0, 2, 1, 0, -1]
+    w = reach_weights(batch, 0.5)[:, 0]
+    np.testing.assert_allclose(w, [0.5, 1, 0.5, 1, 0.25, 0.5, 1, 0])
+    gen = torch.Generator().manual_seed(4)
+    reach = torch.randn(8, 1, 3, 4, generator=gen)
+    actions = torch.randint(0, 4, (8, 1), generator=gen)
+    ended_on = torch.as_tensor(batch.ended_on())
+    out = reach_losses(reach, actions, ended_on, weight=torch.as_tensor(reach_weights(batch, 0.5)))
+    ce = [F.cross_entropy(reach[i, 0, ended_on[i, 0]][None], actions[i, 0][None]) for i in range(7)]
+    want = sum(wi * c for wi, c in zip(w[:7].tolist(), ce)) / float(w.sum())
+    torch.testing.assert_close(out["reach_loss"], want)
+    ones = reach_losses(reach, actions, ended_on, weight=torch.ones(8, 1))
+    torch.testing.assert_close(ones["reach_loss"], reach_losses(reach, actions, ended_on)["reach_loss"])
+
+
 def test_the_reach_loss_and_its_distillation_by_hand():
     from failmem.algos.losses import reach_distil_loss, reach_losses
 
@@ -611,9 +635,10 @@ def test_the_reach_loss_and_its_distillation_by_hand():
     torch.testing.assert_close(got, want)
 
 
-def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path):
+@pytest.mark.parametrize("discount", [1.0, 0.9])
+def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount):
     """On a small grid whose episodes end on blocks: the reach head's loss and its distillation are logged, and
-    the first epoch still replays the rollout exactly."""
+    the first epoch still replays the rollout exactly (with the discounted relabelling too)."""
     import csv
     from dataclasses import replace
 
@@ -622,7 +647,8 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path):
 
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
-    cfg = replace(cfg, ppo=replace(cfg.ppo, trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5))
+    ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)

@@ -19,7 +19,7 @@ import torch
 
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
-from failmem.algos.labels import path_labels, reach_labels
+from failmem.algos.labels import path_labels, reach_labels, reach_weights
 from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
@@ -169,6 +169,8 @@ class Trainer:
         if self.cfg.ppo.reach_coef > 0:
             own = self.net.context == "trial"
             reach = reach_labels(batch, self.env.num_objects, own_record=own, target=self.cfg.ppo.reach_target)
+            discount = self.cfg.ppo.reach_discount
+            reach = (*reach, reach_weights(batch, discount) if discount < 1 else None)
         return RolloutTensors.from_batch(
             batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
         )

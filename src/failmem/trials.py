@@ -153,6 +153,15 @@ class TrialBatch:
                 out[first : last + 1, b] = self.hit[last, b]
         return out
 
+    def steps_to_end(self) -> np.ndarray:
+        """int64 [T, B]: how many steps after each step its episode ended (0 on an episode's last step), -1
+        where the episode did not end inside the rollout (cut by the trial's end) and on padding."""
+        out = np.full(self.hit.shape, -1, np.int64)
+        for b, first, last, outcome in self.episodes():
+            if outcome != Outcome.CUT:
+                out[first : last + 1, b] = np.arange(last - first, -1, -1)
+        return out
+
     def avoidable_failures(self) -> np.ndarray:
         """bool [T, B]: the steps that end a failure the trial's own record shows was avoidable: a timeout,
         an episode ended on an object an earlier episode of the trial ended on as a trap, or any failure

@@ -66,6 +66,17 @@ def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left"
     return batch.ended_on(), distil_to
 
 
+def reach_weights(batch, discount: float) -> np.ndarray:
+    """float32 [T, B]: each step's weight in the reach head's loss, ``discount`` ** (the steps its episode
+    still took to end on its object): of two walks from one state to the same object the shorter counts
+    more (hindsight with discounted relabelling, as WGCSL weights goal-conditioned imitation), so the head
+    learns the quicker of the agent's own walks rather than their average. 0 where the step has no label
+    (its episode ended on no object or was cut)."""
+    left = batch.steps_to_end()
+    weight = np.power(np.float32(discount), np.maximum(left, 0)).astype(np.float32)
+    return np.where((batch.ended_on() >= 0) & (left >= 0), weight, np.float32(0))
+
+
 def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:
     """``known`` int8 [B, X] (:meth:`failmem.envs.base.Teacher.untried_moves`) with each task's goal, int
     [B], shown: the teacher's label is then a shortest walk to the goal (privileged: ``--ppo.path-target

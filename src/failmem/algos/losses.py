@@ -85,7 +85,7 @@ def _toward(reach: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
     return reach.gather(-2, index)[..., 0, :]
 
 
-def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Tensor, mask=None) -> dict:
+def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Tensor, mask=None, weight=None) -> dict:
     """The reach head's cross-entropy: at every step of an episode that ended on an object, the move the
     agent took, given that object as the target (hindsight: each walk relabelled by where it ended).
 
@@ -94,16 +94,20 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
         actions: int64 [T, B], the moves taken.
         ended_on: int64 [T, B], the object the step's episode ended on (-1: none, no loss).
         mask: bool [T, B], the steps inside the trials (None: all).
+        weight: float [T, B], each step's weight (``--ppo.reach-discount``: ``algos.labels.reach_weights``);
+            None: every labelled step alike.
 
-    Returns ``reach_loss`` and ``reach_acc`` (how often the head's top move is the one taken), means over the
-    labelled steps (0 where none is)."""
+    Returns ``reach_loss`` (the labelled steps' mean, weighted by ``weight`` where given) and ``reach_acc``
+    (how often the head's top move is the one taken, unweighted), 0 where no step is labelled."""
     keep = ended_on >= 0 if mask is None else (ended_on >= 0) & mask
     picked = _toward(reach.float(), ended_on)[keep]  # [n, A]
     n = max(int(picked.shape[0]), 1)
-    return {
-        "reach_loss": F.cross_entropy(picked, actions[keep], reduction="sum") / n,
-        "reach_acc": (picked.argmax(-1) == actions[keep]).float().sum() / n,
-    }
+    if weight is None:
+        loss = F.cross_entropy(picked, actions[keep], reduction="sum") / n
+    else:
+        w = weight[keep].float()
+        loss = (F.cross_entropy(picked, actions[keep], reduction="none") * w).sum() / w.sum().clamp(min=1e-8)
+    return {"reach_loss": loss, "reach_acc": (picked.argmax(-1) == actions[keep]).float().sum() / n}
 
 
 def reach_distil_loss(logits: torch.Tensor, reach: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -127,14 +131,14 @@ def add_recovery_losses(
     """``loss`` plus the recipe's part of it: the heads' losses and the distillations, each weighted by its
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``,
     ``reach_coef``, ``reach_distil_coef``); and each part's statistics, detached. ``reach``: (actions
-    [T, B], the object each step's episode ended on [T, B], each step's one target [T, B]) for the reach
-    head."""
+    [T, B], the object each step's episode ended on [T, B], each step's one target [T, B], each step's
+    weight [T, B] or None) for the reach head."""
     extra = aux_losses({k: v for k, v in heads.items() if k != "reach"}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     if ppo.reach_coef > 0:
-        actions, ended_on, target = reach
-        extra |= reach_losses(heads["reach"], actions, ended_on, mask)
+        actions, ended_on, target, weight = reach
+        extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
         if ppo.reach_distil_coef > 0:
             extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target)
     for name, coef in (

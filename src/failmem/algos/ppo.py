@@ -110,6 +110,10 @@ class PPOConfig:
     """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
     steps where the trial's record leaves one object not shown to fail (``--ppo.reach-target``): j (the head
     held fixed). It needs the reach head (0: off, the paper)."""
+    reach_discount: float = 1.0
+    """The reach head's discounted relabelling: each labelled step weighted by this ** (the steps its walk
+    still took to reach its object), so that the head learns the quicker of the agent's own walks to each
+    object, not their average (WGCSL's discounted relabelling weight; in (0, 1]; 1: every step alike)."""
     reach_target: str = "left"
     """Where the reach head is distilled (``algos.labels.REACH_TARGETS``): ``left``, every step whose trial's
     record leaves one object not shown to fail (both traps shown, or the goal found); ``eliminated``, only
@@ -158,6 +162,8 @@ class PPOConfig:
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
+        if not 0 < self.reach_discount <= 1:
+            raise ConfigError(f"--ppo.reach-discount must lie in (0, 1] (got {self.reach_discount}; 1: no weighting)")
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ConfigError(
                 f"--ppo.gamma and --ppo.gae-lambda must lie in [0, 1] (got {self.gamma}, {self.gae_lambda})"
@@ -226,6 +232,9 @@ class RolloutTensors:
     reach_target: torch.Tensor | None = None
     """int64 [T, B], the one object the trial's record leaves not shown to fail (-1: none or several; the
     reach distillation's target)."""
+    reach_weight: torch.Tensor | None = None
+    """float32 [T, B], each step's weight in the reach head's loss (``--ppo.reach-discount`` below 1; None:
+    every labelled step alike)."""
     valid: torch.Tensor | None = None
     """bool [T, B], the steps inside the trials where trials end after K episodes (``--ppo.trial-episodes``;
     the loss is over these only, and the trial's end is terminal); None: every step."""
@@ -238,7 +247,7 @@ class RolloutTensors:
         device,
         share_frames: bool = True,
         path_moves: np.ndarray | None = None,
-        reach: tuple[np.ndarray, np.ndarray] | None = None,
+        reach: tuple | None = None,
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
@@ -278,6 +287,7 @@ class RolloutTensors:
             path_moves=None if path_moves is None else t(path_moves),
             reach_on=None if reach is None else t(reach[0]),
             reach_target=None if reach is None else t(reach[1]),
+            reach_weight=None if reach is None or len(reach) < 3 or reach[2] is None else t(reach[2]),
             valid=valid,
         )
 
@@ -431,7 +441,8 @@ class PPO:
             moves = None if data.path_moves is None else data.path_moves[ts, idx]
             reach = None
             if data.reach_on is not None:
-                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_target[ts, idx])
+                weight = None if data.reach_weight is None else data.reach_weight[ts, idx]
+                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_target[ts, idx], weight)
             loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach)
             stats.update(extra)
         return loss, stats

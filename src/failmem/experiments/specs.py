@@ -76,6 +76,8 @@ K5 = ("--ppo.trial-episodes", "5", "--ppo.trial-steps", "400")
 T80 = ("--ppo.trial-episodes", "0", "--ppo.trial-steps", "80")
 #: The reach head and its distillation (issue 53): a path head taught by the agent's own walks.
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
+#: The reach head's discounted relabelling (issue 53): each step weighted 0.9 ** (steps left to its object).
+DRW = ("--ppo.reach-discount", "0.9")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
 NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 #: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
@@ -341,6 +343,11 @@ SPECS: dict[str, CompareSpec] = {
             # option changes nothing: docs/results/label-free.md)
             Variant("snail-k5-elim", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated")),
             Variant("memory-reach", "memory", (*T80, *REACH)),
+            # ... the reach head taught the quicker of the agent's walks (discounted relabelling, 0.9 per step
+            # left to the object: --ppo.reach-discount), where the memory agent's breakdown showed its walks
+            # to a named object 2.4x the shortest
+            Variant("snail-k5-elim-drw", "snail", (*K5, *REACH, *DRW, "--ppo.reach-target", "eliminated")),
+            Variant("memory-k5-reach-drw", "memory", (*K5, *REACH, *DRW, *TC_TRIAL)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
