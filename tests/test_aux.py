@@ -586,6 +586,33 @@ def test_the_reach_labels_come_from_the_record_alone():
     assert eliminated[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, -1]
 
 
+@pytest.mark.parametrize("reach_input", ["trunk", "frame"])
+def test_the_reach_head_on_the_frame_reads_the_step_alone(reach_input):
+    """``--model.reach-input frame``: the reach head's logits at a step are a function of that step's frame
+    (a changed history leaves them, not the policy's); on the trunk they follow the history too."""
+    from dataclasses import replace
+
+    from failmem.models.policy import TrialPolicy
+
+    torch.manual_seed(0)
+    cfg = replace(TINY, reach_input=reach_input)
+    net = TrialPolicy((16, 16, 3), 4, cfg, trial_steps=6, memory_length=2, num_banks=0, reach_classes=3)
+    gen = torch.Generator().manual_seed(1)
+    obs = torch.randint(0, 256, (6, 2, 16, 16, 3), dtype=torch.uint8, generator=gen)
+    prev_a = torch.randint(0, 4, (6, 2), generator=gen)
+    prev_r, start = torch.zeros(6, 2), torch.zeros(6, 2, dtype=torch.bool)
+    start[0] = True
+    logits, _, heads = net(obs, prev_a, prev_r, start, [], aux=True)
+    assert heads["reach"].shape == (6, 2, 3, 4)
+    other = obs.clone()
+    other[:3] = torch.randint(0, 256, (3, 2, 16, 16, 3), dtype=torch.uint8, generator=gen)  # another history
+    logits2, _, heads2 = net(other, prev_a, prev_r, start, [], aux=True)
+    assert not torch.allclose(logits[5], logits2[5])  # the policy reads the history
+    assert torch.allclose(heads["reach"][5], heads2["reach"][5]) == (reach_input == "frame")
+    with pytest.raises(ConfigError, match="--model.reach-input.*trunk.*frame"):
+        replace(TINY, reach_input="history").validate()
+
+
 def test_the_reach_weights_favour_the_steps_near_their_object():
     """discount ** (steps left to the object) on every step of an episode that ended on one; 0 on the cut
     episode; the weighted loss is the weighted mean of the per-step cross-entropies."""
@@ -635,8 +662,8 @@ def test_the_reach_loss_and_its_distillation_by_hand():
     torch.testing.assert_close(got, want)
 
 
-@pytest.mark.parametrize("discount", [1.0, 0.9])
-def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount):
+@pytest.mark.parametrize("discount, reach_input", [(1.0, "trunk"), (0.9, "frame")])
+def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount, reach_input):
     """On a small grid whose episodes end on blocks: the reach head's loss and its distillation are logged, and
     the first epoch still replays the rollout exactly (with the discounted relabelling too)."""
     import csv
@@ -648,7 +675,7 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount)
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
     ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
-    cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo))
+    cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo), model=replace(cfg.model, reach_input=reach_input))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)

@@ -78,6 +78,8 @@ T80 = ("--ppo.trial-episodes", "0", "--ppo.trial-steps", "80")
 REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 #: The reach head's discounted relabelling (issue 53): each step weighted 0.9 ** (steps left to its object).
 DRW = ("--ppo.reach-discount", "0.9")
+#: ... and the reach head reading the current frame only (issue 53): a goal-conditioned walk, GCSL's.
+GCSL = (*DRW, "--model.reach-input", "frame")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
 NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 #: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
@@ -348,6 +350,11 @@ SPECS: dict[str, CompareSpec] = {
             # to a named object 2.4x the shortest
             Variant("snail-k5-elim-drw", "snail", (*K5, *REACH, *DRW, "--ppo.reach-target", "eliminated")),
             Variant("memory-k5-reach-drw", "memory", (*K5, *REACH, *DRW, *TC_TRIAL)),
+            # ... and the reach head on the current frame alone (--model.reach-input frame), so that it cannot copy
+            # the policy's intent from the history (on the trunk it predicted the move taken 94% of the time and
+            # its distillation's KL stayed 0.001-0.004): GCSL's pi(a | s, g), with the discounted relabelling
+            Variant("snail-k5-elim-gcsl", "snail", (*K5, *REACH, *GCSL, "--ppo.reach-target", "eliminated")),
+            Variant("memory-k5-reach-gcsl", "memory", (*K5, *REACH, *GCSL, *TC_TRIAL)),
         ),
         recipe="label-free",
         total_steps=6_000_000,

@@ -8,6 +8,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+#: What the reach head reads (``--model.reach-input``): the trunk, or the current frame's CNN features.
+REACH_INPUTS = ("trunk", "frame")
+
 
 class RecoveryHeads(nn.Module):
     """The auxiliary heads (training only; the policy and value never read them).
@@ -22,22 +25,43 @@ class RecoveryHeads(nn.Module):
         path_head: builds the path head: logits [T, B, A] of the teacher's move.
         reach_classes: X > 0 builds the reach head: logits [T, B, X, A] of the move toward each object, taught
             by the agent's own episodes, each relabelled by the object it ended on (no teacher).
+        reach_input: what the reach head reads (:data:`REACH_INPUTS`): ``trunk``, the trunk h (one linear
+            layer); ``frame``, the current frame's CNN features only (width ``frame_dim``; an MLP of width
+            ``hidden``), a walk toward object j from what the step shows, as GCSL's pi(a | s, g).
     """
 
     def __init__(
-        self, hidden: int, embed: int, num_actions: int, goal_classes=0, hit_classes=0, path_head=False, reach_classes=0
+        self,
+        hidden: int,
+        embed: int,
+        num_actions: int,
+        goal_classes=0,
+        hit_classes=0,
+        path_head=False,
+        reach_classes=0,
+        reach_input: str = "trunk",
+        frame_dim: int = 0,
     ):
         super().__init__()
         self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
         self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
         self.path = nn.Linear(hidden, num_actions) if path_head else None
-        self.reach = nn.Linear(hidden, reach_classes * num_actions) if reach_classes else None
-        self.reach_classes, self.num_actions = reach_classes, num_actions
+        if reach_input not in REACH_INPUTS:
+            raise ValueError(f"reach_input must be one of {REACH_INPUTS} (got {reach_input!r})")
+        self.reach = None
+        if reach_classes and reach_input == "trunk":
+            self.reach = nn.Linear(hidden, reach_classes * num_actions)
+        elif reach_classes:
+            self.reach = nn.Sequential(
+                nn.Linear(frame_dim, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes * num_actions)
+            )
+        self.reach_classes, self.num_actions, self.reach_input = reach_classes, num_actions, reach_input
 
-    def forward(self, h: torch.Tensor, trajs: list[torch.Tensor]) -> dict:
+    def forward(self, h: torch.Tensor, trajs: list[torch.Tensor], frame: torch.Tensor | None = None) -> dict:
         """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read), ``path`` [T, B, A] and ``reach``
         [T, B, X, A], where built,
-        from the trunk h [T, B, hidden] and the banks' trajectory vectors, each [N, B, E]."""
+        from the trunk h [T, B, hidden], the banks' trajectory vectors, each [N, B, E], and (the reach head
+        on ``frame``) the steps' CNN features [T, B, frame_dim]."""
         out = {}
         if self.goal is not None:
             out["goal"] = self.goal(h)
@@ -46,7 +70,8 @@ class RecoveryHeads(nn.Module):
         if self.path is not None:
             out["path"] = self.path(h)
         if self.reach is not None:
-            out["reach"] = self.reach(h).unflatten(-1, (self.reach_classes, self.num_actions))
+            x = h if self.reach_input == "trunk" else frame
+            out["reach"] = self.reach(x).unflatten(-1, (self.reach_classes, self.num_actions))
         return out
 
 

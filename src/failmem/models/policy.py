@@ -25,7 +25,7 @@ from failmem.errors import ConfigError, check_choice, check_positive_fields
 from failmem.memory.bank import MemoryRead
 from failmem.models.cores import make_core
 from failmem.models.encoders import StepFeatures, make_encoder
-from failmem.models.heads import RENAMED_HEADS, RecoveryHeads
+from failmem.models.heads import REACH_INPUTS, RENAMED_HEADS, RecoveryHeads
 from failmem.models.memory_input import memory_input_class
 from failmem.models.memory_reader import READ_POOLS
 from failmem.models.snail import DenseBlock
@@ -94,6 +94,13 @@ class ModelConfig:
     that a concatenation leaves to the trunk's one layer. gamma and beta start at zero, so the untrained
     network computes the paper's function. Needs an agent with a memory reader."""
 
+    reach_input: str = "trunk"
+    """What the reach head (``--ppo.reach-coef``) reads: ``trunk``, the trunk that also feeds the policy (its
+    history included, so a head taught by hindsight can learn the policy's own intent and copy it); ``frame``,
+    the current frame's CNN features alone, so that it must learn the move toward each object from what the
+    step shows (GCSL's goal-conditioned policy pi(a | s, g); the frame must show where the agent and the
+    objects are, as the gridworld's does)."""
+
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
         from failmem.models.encoders import ENCODERS
@@ -108,6 +115,7 @@ class ModelConfig:
         check_choice("--model.bf16", self.bf16, BF16_MODES)
         check_choice("--model.read-pool", self.read_pool, READ_POOLS)
         check_choice("--model.tc-span", self.tc_span, TC_SPANS)
+        check_choice("--model.reach-input", self.reach_input, REACH_INPUTS)
         if self.embed_dim % self.heads:
             raise ConfigError(
                 f"--model.embed-dim ({self.embed_dim}) must be a multiple of --model.heads ({self.heads})"
@@ -289,7 +297,8 @@ class TrialPolicy(nn.Module):
             self.film = nn.Linear(self.memory.read_dim, 2 * cfg.hidden)
         # The recovery recipe's auxiliary heads (training only; the policy and value never read them).
         hit_classes = hit_classes if self.memory.read_dim else 0
-        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, goal_classes, hit_classes, path_head, reach_classes)
+        heads = (goal_classes, hit_classes, path_head, reach_classes, cfg.reach_input, self.encoder.out_dim)
+        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, *heads)
         self._orthogonal_init()  # CleanRL's convention; PyTorch's defaults did not learn here (docs/presets.md)
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
@@ -429,7 +438,7 @@ class TrialPolicy(nn.Module):
             v_o = self.core(torch.cat([prefix[0], x]), prefix_valid=prefix[1])[prefix[0].shape[0] :]
         trajs, masks = self.memory.embed(mem_feats, memory)
         logits, values, h = self._heads(feats, v_o, trajs, self._visible_per_step(memory, masks, episode_number))
-        return (logits, values, self.recovery(h, trajs)) if aux else (logits, values)
+        return (logits, values, self.recovery(h, trajs, feats)) if aux else (logits, values)
 
     # -- one step -------------------------------------------------------------------------------------
     def _from_banks(self, memory: list[MemoryTensors]):
