@@ -48,7 +48,9 @@ def test_eval_oracle_takes_the_envs_settings_and_a_run_refuses_them(tmp_path):
 def test_eval_random_table(capsys):
     assert main(["eval", "--agent", "random", "--tasks", "20", "--episodes", "2", "--seed", "3"]) == 0
     text = capsys.readouterr().out
-    assert "error modes" in text and "held-out tasks" in text
+    assert "error modes" in text and "20 held-out (test) tasks" in text
+    assert main(["eval", "--agent", "random", "--tasks", "5", "--split", "val"]) == 2
+    assert "--split val chooses a run's tasks" in capsys.readouterr().err
 
 
 def test_bench_env_json():

@@ -199,6 +199,11 @@ def eval_command(
     else:
         if agent not in SCRIPTED_AGENTS:
             raise ConfigError(f"--agent must be one of {', '.join(SCRIPTED_AGENTS)} without a RUN_DIR (got {agent!r})")
+        if split != "test":
+            raise ConfigError(
+                f"--split {split} chooses a run's tasks; a scripted agent (no RUN_DIR) is evaluated on the env's "
+                "held-out tasks: use --split test"
+            )
         summary = evaluate_scripted(
             agent,
             env,
@@ -212,7 +217,8 @@ def eval_command(
     if json_out:
         emit_json(summary)
     else:
-        print_table(summary)
+        which = {"test": "held-out (test)", "val": "validation", "train": "training"}.get(split, split)
+        print_table(summary, title=f"evaluation on {summary['n_tasks']} {which} tasks")
     return summary
 
 
