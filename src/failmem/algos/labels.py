@@ -66,15 +66,15 @@ def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left"
     return batch.ended_on(), distil_to
 
 
-def reach_weights(batch, discount: float) -> np.ndarray:
+def reach_weights(batch, discount: float, ended_on: np.ndarray) -> np.ndarray:
     """float32 [T, B]: each step's weight in the reach head's loss, ``discount`` ** (the steps its episode
     still took to end on its object): of two walks from one state to the same object the shorter counts
     more (hindsight with discounted relabelling, as WGCSL weights goal-conditioned imitation), so the head
     learns the quicker of the agent's own walks rather than their average. 0 where the step has no label
-    (its episode ended on no object or was cut)."""
-    left = batch.steps_to_end()
-    weight = np.power(np.float32(discount), np.maximum(left, 0)).astype(np.float32)
-    return np.where((batch.ended_on() >= 0) & (left >= 0), weight, np.float32(0))
+    (``ended_on``, the first array of :func:`reach_labels`, is -1: its episode ended on no object or was
+    cut, so every labelled step's episode ended inside the rollout)."""
+    left = np.maximum(batch.steps_to_end(), 0)
+    return np.where(ended_on >= 0, np.power(np.float32(discount), left), np.float32(0)).astype(np.float32)
 
 
 def goal_shown(goal: np.ndarray, num_objects: int) -> np.ndarray:

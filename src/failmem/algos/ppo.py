@@ -247,7 +247,7 @@ class RolloutTensors:
         device,
         share_frames: bool = True,
         path_moves: np.ndarray | None = None,
-        reach: tuple | None = None,
+        reach: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None,
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
@@ -287,7 +287,7 @@ class RolloutTensors:
             path_moves=None if path_moves is None else t(path_moves),
             reach_on=None if reach is None else t(reach[0]),
             reach_target=None if reach is None else t(reach[1]),
-            reach_weight=None if reach is None or len(reach) < 3 or reach[2] is None else t(reach[2]),
+            reach_weight=None if reach is None or reach[2] is None else t(reach[2]),
             valid=valid,
         )
 
