@@ -572,18 +572,26 @@ def _reach_record():
 
 
 def test_the_reach_labels_come_from_the_record_alone():
-    """Each step's label is the object its episode ended on (none for the cut one), and the target is the one
-    object the trial has not shown to fail: after both traps, and after the goal was found, object 2."""
+    """Each step's label is the object its episode ended on (none for the cut one), and the distillation's
+    objects are those the trial has not shown to fail: with ``left`` only where one is left (after both
+    traps, and after the goal was found, object 2); with ``untried`` all of them at every step."""
     from failmem.algos.labels import reach_labels
 
     batch = _reach_record()
-    ended_on, target = reach_labels(batch, 3, own_record=True)
+    ended_on, allowed = reach_labels(batch, 3, own_record=True)
     assert ended_on[:, 0].tolist() == [0, 0, 1, 1, 2, 2, 2, -1]
-    assert target[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, 2]
+    one = lambda a: [int(np.flatnonzero(r)[0]) if r.sum() == 1 else -1 for r in a[:, 0]]  # noqa: E731
+    assert one(allowed) == [-1, -1, -1, -1, 2, 2, 2, 2] and allowed.sum(-1).max() == 1
     _, unseen = reach_labels(batch, 3, own_record=False)  # a context that does not span the trial, no bank
-    assert (unseen == -1).all()
+    assert not unseen.any()
     _, eliminated = reach_labels(batch, 3, own_record=True, target="eliminated")  # before the goal was found
-    assert eliminated[:, 0].tolist() == [-1, -1, -1, -1, 2, 2, 2, -1]
+    assert one(eliminated) == [-1, -1, -1, -1, 2, 2, 2, -1] and eliminated.sum(-1).max() == 1
+    _, untried = reach_labels(batch, 3, own_record=True, target="untried")  # every object not shown to fail
+    assert untried[:, 0].astype(int).tolist() == [[1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1]] + [[0, 0, 1]] * 4
+    _, bank_only = reach_labels(batch, 3, own_record=False, target="untried")  # nothing shown: all three
+    assert bank_only.all()
+    with pytest.raises(ValueError, match="untried"):
+        reach_labels(batch, 3, own_record=True, target="nearest")
 
 
 @pytest.mark.parametrize("reach_input", ["trunk", "frame"])
@@ -649,7 +657,8 @@ def test_the_reach_loss_and_its_distillation_by_hand():
     want = sum(F.cross_entropy(reach[i, j, ended_on[i, j]][None], actions[i, j][None]) for i, j in rows) / len(rows)
     torch.testing.assert_close(out["reach_loss"], want)
     target = torch.tensor([[-1, 1], [-1, -1], [2, -1], [-1, -1]])
-    got = reach_distil_loss(logits, reach, target)
+    allowed = torch.nn.functional.one_hot(target.clamp(min=0), x).bool() & (target >= 0)[..., None]
+    got = reach_distil_loss(logits, reach, allowed)
     want = (
         sum(
             distil_loss(
@@ -662,8 +671,34 @@ def test_the_reach_loss_and_its_distillation_by_hand():
     torch.testing.assert_close(got, want)
 
 
-@pytest.mark.parametrize("discount, reach_input", [(1.0, "trunk"), (0.9, "frame")])
-def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount, reach_input):
+def test_the_reach_distillation_walks_to_the_allowed_object_the_policy_follows_most():
+    """With several objects allowed (``--ppo.reach-target untried``) the target is the allowed one whose walk
+    the policy's distribution agrees with most, never one not allowed; ``sharp`` is the policy's
+    cross-entropy on that walk's top move."""
+    from failmem.algos.losses import reach_distil_loss
+
+    big = 6.0
+    # one step, 3 objects, 4 moves: the walks toward objects 0, 1, 2 are moves 0, 1, 2; the policy leans to 0,
+    # then 1, never 2
+    reach = torch.full((1, 1, 3, 4), -big)
+    for j in range(3):
+        reach[0, 0, j, j] = big
+    logits = torch.tensor([[[2.0, 1.0, -5.0, -5.0]]])
+    kl = lambda j: distil_loss(logits, reach[:, :, j], torch.ones(1, 1, dtype=torch.bool))  # noqa: E731
+    allowed = torch.tensor([[[True, True, True]]])
+    torch.testing.assert_close(reach_distil_loss(logits, reach, allowed), kl(0))
+    allowed = torch.tensor([[[False, True, True]]])  # object 0 shown to fail: its walk is out
+    torch.testing.assert_close(reach_distil_loss(logits, reach, allowed), kl(1))
+    sharp = reach_distil_loss(logits, reach, allowed, sharp=True)
+    torch.testing.assert_close(sharp, F.cross_entropy(logits[0], torch.tensor([1])))
+    none = reach_distil_loss(logits, reach, torch.zeros(1, 1, 3, dtype=torch.bool), sharp=True)
+    assert none.item() == 0.0
+
+
+@pytest.mark.parametrize(
+    "discount, reach_input, target", [(1.0, "trunk", "left"), (0.9, "frame", "eliminated"), (0.9, "frame", "untried")]
+)
+def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount, reach_input, target):
     """On a small grid whose episodes end on blocks: the reach head's loss and its distillation are logged, and
     the first epoch still replays the rollout exactly (with the discounted relabelling too)."""
     import csv
@@ -675,6 +710,7 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount,
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
     ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
+    ppo |= dict(reach_target=target, reach_sharp=target == "untried")
     cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo), model=replace(cfg.model, reach_input=reach_input))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))

@@ -19,8 +19,9 @@ PATH_TARGETS = ("goal", "untried")
 GOAL_LABELS = ("env", "hindsight")
 
 #: Where the reach head is distilled (``--ppo.reach-target``): every step whose record leaves one object not
-#: shown to fail, or only those where the traps shown leave it before the goal is found.
-REACH_TARGETS = ("left", "eliminated")
+#: shown to fail, only those where the traps shown leave it before the goal is found, or every step that
+#: leaves any (toward the one of them the policy leans to most: :func:`failmem.algos.losses.reach_distil_loss`).
+REACH_TARGETS = ("left", "eliminated", "untried")
 
 
 def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
@@ -50,20 +51,24 @@ def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
 def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left") -> tuple[np.ndarray, np.ndarray]:
     """The reach head's labels of a rollout, from the record alone (no teacher, no hidden goal): the object
     each step's episode ended on, int64 [T, B] (-1: none; :meth:`failmem.trials.TrialBatch.ended_on`), and
-    the one object what the agent was shown leaves not shown to fail, int64 [T, B] (-1 where none or
-    several are left: the distillation's target; with ``target`` ``eliminated`` also -1 where what was
-    shown includes the goal). What was shown is its bank snapshots and, with ``own_record`` (a context that
-    spans the trial), the trial's earlier episodes, the goal told from a trap by the trial's own success
-    (:meth:`failmem.trials.TrialBatch.found_goal`)."""
+    the objects the distillation may walk to, bool [T, B, X] (``target``, :data:`REACH_TARGETS`): with
+    ``untried`` every object what the agent was shown leaves not shown to fail (the goal alone once it was
+    found); with ``left`` only where that is one object (all False elsewhere); with ``eliminated`` also not
+    where what was shown includes the goal. What was shown is its bank snapshots and, with ``own_record`` (a
+    context that spans the trial), the trial's earlier episodes, the goal told from a trap by the trial's own
+    success (:meth:`failmem.trials.TrialBatch.found_goal`). All False on the padding after a trial's end."""
+    if target not in REACH_TARGETS:
+        raise ValueError(f"target must be one of {REACH_TARGETS} (got {target!r})")
     known = batch.shown_outcomes(num_objects, own_record=own_record, goal=batch.found_goal())  # [T, B, X]
-    candidate = candidates(known)
-    one = candidate.sum(-1) == 1
-    if target == "eliminated":
-        one &= ~(known == 2).any(-1)
-    distil_to = np.where(one, candidate.argmax(-1), -1).astype(np.int64)
+    allowed = candidates(known)
+    if target != "untried":
+        keep = allowed.sum(-1) == 1
+        if target == "eliminated":
+            keep &= ~(known == 2).any(-1)
+        allowed &= keep[..., None]
     if batch.valid is not None:
-        distil_to[~batch.valid] = -1
-    return batch.ended_on(), distil_to
+        allowed &= batch.valid[..., None]
+    return batch.ended_on(), allowed
 
 
 def reach_weights(batch, discount: float, ended_on: np.ndarray) -> np.ndarray:

@@ -110,14 +110,28 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
     return {"reach_loss": loss, "reach_acc": (picked.argmax(-1) == actions[keep]).float().sum() / n}
 
 
-def reach_distil_loss(logits: torch.Tensor, reach: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """KL(reach head toward ``target`` || policy), mean over the steps with a target, the head held fixed.
+def reach_distil_loss(
+    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, sharp: bool = False
+) -> torch.Tensor:
+    """The reach head distilled into the policy, mean over the steps where some object is allowed, the head
+    held fixed: toward the allowed object j whose walk the policy already follows most (the largest
+    sum_a pi(a) p_j(a); the only one where one is allowed), KL(reach head toward j || policy), or with
+    ``sharp`` the cross-entropy of the policy on the head's top move toward j.
 
     Args:
         logits: the policy's logits [T, B, A].
         reach: the reach head's logits [T, B, X, A].
-        target: int64 [T, B], the one object the trial's record has not shown to fail (-1: none or several)."""
-    return distil_loss(logits, _toward(reach, target), target >= 0)
+        allowed: bool [T, B, X], the objects the step may walk to (:func:`failmem.algos.labels.reach_labels`:
+            those the trial's record has not shown to fail)."""
+    with torch.no_grad():
+        follow = (torch.softmax(logits.float(), -1)[..., None, :] * torch.softmax(reach.float(), -1)).sum(-1)
+        target = torch.where(allowed.any(-1), follow.masked_fill(~allowed, -1.0).argmax(-1), -1)  # [T, B]
+    teacher = _toward(reach, target)
+    if not sharp:
+        return distil_loss(logits, teacher, target >= 0)
+    keep = target >= 0
+    n = keep.sum().clamp(min=1)
+    return F.cross_entropy(logits.float()[keep], teacher.detach().argmax(-1)[keep], reduction="sum") / n
 
 
 def uses_heads(ppo) -> bool:
@@ -131,8 +145,8 @@ def add_recovery_losses(
     """``loss`` plus the recipe's part of it: the heads' losses and the distillations, each weighted by its
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``,
     ``reach_coef``, ``reach_distil_coef``); and each part's statistics, detached. ``reach``: (actions
-    [T, B], the object each step's episode ended on [T, B], each step's one target [T, B], each step's
-    weight [T, B] or None) for the reach head."""
+    [T, B], the object each step's episode ended on [T, B], the objects each step's distillation may walk
+    to [T, B, X], each step's weight [T, B] or None) for the reach head."""
     extra = aux_losses({k: v for k, v in heads.items() if k != "reach"}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
@@ -140,7 +154,7 @@ def add_recovery_losses(
         actions, ended_on, target, weight = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
         if ppo.reach_distil_coef > 0:
-            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target)
+            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target, ppo.reach_sharp)
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),

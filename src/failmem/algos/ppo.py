@@ -108,8 +108,11 @@ class PPOConfig:
     for "the way to object j" for every j (0: off, the paper)."""
     reach_distil_coef: float = 0.0
     """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
-    steps where the trial's record leaves one object not shown to fail (``--ppo.reach-target``): j (the head
-    held fixed). It needs the reach head (0: off, the paper)."""
+    steps ``--ppo.reach-target`` names, j an object the trial's record has not shown to fail (the head held
+    fixed). It needs the reach head (0: off, the paper)."""
+    reach_sharp: bool = False
+    """Distil the reach head's top move toward j (the policy's cross-entropy on it) instead of its
+    distribution: a head learnt from the agent's own walks spreads over every move its walks took."""
     reach_discount: float = 1.0
     """The reach head's discounted relabelling: each labelled step weighted by this ** (the steps its walk
     still took to reach its object), so that the head learns the quicker of the agent's own walks to each
@@ -118,8 +121,11 @@ class PPOConfig:
     """Where the reach head is distilled (``algos.labels.REACH_TARGETS``): ``left``, every step whose trial's
     record leaves one object not shown to fail (both traps shown, or the goal found); ``eliminated``, only
     where the traps shown leave one object and the trial has not found the goal (after a success the
-    label-free agents go back anyway). The same for an agent whose record is its bank of failures (the
-    memory agent's per-episode context): a bank shows no goal."""
+    label-free agents go back anyway); ``untried``, every step whose record leaves any object not shown to
+    fail, toward the one of them whose walk the policy follows most (the scripted oracle's rule, "walk to an
+    object not yet shown to fail", with the agent's own walks for the teacher's shortest ones; best with
+    ``--model.reach-input frame``: a head on the trunk copies the policy). The same for an agent whose
+    record is its bank of failures (the memory agent's per-episode context): a bank shows no goal."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first option out of range."""
@@ -230,8 +236,8 @@ class RolloutTensors:
     reach_on: torch.Tensor | None = None
     """int64 [T, B], the object each step's episode ended on (-1: none; the reach head's label)."""
     reach_target: torch.Tensor | None = None
-    """int64 [T, B], the one object the trial's record leaves not shown to fail (-1: none or several; the
-    reach distillation's target)."""
+    """bool [T, B, X], the objects each step's reach distillation may walk to (``--ppo.reach-target``:
+    :func:`failmem.algos.labels.reach_labels`)."""
     reach_weight: torch.Tensor | None = None
     """float32 [T, B], each step's weight in the reach head's loss (``--ppo.reach-discount`` below 1; None:
     every labelled step alike)."""
