@@ -673,8 +673,8 @@ def test_the_reach_loss_and_its_distillation_by_hand():
 
 def test_the_reach_distillation_walks_to_the_allowed_object_the_policy_follows_most():
     """With several objects allowed (``--ppo.reach-target untried``) the target is the allowed one whose walk
-    the policy's distribution agrees with most, never one not allowed; ``sharp`` is the policy's
-    cross-entropy on that walk's top move, only where the head gives it at least ``sharp``."""
+    the policy's distribution agrees with most, never one not allowed; a temperature below 1 sharpens the
+    head's distribution (its logits divided by it); no step allowed, no loss."""
     from failmem.algos.losses import reach_distil_loss
 
     big = 6.0
@@ -689,12 +689,10 @@ def test_the_reach_distillation_walks_to_the_allowed_object_the_policy_follows_m
     torch.testing.assert_close(reach_distil_loss(logits, reach, allowed), kl(0))
     allowed = torch.tensor([[[False, True, True]]])  # object 0 shown to fail: its walk is out
     torch.testing.assert_close(reach_distil_loss(logits, reach, allowed), kl(1))
-    sharp = reach_distil_loss(logits, reach, allowed, sharp=0.5)
-    torch.testing.assert_close(sharp, F.cross_entropy(logits[0], torch.tensor([1])))
-    none = reach_distil_loss(logits, reach, torch.zeros(1, 1, 3, dtype=torch.bool), sharp=0.5)
-    assert none.item() == 0.0
-    unsure = reach_distil_loss(logits, torch.zeros(1, 1, 3, 4), allowed, sharp=0.5)  # every move at 0.25
-    assert unsure.item() == 0.0
+    hot = reach_distil_loss(logits, reach, allowed, temperature=0.5)
+    want = distil_loss(logits, reach[:, :, 1] * 2, torch.ones(1, 1, dtype=torch.bool))
+    torch.testing.assert_close(hot, want)
+    assert reach_distil_loss(logits, reach, torch.zeros(1, 1, 3, dtype=torch.bool)).item() == 0.0
 
 
 @pytest.mark.parametrize(
@@ -712,7 +710,7 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount,
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
     ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
-    ppo |= dict(reach_target=target, reach_sharp=0.5 if target == "untried" else 0.0)
+    ppo |= dict(reach_target=target, reach_temperature=0.5 if target == "untried" else 1.0)
     cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo), model=replace(cfg.model, reach_input=reach_input))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))

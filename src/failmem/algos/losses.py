@@ -111,30 +111,22 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
 
 
 def reach_distil_loss(
-    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, sharp: float = 0.0
+    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, temperature: float = 1.0
 ) -> torch.Tensor:
-    """The reach head distilled into the policy, the head held fixed: toward the allowed object j whose walk
-    the policy already follows most (the largest sum_a pi(a) p_j(a); the only one where one is allowed),
-    KL(reach head toward j || policy) over the steps where some object is allowed, or with ``sharp`` above
-    0 the cross-entropy of the policy on the head's top move toward j over those of them where the head
-    gives that move at least ``sharp``.
+    """KL(reach head toward j at ``temperature`` || policy), mean over the steps where some object is
+    allowed, the head held fixed; j is the allowed object whose walk the policy already follows most (the
+    largest sum_a pi(a) p_j(a); the only one where one is allowed).
 
     Args:
         logits: the policy's logits [T, B, A].
         reach: the reach head's logits [T, B, X, A].
         allowed: bool [T, B, X], the objects the step may walk to (:func:`failmem.algos.labels.reach_labels`:
             those the trial's record has not shown to fail).
-        sharp: ``--ppo.reach-sharp``, in [0, 1)."""
+        temperature: ``--ppo.reach-temperature``, in (0, 1]: the head's logits divided by it."""
     with torch.no_grad():
         follow = (torch.softmax(logits.float(), -1)[..., None, :] * torch.softmax(reach.float(), -1)).sum(-1)
         target = torch.where(allowed.any(-1), follow.masked_fill(~allowed, -1.0).argmax(-1), -1)  # [T, B]
-    teacher = _toward(reach, target)
-    if not sharp:
-        return distil_loss(logits, teacher, target >= 0)
-    top, move = torch.softmax(teacher.detach().float(), -1).max(-1)
-    keep = (target >= 0) & (top >= sharp)
-    n = keep.sum().clamp(min=1)
-    return F.cross_entropy(logits.float()[keep], move[keep], reduction="sum") / n
+    return distil_loss(logits, _toward(reach, target) / temperature, target >= 0)
 
 
 def uses_heads(ppo) -> bool:
@@ -157,7 +149,7 @@ def add_recovery_losses(
         actions, ended_on, target, weight = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
         if ppo.reach_distil_coef > 0:
-            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target, ppo.reach_sharp)
+            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target, ppo.reach_temperature)
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),

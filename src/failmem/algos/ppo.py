@@ -110,12 +110,12 @@ class PPOConfig:
     """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
     steps ``--ppo.reach-target`` names, j an object the trial's record has not shown to fail (the head held
     fixed). It needs the reach head (0: off, the paper)."""
-    reach_sharp: float = 0.0
-    """Above 0: distil the reach head's top move toward j (the policy's cross-entropy on it) instead of its
-    distribution, at the steps where the head gives that move at least this probability (a head learnt from
-    the agent's own walks spreads over every move they took; where it is unsure, early in training above
-    all, its top move is noise, and a sharp target there collapsed the policy's entropy to 0.002 within
-    0.1M steps). In [0, 1); 0: KL toward the head's distribution."""
+    reach_temperature: float = 1.0
+    """The reach distillation's target is the reach head's distribution toward j at this temperature (below 1:
+    sharper; a head learnt from the agent's own walks spreads over every move they took). A head that knows
+    nothing stays uniform at any temperature; its top move as a hard target (tried 2026-12-24, gated at 0.5)
+    collapsed the policy's entropy to 0.002 within 0.5M steps and the agent then walked to no object. In
+    (0, 1]; 1: the head's own distribution."""
     reach_discount: float = 1.0
     """The reach head's discounted relabelling: each labelled step weighted by this ** (the steps its walk
     still took to reach its object), so that the head learns the quicker of the agent's own walks to each
@@ -171,8 +171,10 @@ class PPOConfig:
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
-        if not 0 <= self.reach_sharp < 1:
-            raise ConfigError(f"--ppo.reach-sharp must lie in [0, 1) (got {self.reach_sharp}; 0: the KL distillation)")
+        if not 0 < self.reach_temperature <= 1:
+            raise ConfigError(
+                f"--ppo.reach-temperature must lie in (0, 1] (got {self.reach_temperature}; 1: the head's distribution)"
+            )
         if not 0 < self.reach_discount <= 1:
             raise ConfigError(f"--ppo.reach-discount must lie in (0, 1] (got {self.reach_discount}; 1: no weighting)")
         if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:

@@ -80,8 +80,8 @@ REACH = ("--ppo.reach-coef", "0.5", "--ppo.reach-distil-coef", "0.5")
 DRW = ("--ppo.reach-discount", "0.9")
 #: ... and the reach head reading the current frame only (issue 53): a goal-conditioned walk, GCSL's.
 GCSL = (*DRW, "--model.reach-input", "frame")
-#: ... and distilled by its top move toward the untried object the policy follows most (issue 53).
-UNTRIED = ("--ppo.reach-target", "untried", "--ppo.reach-sharp", "0.5")
+#: ... and distilled toward the object not shown to fail that the policy follows most (issue 53).
+UNTRIED = ("--ppo.reach-target", "untried")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
 NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 #: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
@@ -358,11 +358,12 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5-elim-gcsl", "snail", (*K5, *REACH, *GCSL, "--ppo.reach-target", "eliminated")),
             Variant("memory-k5-reach-gcsl", "memory", (*K5, *REACH, *GCSL, *TC_TRIAL)),
             # ... the frame head as the teacher of the oracle's rule (--ppo.reach-target untried): at every step,
-            # toward the object not shown to fail whose walk the policy follows most, by the head's top move where
-            # it has 0.5 or more (--ppo.reach-sharp; the frame head's top move toward each object started a
-            # shortest walk to it at 85-91% of the steps at 2.3M, 95% where it had 0.5 or more (63% of the
-            # steps), the trunk head's at 54-58%, one at random 46%: docs/results/label-free.md)
+            # toward the object not shown to fail whose walk the policy follows most (the frame head's top move
+            # toward each object started a shortest walk to it at 85-91% of the steps at 2.3M, the trunk head's
+            # at 54-58%, one at random 46%: docs/results/label-free.md), its distribution as it is and sharpened
+            # (--ppo.reach-temperature 0.5)
             Variant("snail-k5-untried", "snail", (*K5, *REACH, *GCSL, *UNTRIED)),
+            Variant("snail-k5-untried-t05", "snail", (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-temperature", "0.5")),
             Variant("memory-k5-untried", "memory", (*K5, *REACH, *GCSL, *UNTRIED, *TC_TRIAL)),
             Variant("rl2-k5-untried", "rl2", (*K5, *REACH, *GCSL, *UNTRIED)),
         ),
