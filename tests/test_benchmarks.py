@@ -338,3 +338,20 @@ def test_the_context_cost_benchmark_measures_both_phases_per_agent_and_k():
         assert len(r["train"]["steps"]) == 2 and r["train"]["env_steps_per_s"] > 0
         assert all(0 < s <= 4 * r["episodes"] * 80 for s in r["train"]["steps"])
         assert r["test"]["peak_mb"] > 0 and r["train"]["peak_mb"] > 0
+
+
+def test_reach_quality_scores_a_head_against_the_shortest_walks():
+    """benchmarks/reach_quality.py: the top move's share on a shortest walk, the probability there, what a
+    head that knows nothing gets, and the confident steps' coverage and precision, by hand."""
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from reach_quality import score
+
+    moves = np.array([[[True, False, False, False], [True, True, False, False], [False, False, False, False]]])
+    logits = torch.log(torch.tensor([[[0.7, 0.1, 0.1, 0.1], [0.1, 0.1, 0.4, 0.4], [1.0, 0.0, 0.0, 0.0]]]) + 1e-9)
+    out = score(logits, moves, np.ones((1, 3), bool))  # the third step has no optimal move: left out
+    assert out["steps"] == 2 and out["top_move_optimal"] == 0.5
+    assert abs(out["prob_on_optimal"] - (0.7 + 0.2) / 2) < 1e-5 and abs(out["at_random"] - (0.25 + 0.5) / 2) < 1e-6
+    assert out["confident"]["0.6"] == {"coverage": 0.5, "precision": 1.0}
+    assert out["confident"]["0.8"] == {"coverage": 0.0, "precision": None}
