@@ -114,8 +114,9 @@ class PPOConfig:
     """The reach distillation's target is the reach head's distribution toward j at this temperature (below 1:
     sharper; a head learnt from the agent's own walks spreads over every move they took). A head that knows
     nothing stays uniform at any temperature; its top move as a hard target (tried 2026-12-24, gated at 0.5)
-    collapsed the policy's entropy to 0.002 within 0.5M steps and the agent then walked to no object. In
-    (0, 1]; 1: the head's own distribution."""
+    collapsed the policy's entropy to 0.002 within 0.5M steps and the agent then walked to no object; so
+    did temperature 0.5 (0.003 at 0.34M: a sharper target makes sharper walks, which the head then learns).
+    In (0, 1]; 1: the head's own distribution."""
     reach_discount: float = 1.0
     """The reach head's discounted relabelling: each labelled step weighted by this ** (the steps its walk
     still took to reach its object), so that the head learns the quicker of the agent's own walks to each
