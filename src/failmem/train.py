@@ -168,11 +168,11 @@ class Trainer:
         reach = None
         if self.cfg.ppo.reach_coef > 0:
             own = self.net.context == "trial"
-            ended_on, target = reach_labels(
+            ended_on, allowed = reach_labels(
                 batch, self.env.num_objects, own_record=own, target=self.cfg.ppo.reach_target
             )
             discount = self.cfg.ppo.reach_discount
-            reach = (ended_on, target, reach_weights(batch, discount, ended_on) if discount < 1 else None)
+            reach = (ended_on, allowed, reach_weights(batch, discount, ended_on) if discount < 1 else None)
         return RolloutTensors.from_batch(
             batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
         )

@@ -146,10 +146,10 @@ def add_recovery_losses(
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     if ppo.reach_coef > 0:
-        actions, ended_on, target, weight = reach
+        actions, ended_on, allowed, weight = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
         if ppo.reach_distil_coef > 0:
-            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], target, ppo.reach_temperature)
+            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], allowed, ppo.reach_temperature)
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),

@@ -243,7 +243,7 @@ class RolloutTensors:
     head's label; ``--ppo.path-coef``)."""
     reach_on: torch.Tensor | None = None
     """int64 [T, B], the object each step's episode ended on (-1: none; the reach head's label)."""
-    reach_target: torch.Tensor | None = None
+    reach_allowed: torch.Tensor | None = None
     """bool [T, B, X], the objects each step's reach distillation may walk to (``--ppo.reach-target``:
     :func:`failmem.algos.labels.reach_labels`)."""
     reach_weight: torch.Tensor | None = None
@@ -300,7 +300,7 @@ class RolloutTensors:
             goal=_goal_label(batch, cfg.goal_label, t),
             path_moves=None if path_moves is None else t(path_moves),
             reach_on=None if reach is None else t(reach[0]),
-            reach_target=None if reach is None else t(reach[1]),
+            reach_allowed=None if reach is None else t(reach[1]),
             reach_weight=None if reach is None or reach[2] is None else t(reach[2]),
             valid=valid,
         )
@@ -456,7 +456,7 @@ class PPO:
             reach = None
             if data.reach_on is not None:
                 weight = None if data.reach_weight is None else data.reach_weight[ts, idx]
-                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_target[ts, idx], weight)
+                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_allowed[ts, idx], weight)
             loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach)
             stats.update(extra)
         return loss, stats
