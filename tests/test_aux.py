@@ -693,6 +693,13 @@ def test_the_reach_distillation_walks_to_the_allowed_object_the_policy_follows_m
     want = distil_loss(logits, reach[:, :, 1] * 2, torch.ones(1, 1, dtype=torch.bool))
     torch.testing.assert_close(hot, want)
     assert reach_distil_loss(logits, reach, torch.zeros(1, 1, 3, dtype=torch.bool)).item() == 0.0
+    # mix: the mean of the walks toward the allowed objects, here 1 and 2, whatever the policy leans to
+    p = torch.softmax(reach[0, 0], -1)
+    mean = ((p[1] + p[2]) / 2).log()[None, None]
+    mixed = reach_distil_loss(logits, reach, allowed, choice="mix")
+    torch.testing.assert_close(mixed, distil_loss(logits, mean, torch.ones(1, 1, dtype=torch.bool)))
+    one = torch.tensor([[[False, True, False]]])
+    torch.testing.assert_close(reach_distil_loss(logits, reach, one, choice="mix"), kl(1))
 
 
 @pytest.mark.parametrize(
@@ -710,7 +717,7 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount,
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
     ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
-    ppo |= dict(reach_target=target, reach_temperature=0.5 if target == "untried" else 1.0)
+    ppo |= dict(reach_target=target, reach_temperature=0.5 if target == "untried" else 1.0, reach_choice="mix")
     cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo), model=replace(cfg.model, reach_input=reach_input))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))

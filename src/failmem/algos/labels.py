@@ -23,6 +23,10 @@ GOAL_LABELS = ("env", "hindsight")
 #: leaves any (toward the one of them the policy leans to most: :func:`failmem.algos.losses.reach_distil_loss`).
 REACH_TARGETS = ("left", "eliminated", "untried")
 
+#: How the reach distillation chooses among several objects allowed (``--ppo.reach-choice``): the one whose walk
+#: the policy follows most, or the mean of the walks to all of them (:func:`failmem.algos.losses.reach_distil_loss`).
+REACH_CHOICES = ("follow", "mix")
+
 
 def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
     """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""

@@ -111,21 +111,29 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
 
 
 def reach_distil_loss(
-    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, temperature: float = 1.0
+    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, temperature: float = 1.0, choice: str = "follow"
 ) -> torch.Tensor:
-    """KL(reach head toward j at ``temperature`` || policy), mean over the steps where some object is
-    allowed, the head held fixed; j is the allowed object whose walk the policy already follows most (the
-    largest sum_a pi(a) p_j(a); the only one where one is allowed).
+    """KL(the reach head's walk || policy), mean over the steps where some object is allowed, the head held
+    fixed. The walk, where several objects are allowed (``choice``, ``--ppo.reach-choice``): ``follow``, the
+    head toward the allowed object j whose walk the policy already follows most (the largest sum_a pi(a)
+    p_j(a)); ``mix``, the mean of the head's distributions toward all of them (a walk to some object not
+    shown to fail, none to a trap that was). Where one object is allowed both are the head toward it.
 
     Args:
         logits: the policy's logits [T, B, A].
         reach: the reach head's logits [T, B, X, A].
         allowed: bool [T, B, X], the objects the step may walk to (:func:`failmem.algos.labels.reach_labels`:
             those the trial's record has not shown to fail).
-        temperature: ``--ppo.reach-temperature``, in (0, 1]: the head's logits divided by it."""
+        temperature: ``--ppo.reach-temperature``, in (0, 1]: the head's logits divided by it.
+        choice: ``follow`` or ``mix``."""
+    some = allowed.any(-1)
+    if choice == "mix":
+        probs = torch.softmax(reach.detach().float() / temperature, -1) * allowed[..., None]  # [T, B, X, A]
+        walk = probs.sum(-2) / allowed.sum(-1, keepdim=True).clamp(min=1)
+        return distil_loss(logits, walk.clamp(min=1e-12).log(), some)
     with torch.no_grad():
         follow = (torch.softmax(logits.float(), -1)[..., None, :] * torch.softmax(reach.float(), -1)).sum(-1)
-        target = torch.where(allowed.any(-1), follow.masked_fill(~allowed, -1.0).argmax(-1), -1)  # [T, B]
+        target = torch.where(some, follow.masked_fill(~allowed, -1.0).argmax(-1), -1)  # [T, B]
     return distil_loss(logits, _toward(reach, target) / temperature, target >= 0)
 
 
@@ -149,7 +157,9 @@ def add_recovery_losses(
         actions, ended_on, allowed, weight = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
         if ppo.reach_distil_coef > 0:
-            extra["reach_distil_loss"] = reach_distil_loss(logits, heads["reach"], allowed, ppo.reach_temperature)
+            extra["reach_distil_loss"] = reach_distil_loss(
+                logits, heads["reach"], allowed, ppo.reach_temperature, ppo.reach_choice
+            )
     for name, coef in (
         ("goal", ppo.goal_coef),
         ("hit", ppo.hit_coef),

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS, REACH_TARGETS
+from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS, REACH_CHOICES, REACH_TARGETS
 from failmem.algos.losses import add_recovery_losses, uses_heads
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
@@ -110,6 +110,11 @@ class PPOConfig:
     """Weight of a distillation of the reach head into the policy, KL(reach head toward j || policy), at the
     steps ``--ppo.reach-target`` names, j an object the trial's record has not shown to fail (the head held
     fixed). It needs the reach head (0: off, the paper)."""
+    reach_choice: str = "follow"
+    """How the reach distillation walks where the record allows several objects (``--ppo.reach-target
+    untried``; ``algos.labels.REACH_CHOICES``): ``follow``, toward the one whose walk the policy already
+    follows most (a negative on SNAIL, 2026-12-24: it kept walking to one object per task, EndSame 0.47 at
+    2M); ``mix``, the mean of the walks toward all of them, none toward a trap the trial showed."""
     reach_temperature: float = 1.0
     """The reach distillation's target is the reach head's distribution toward j at this temperature (below 1:
     sharper; a head learnt from the agent's own walks spreads over every move they took). A head that knows
@@ -172,6 +177,7 @@ class PPOConfig:
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
+        check_choice("--ppo.reach-choice", self.reach_choice, REACH_CHOICES)
         if not 0 < self.reach_temperature <= 1:
             raise ConfigError(
                 f"--ppo.reach-temperature must lie in (0, 1] (got {self.reach_temperature}; 1: the head's distribution)"

@@ -366,6 +366,14 @@ SPECS: dict[str, CompareSpec] = {
             Variant("snail-k5-untried-t05", "snail", (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-temperature", "0.5")),
             Variant("memory-k5-untried", "memory", (*K5, *REACH, *GCSL, *UNTRIED, *TC_TRIAL)),
             Variant("rl2-k5-untried", "rl2", (*K5, *REACH, *GCSL, *UNTRIED)),
+            # ... toward the mean of the walks to every object not shown to fail (--ppo.reach-choice mix): with
+            # "follow" SNAIL chose one object per task and kept walking there (EndSame 0.47 at 2M)
+            Variant("snail-k5-untried-mix", "snail", (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "mix")),
+            Variant(
+                "memory-k5-untried-mix",
+                "memory",
+                (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "mix", *TC_TRIAL),
+            ),
         ),
         recipe="label-free",
         total_steps=6_000_000,
