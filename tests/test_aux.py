@@ -700,12 +700,34 @@ def test_the_reach_distillation_walks_to_the_allowed_object_the_policy_follows_m
     torch.testing.assert_close(mixed, distil_loss(logits, mean, torch.ones(1, 1, dtype=torch.bool)))
     one = torch.tensor([[[False, True, False]]])
     torch.testing.assert_close(reach_distil_loss(logits, reach, one, choice="mix"), kl(1))
+    # near: the allowed object the steps head puts nearest, here 2 (object 0, nearer still, is not allowed)
+    steps = torch.tensor([[[0.5, 3.0, 1.0]]])
+    torch.testing.assert_close(reach_distil_loss(logits, reach, allowed, choice="near", steps=steps), kl(2))
+    torch.testing.assert_close(reach_distil_loss(logits, reach, one, choice="near", steps=steps), kl(1))
+
+
+def test_the_steps_head_learns_how_long_each_walk_took():
+    """reach_steps_loss: at each step of an episode that ended on object j, (prediction toward j - log(1 +
+    the steps left))^2, mean over those steps; none on a cut episode or outside the mask."""
+    from failmem.algos.losses import reach_steps_loss
+
+    batch = _reach_record()
+    ended_on = torch.as_tensor(batch.ended_on())
+    left = torch.as_tensor(batch.steps_to_end())
+    steps = torch.arange(8 * 3, dtype=torch.float32).reshape(8, 1, 3) / 10
+    got = reach_steps_loss(steps, ended_on, left)
+    rows = [(i, int(ended_on[i, 0])) for i in range(8) if ended_on[i, 0] >= 0]
+    want = sum((steps[i, 0, j] - np.log1p(int(left[i, 0]))) ** 2 for i, j in rows) / len(rows)
+    torch.testing.assert_close(got, torch.as_tensor(want, dtype=torch.float32))
+    mask = torch.zeros(8, 1, dtype=torch.bool)
+    assert reach_steps_loss(steps, ended_on, left, mask).item() == 0.0
 
 
 @pytest.mark.parametrize(
-    "discount, reach_input, target", [(1.0, "trunk", "left"), (0.9, "frame", "eliminated"), (0.9, "frame", "untried")]
+    "discount, reach_input, target, choice",
+    [(1.0, "trunk", "left", "follow"), (0.9, "frame", "eliminated", "mix"), (0.9, "frame", "untried", "near")],
 )
-def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount, reach_input, target):
+def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount, reach_input, target, choice):
     """On a small grid whose episodes end on blocks: the reach head's loss and its distillation are logged, and
     the first epoch still replays the rollout exactly (with the discounted relabelling too)."""
     import csv
@@ -717,9 +739,10 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount,
     cfg = replace(preset("smoke", agent="snail", recipe="label-free"), agent="snail", threads=1, total_steps=480)
     cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
     ppo = dict(trial_episodes=3, trial_steps=30, reach_coef=0.5, reach_distil_coef=0.5, reach_discount=discount)
-    ppo |= dict(reach_target=target, reach_temperature=0.5 if target == "untried" else 1.0, reach_choice="mix")
+    ppo |= dict(reach_target=target, reach_temperature=0.5 if target == "untried" else 1.0, reach_choice=choice)
     cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo), model=replace(cfg.model, reach_input=reach_input))
     Trainer(cfg, quiet=True).run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
     assert any(float(r["reach_loss"]) > 0 for r in rows) and all(r["reach_distil_loss"] != "" for r in rows)
+    assert all((r["reach_steps_loss"] != "") == (choice == "near") for r in rows)  # the steps head where built

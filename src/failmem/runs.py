@@ -57,6 +57,7 @@ PROGRESS_FIELDS = [
     "reach_loss",
     "reach_acc",
     "reach_distil_loss",
+    "reach_steps_loss",
     "lr",
     "rollout_s",
     "update_s",

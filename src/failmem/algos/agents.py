@@ -124,6 +124,7 @@ def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
         hit_classes=x + 1 if cfg.ppo.hit_coef > 0 else 0,
         path_head=cfg.ppo.path_coef > 0,
         reach_classes=x if cfg.ppo.reach_coef > 0 else 0,
+        reach_steps=cfg.ppo.reach_coef > 0 and cfg.ppo.reach_choice == "near",
     )  # fmt: skip
 
 
@@ -154,6 +155,7 @@ def make_policy(
     hit_classes: int = 0,
     path_head: bool = False,
     reach_classes: int = 0,
+    reach_steps: bool = False,
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
@@ -176,6 +178,7 @@ def make_policy(
         hit_classes=hit_classes,
         path_head=path_head,
         reach_classes=reach_classes,
+        reach_steps=reach_steps,
     )
 
 

@@ -24,8 +24,9 @@ GOAL_LABELS = ("env", "hindsight")
 REACH_TARGETS = ("left", "eliminated", "untried")
 
 #: How the reach distillation chooses among several objects allowed (``--ppo.reach-choice``): the one whose walk
-#: the policy follows most, or the mean of the walks to all of them (:func:`failmem.algos.losses.reach_distil_loss`).
-REACH_CHOICES = ("follow", "mix")
+#: the policy follows most, the mean of the walks to all of them, or the nearest by the steps head
+#: (:func:`failmem.algos.losses.reach_distil_loss`).
+REACH_CHOICES = ("follow", "mix", "near")
 
 
 def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:

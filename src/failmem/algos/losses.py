@@ -110,14 +110,38 @@ def reach_losses(reach: torch.Tensor, actions: torch.Tensor, ended_on: torch.Ten
     return {"reach_loss": loss, "reach_acc": (picked.argmax(-1) == actions[keep]).float().sum() / n}
 
 
+def reach_steps_loss(steps: torch.Tensor, ended_on: torch.Tensor, left: torch.Tensor, mask=None) -> torch.Tensor:
+    """The steps head's squared error: at every step of an episode that ended on an object j, its prediction
+    toward j against log(1 + the steps the walk still took), mean over those steps (0 where none).
+
+    Args:
+        steps: the head's outputs [T, B, X].
+        ended_on: int64 [T, B], the object the step's episode ended on (-1: none, no loss).
+        left: int64 [T, B], the steps after this one until its episode ended (``TrialBatch.steps_to_end``).
+        mask: bool [T, B], the steps inside the trials (None: all)."""
+    keep = (ended_on >= 0) & (left >= 0)
+    if mask is not None:
+        keep &= mask
+    index = ended_on.clamp(min=0)[..., None]
+    pred = steps.float().gather(-1, index)[..., 0][keep]
+    return F.mse_loss(pred, torch.log1p(left[keep].float()), reduction="sum") / keep.sum().clamp(min=1)
+
+
 def reach_distil_loss(
-    logits: torch.Tensor, reach: torch.Tensor, allowed: torch.Tensor, temperature: float = 1.0, choice: str = "follow"
+    logits: torch.Tensor,
+    reach: torch.Tensor,
+    allowed: torch.Tensor,
+    temperature: float = 1.0,
+    choice: str = "follow",
+    steps: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """KL(the reach head's walk || policy), mean over the steps where some object is allowed, the head held
     fixed. The walk, where several objects are allowed (``choice``, ``--ppo.reach-choice``): ``follow``, the
     head toward the allowed object j whose walk the policy already follows most (the largest sum_a pi(a)
     p_j(a)); ``mix``, the mean of the head's distributions toward all of them (a walk to some object not
-    shown to fail, none to a trap that was). Where one object is allowed both are the head toward it.
+    shown to fail, none to a trap that was); ``near``, the head toward the allowed object the steps head
+    puts nearest (``steps`` [T, B, X], :func:`reach_steps_loss`; the scripted oracle's rule). Where one
+    object is allowed all three are the head toward it.
 
     Args:
         logits: the policy's logits [T, B, A].
@@ -125,15 +149,20 @@ def reach_distil_loss(
         allowed: bool [T, B, X], the objects the step may walk to (:func:`failmem.algos.labels.reach_labels`:
             those the trial's record has not shown to fail).
         temperature: ``--ppo.reach-temperature``, in (0, 1]: the head's logits divided by it.
-        choice: ``follow`` or ``mix``."""
+        choice: ``follow``, ``mix`` or ``near``.
+        steps: the steps head's outputs [T, B, X] (``near`` only)."""
     some = allowed.any(-1)
     if choice == "mix":
         probs = torch.softmax(reach.detach().float() / temperature, -1) * allowed[..., None]  # [T, B, X, A]
         walk = probs.sum(-2) / allowed.sum(-1, keepdim=True).clamp(min=1)
         return distil_loss(logits, walk.clamp(min=1e-12).log(), some)
     with torch.no_grad():
-        follow = (torch.softmax(logits.float(), -1)[..., None, :] * torch.softmax(reach.float(), -1)).sum(-1)
-        target = torch.where(some, follow.masked_fill(~allowed, -1.0).argmax(-1), -1)  # [T, B]
+        if choice == "near":
+            target = steps.float().masked_fill(~allowed, float("inf")).argmin(-1)
+        else:
+            follow = (torch.softmax(logits.float(), -1)[..., None, :] * torch.softmax(reach.float(), -1)).sum(-1)
+            target = follow.masked_fill(~allowed, -1.0).argmax(-1)
+        target = torch.where(some, target, -1)  # [T, B]
     return distil_loss(logits, _toward(reach, target) / temperature, target >= 0)
 
 
@@ -149,16 +178,19 @@ def add_recovery_losses(
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``,
     ``reach_coef``, ``reach_distil_coef``); and each part's statistics, detached. ``reach``: (actions
     [T, B], the object each step's episode ended on [T, B], the objects each step's distillation may walk
-    to [T, B, X], each step's weight [T, B] or None) for the reach head."""
+    to [T, B, X], each step's weight [T, B] or None, the steps each step's episode still took [T, B] or None
+    (the steps head's label, where it is built)) for the reach head."""
     extra = aux_losses({k: v for k, v in heads.items() if k != "reach"}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     if ppo.reach_coef > 0:
-        actions, ended_on, allowed, weight = reach
+        actions, ended_on, allowed, weight, left = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)
+        if "reach_steps" in heads:
+            extra["reach_steps_loss"] = reach_steps_loss(heads["reach_steps"], ended_on, left, mask)
         if ppo.reach_distil_coef > 0:
             extra["reach_distil_loss"] = reach_distil_loss(
-                logits, heads["reach"], allowed, ppo.reach_temperature, ppo.reach_choice
+                logits, heads["reach"], allowed, ppo.reach_temperature, ppo.reach_choice, heads.get("reach_steps")
             )
     for name, coef in (
         ("goal", ppo.goal_coef),
@@ -166,6 +198,7 @@ def add_recovery_losses(
         ("path", ppo.path_coef),
         ("distil", ppo.distil_coef),
         ("reach", ppo.reach_coef),
+        ("reach_steps", ppo.reach_coef),
         ("reach_distil", ppo.reach_distil_coef),
     ):
         loss = loss + coef * extra.get(f"{name}_loss", 0.0)

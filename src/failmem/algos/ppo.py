@@ -114,7 +114,9 @@ class PPOConfig:
     """How the reach distillation walks where the record allows several objects (``--ppo.reach-target
     untried``; ``algos.labels.REACH_CHOICES``): ``follow``, toward the one whose walk the policy already
     follows most (a negative on SNAIL, 2026-12-24: it kept walking to one object per task, EndSame 0.47 at
-    2M); ``mix``, the mean of the walks toward all of them, none toward a trap the trial showed."""
+    2M); ``mix``, the mean of the walks toward all of them, none toward a trap the trial showed; ``near``,
+    toward the one a steps head (beside the reach head, on its input, taught log(1 + the steps each walk
+    took) by the same relabelled episodes) puts nearest: the scripted oracle's rule, from the agent's walks."""
     reach_temperature: float = 1.0
     """The reach distillation's target is the reach head's distribution toward j at this temperature (below 1:
     sharper; a head learnt from the agent's own walks spreads over every move they took). A head that knows
@@ -252,6 +254,9 @@ class RolloutTensors:
     reach_allowed: torch.Tensor | None = None
     """bool [T, B, X], the objects each step's reach distillation may walk to (``--ppo.reach-target``:
     :func:`failmem.algos.labels.reach_labels`)."""
+    reach_left: torch.Tensor | None = None
+    """int64 [T, B], the steps after each step until its episode ended (-1: it did not end inside the
+    rollout; the steps head's label, ``--ppo.reach-choice near``; None: no steps head)."""
     reach_weight: torch.Tensor | None = None
     """float32 [T, B], each step's weight in the reach head's loss (``--ppo.reach-discount`` below 1; None:
     every labelled step alike)."""
@@ -267,7 +272,7 @@ class RolloutTensors:
         device,
         share_frames: bool = True,
         path_moves: np.ndarray | None = None,
-        reach: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None,
+        reach: tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None = None,
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
@@ -308,6 +313,7 @@ class RolloutTensors:
             reach_on=None if reach is None else t(reach[0]),
             reach_allowed=None if reach is None else t(reach[1]),
             reach_weight=None if reach is None or reach[2] is None else t(reach[2]),
+            reach_left=None if reach is None or reach[3] is None else t(reach[3]),
             valid=valid,
         )
 
@@ -462,7 +468,8 @@ class PPO:
             reach = None
             if data.reach_on is not None:
                 weight = None if data.reach_weight is None else data.reach_weight[ts, idx]
-                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_allowed[ts, idx], weight)
+                left = None if data.reach_left is None else data.reach_left[ts, idx]
+                reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_allowed[ts, idx], weight, left)
             loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach)
             stats.update(extra)
         return loss, stats

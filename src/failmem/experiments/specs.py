@@ -374,6 +374,14 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "mix", *TC_TRIAL),
             ),
+            # ... toward the untried object a steps head (log(1 + steps each walk took), the same relabelled
+            # episodes) puts nearest (--ppo.reach-choice near): the oracle's rule from the agent's own walks
+            Variant("snail-k5-untried-near", "snail", (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "near")),
+            Variant(
+                "memory-k5-untried-near",
+                "memory",
+                (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "near", *TC_TRIAL),
+            ),
         ),
         recipe="label-free",
         total_steps=6_000_000,

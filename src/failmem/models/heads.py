@@ -28,6 +28,9 @@ class RecoveryHeads(nn.Module):
         reach_input: what the reach head reads (:data:`REACH_INPUTS`): ``trunk``, the trunk h (one linear
             layer); ``frame``, the current frame's CNN features only (width ``frame_dim``; an MLP of width
             ``hidden``), a walk toward object j from what the step shows, as GCSL's pi(a | s, g).
+        reach_steps: builds beside the reach head, on the same input, the steps head: logits [T, B, X] of
+            log(1 + the steps the agent's walk from here to object j took), taught by the same relabelled
+            episodes (``--ppo.reach-choice near``: which object not shown to fail is nearest).
     """
 
     def __init__(
@@ -41,6 +44,7 @@ class RecoveryHeads(nn.Module):
         reach_classes=0,
         reach_input: str = "trunk",
         frame_dim: int = 0,
+        reach_steps: bool = False,
     ):
         super().__init__()
         self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
@@ -55,11 +59,15 @@ class RecoveryHeads(nn.Module):
             self.reach = nn.Sequential(
                 nn.Linear(frame_dim, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes * num_actions)
             )
+        self.reach_steps = None
+        if reach_classes and reach_steps:
+            width = hidden if reach_input == "trunk" else frame_dim
+            self.reach_steps = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes))
         self.reach_classes, self.num_actions, self.reach_input = reach_classes, num_actions, reach_input
 
     def forward(self, h: torch.Tensor, trajs: list[torch.Tensor], frame: torch.Tensor | None = None) -> dict:
-        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read), ``path`` [T, B, A] and ``reach``
-        [T, B, X, A], where built,
+        """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read), ``path`` [T, B, A], ``reach``
+        [T, B, X, A] and ``reach_steps`` [T, B, X], where built,
         from the trunk h [T, B, hidden], the banks' trajectory vectors, each [N, B, E], and (the reach head
         on ``frame``) the steps' CNN features [T, B, frame_dim]."""
         out = {}
@@ -72,6 +80,8 @@ class RecoveryHeads(nn.Module):
         if self.reach is not None:
             x = h if self.reach_input == "trunk" else frame
             out["reach"] = self.reach(x).unflatten(-1, (self.reach_classes, self.num_actions))
+            if self.reach_steps is not None:
+                out["reach_steps"] = self.reach_steps(x)
         return out
 
 

@@ -241,7 +241,7 @@ class TrialPolicy(nn.Module):
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
             (:func:`failmem.models.memory_input.memory_input_class`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
-        goal_classes, hit_classes, path_head, reach_classes: the recovery recipe's auxiliary heads
+        goal_classes, hit_classes, path_head, reach_classes, reach_steps: the recovery recipe's auxiliary heads
             (:class:`failmem.recovery.RecoveryHeads`; training only, ``forward(..., aux=True)``; the hit head
             only where the net reads a bank through memory readers).
     """
@@ -263,6 +263,7 @@ class TrialPolicy(nn.Module):
         hit_classes: int = 0,
         path_head: bool = False,
         reach_classes: int = 0,
+        reach_steps: bool = False,
     ):
         super().__init__()
         if context not in ("trial", "episode"):
@@ -297,7 +298,15 @@ class TrialPolicy(nn.Module):
             self.film = nn.Linear(self.memory.read_dim, 2 * cfg.hidden)
         # The recovery recipe's auxiliary heads (training only; the policy and value never read them).
         hit_classes = hit_classes if self.memory.read_dim else 0
-        heads = (goal_classes, hit_classes, path_head, reach_classes, cfg.reach_input, self.encoder.out_dim)
+        heads = (
+            goal_classes,
+            hit_classes,
+            path_head,
+            reach_classes,
+            cfg.reach_input,
+            self.encoder.out_dim,
+            reach_steps,
+        )
         self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, *heads)
         self._orthogonal_init()  # CleanRL's convention; PyTorch's defaults did not learn here (docs/presets.md)
         nn.init.orthogonal_(self.pi.weight, 0.01)
