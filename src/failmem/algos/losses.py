@@ -180,7 +180,7 @@ def add_recovery_losses(
     [T, B], the object each step's episode ended on [T, B], the objects each step's distillation may walk
     to [T, B, X], each step's weight [T, B] or None, the steps each step's episode still took [T, B] or None
     (the steps head's label, where it is built)) for the reach head."""
-    extra = aux_losses({k: v for k, v in heads.items() if k != "reach"}, goal, memory, path_moves, mask)
+    extra = aux_losses({k: v for k, v in heads.items() if not k.startswith("reach")}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
         extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     if ppo.reach_coef > 0:
