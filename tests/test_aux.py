@@ -629,13 +629,15 @@ def test_the_reach_weights_favour_the_steps_near_their_object():
 
     batch = _reach_record()
     assert batch.steps_to_end()[:, 0].tolist() == [1, 0, 1, 0, 2, 1, 0, -1]
-    w = reach_weights(batch, 0.5, batch.ended_on())[:, 0]
+    w = reach_weights(batch.steps_to_end(), 0.5, batch.ended_on())[:, 0]
     np.testing.assert_allclose(w, [0.5, 1, 0.5, 1, 0.25, 0.5, 1, 0])
     gen = torch.Generator().manual_seed(4)
     reach = torch.randn(8, 1, 3, 4, generator=gen)
     actions = torch.randint(0, 4, (8, 1), generator=gen)
     ended_on = torch.as_tensor(batch.ended_on())
-    out = reach_losses(reach, actions, ended_on, weight=torch.as_tensor(reach_weights(batch, 0.5, batch.ended_on())))
+    out = reach_losses(
+        reach, actions, ended_on, weight=torch.as_tensor(reach_weights(batch.steps_to_end(), 0.5, batch.ended_on()))
+    )
     ce = [F.cross_entropy(reach[i, 0, ended_on[i, 0]][None], actions[i, 0][None]) for i in range(7)]
     want = sum(wi * c for wi, c in zip(w[:7].tolist(), ce)) / float(w.sum())
     torch.testing.assert_close(out["reach_loss"], want)

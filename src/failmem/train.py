@@ -172,9 +172,10 @@ class Trainer:
                 batch, self.env.num_objects, own_record=own, target=self.cfg.ppo.reach_target
             )
             discount = self.cfg.ppo.reach_discount
-            weight = reach_weights(batch, discount, ended_on) if discount < 1 else None
-            left = batch.steps_to_end() if self.cfg.ppo.reach_choice == "near" else None
-            reach = (ended_on, allowed, weight, left)
+            near = self.cfg.ppo.reach_choice == "near"
+            left = batch.steps_to_end() if discount < 1 or near else None
+            weight = reach_weights(left, discount, ended_on) if discount < 1 else None
+            reach = (ended_on, allowed, weight, left if near else None)  # the steps head's label where built
         return RolloutTensors.from_batch(
             batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
         )

@@ -76,14 +76,16 @@ def reach_labels(batch, num_objects: int, own_record: bool, target: str = "left"
     return batch.ended_on(), allowed
 
 
-def reach_weights(batch, discount: float, ended_on: np.ndarray) -> np.ndarray:
+def reach_weights(steps_to_end: np.ndarray, discount: float, ended_on: np.ndarray) -> np.ndarray:
     """float32 [T, B]: each step's weight in the reach head's loss, ``discount`` ** (the steps its episode
     still took to end on its object): of two walks from one state to the same object the shorter counts
     more (hindsight with discounted relabelling, as WGCSL weights goal-conditioned imitation), so the head
     learns the quicker of the agent's own walks rather than their average. 0 where the step has no label
     (``ended_on``, the first array of :func:`reach_labels`, is -1: its episode ended on no object or was
-    cut, so every labelled step's episode ended inside the rollout)."""
-    left = np.maximum(batch.steps_to_end(), 0)
+    cut, so every labelled step's episode ended inside the rollout). ``steps_to_end``: int [T, B],
+    :meth:`failmem.trials.TrialBatch.steps_to_end` (the trainer computes it once for this and the steps
+    head)."""
+    left = np.maximum(steps_to_end, 0)
     return np.where(ended_on >= 0, np.power(np.float32(discount), left), np.float32(0)).astype(np.float32)
 
 

@@ -133,8 +133,8 @@ class PPOConfig:
     record leaves one object not shown to fail (both traps shown, or the goal found); ``eliminated``, only
     where the traps shown leave one object and the trial has not found the goal (after a success the
     label-free agents go back anyway); ``untried``, every step whose record leaves any object not shown to
-    fail, toward the one of them whose walk the policy follows most (the scripted oracle's rule, "walk to an
-    object not yet shown to fail", with the agent's own walks for the teacher's shortest ones; best with
+    fail, toward them as ``--ppo.reach-choice`` says (the scripted oracle's rule, "walk to an object not yet
+    shown to fail", with the agent's own walks for the teacher's shortest ones; best with
     ``--model.reach-input frame``: a head on the trunk copies the policy). The same for an agent whose
     record is its bank of failures (the memory agent's per-episode context): a bank shows no goal."""
 
