@@ -286,6 +286,38 @@ def test_the_avoidable_penalty_changes_the_training_returns_only():
     assert plain.returns[:, 0].tolist() == [-2.0, -1.0, -1.0, 0.0]
 
 
+def test_arrival_counts_count_each_frame_over_the_trials_episodes_and_reset_per_trial():
+    """--ppo.novelty-coef's count: how often the trial showed the frame a step leads to before it, across
+    its episodes; -1 where the step ends an episode, on the rollout's last step and before padding."""
+    N, TR = Outcome.NONE, Outcome.TRAP
+    batch = _record(outcome=[[N, TR, N, N, TR, N], [N, N, N, N, N, N]], hit=[[-1, 0, -1, -1, 0, -1]] * 2)
+    cells = np.array([[5, 6, 7, 5, 6, 8], [1, 2, 1, 2, 1, 2]]).T  # [T, B]: trial 0 resets to cell 5 at t = 2
+    batch.obs = np.repeat(cells[..., None, None, None], 3, -1).astype(np.uint8)
+    batch.episode_start = np.array([[1, 0, 1, 0, 0, 1], [1, 0, 0, 0, 0, 0]], bool).T
+    batch.valid = np.array([[1] * 6, [1, 1, 1, 1, 0, 0]], bool).T
+    got = batch.arrival_counts().T.tolist()
+    # trial 0: 5->6 (new), 6 ends the episode, 7->5 (seen at t=0), 5->6 (seen at t=1), 6 ends, last step
+    assert got[0] == [0, -1, 1, 1, -1, -1]
+    # trial 1: 1->2 new, 2->1 seen once, 1->2 seen once, 2->1 seen twice; then padding
+    assert got[1] == [0, 1, 1, -1, -1, -1]
+
+
+def test_the_novelty_bonus_rewards_first_visits_until_the_first_success_in_training_only():
+    from failmem.algos.ppo import PPOConfig, RolloutTensors, novelty_bonus
+
+    N, S = Outcome.NONE, Outcome.SUCCESS
+    batch = _record(outcome=[[N, N, N, S, N, N]], hit=[[-1, -1, -1, 2, -1, -1]], rewards=[[0, 0, 0, 5, 0, 0]])
+    batch.obs = np.repeat(np.array([1, 2, 3, 2, 3, 4])[:, None, None, None, None], 3, -1).astype(np.uint8)
+    batch.episode_start[0] = batch.episode_start[4] = True
+    bonus = novelty_bonus(batch, 0.5)[:, 0]
+    assert bonus.tolist() == [0.5, 0.5, 0, 0, 0, 0]  # new, new, seen, then none from the success on
+    batch.extras = {"value": np.zeros((6, 1), np.float32), "logprob": np.zeros((6, 1), np.float32)}
+    cfg = PPOConfig(novelty_coef=0.5, gamma=1.0, gae_lambda=1.0)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu", share_frames=False)
+    assert data.returns[0, 0].item() == 6.0
+    assert batch.rewards[:, 0].tolist() == [0, 0, 0, 5, 0, 0]  # the record keeps the env's rewards
+
+
 class OneLayout:
     """The task splits of a gridworld with one hand-made layout (task 0 train, task 1 the same, held out)."""
 

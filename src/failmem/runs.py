@@ -58,6 +58,7 @@ PROGRESS_FIELDS = [
     "reach_acc",
     "reach_distil_loss",
     "reach_steps_loss",
+    "novelty_return",
     "lr",
     "rollout_s",
     "update_s",

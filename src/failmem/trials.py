@@ -162,6 +162,32 @@ class TrialBatch:
                 out[first : last + 1, b] = np.arange(last - first, -1, -1)
         return out
 
+    def arrival_counts(self) -> np.ndarray:
+        """int64 [T, B]: for each step t, how many times the trial showed the frame that step led to
+        (o_{t+1}) before it: among o_0 .. o_t of the same trial, every episode so far counted (a cross-episode
+        count, reset at the trial's start). -1 where step t has no arrival of its own: it ends an episode
+        (o_{t+1} is the next episode's reset), it is the rollout's last step, or o_{t+1} is padding. A frame
+        counts by its bytes: where frames repeat exactly (the gridworld's top view is the agent's cell) this
+        is the visit count of the state; where they never repeat (a camera) every arrival counts 0."""
+        t_max, b = self.actions.shape
+        flat = np.ascontiguousarray(self.obs.reshape(t_max * b, -1))
+        ids = np.unique(flat.view(np.dtype((np.void, flat.shape[1]))).ravel(), return_inverse=True)[1]
+        ids = ids.reshape(t_max, b)
+        key = ids + (ids.max() + 1) * np.arange(b)[None]  # frames of different trials never match
+        order = np.lexsort((np.arange(t_max)[:, None].repeat(b, 1).ravel(), key.ravel()))
+        sorted_key = key.ravel()[order]
+        group_start = np.r_[0, np.flatnonzero(np.diff(sorted_key)) + 1]
+        run = np.repeat(group_start, np.diff(np.r_[group_start, sorted_key.size]))
+        seen = np.empty(t_max * b, np.int64)
+        seen[order] = np.arange(t_max * b) - run  # how many earlier steps of the trial showed o_t
+        seen = seen.reshape(t_max, b)
+        out = np.full((t_max, b), -1, np.int64)
+        arrive = ~self.episode_start[1:]  # o_{t+1} continues o_t's episode
+        if self.valid is not None:
+            arrive &= self.valid[1:]
+        out[:-1][arrive] = seen[1:][arrive]
+        return out
+
     def avoidable_failures(self) -> np.ndarray:
         """bool [T, B]: the steps that end a failure the trial's own record shows was avoidable: a timeout,
         an episode ended on an object an earlier episode of the trial ended on as a trap, or any failure

@@ -22,7 +22,7 @@ from failmem.algos.losses import add_recovery_losses, uses_heads
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
 from failmem.models.policy import MemoryTensors, TrialPolicy, unique_frames
-from failmem.trials import TrialBatch
+from failmem.trials import Outcome, TrialBatch
 
 
 @dataclass
@@ -71,6 +71,16 @@ class PPOConfig:
     (:meth:`failmem.trials.TrialBatch.avoidable_failures`: a timeout, a trap the trial already showed, a
     failure after the trial found the goal), at the step that ends it. From the env's success and ``hit``
     alone; zero on an optimal agent's trials, so the optimum stays the env's (0: off, the paper)."""
+    novelty_coef: float = 0.0
+    """N > 0 adds N to the training reward of every step that leads to a frame its trial has not shown before
+    (:meth:`failmem.trials.TrialBatch.arrival_counts` is 0: every episode of the trial counted, the count
+    reset at the trial's start), until the trial's first success (after it, going back is the optimum): a
+    cross-episode first-visit bonus, so that a walk where the trial's earlier episodes went earns nothing and
+    one where none went earns N per step (a count bonus N / sqrt(1 + n) would pay a second visit 0.71 N: too
+    little contrast). It counts frames that repeat exactly (the gridworld's cells, a user's discrete env); on a
+    camera's frames, which never repeat, it is a constant N per step. Keep N times the episode's step limit
+    below what ending on an object is worth, or wandering pays more (0.01 on the grid: 0.8 over 80 steps).
+    Training only; 0: off, the paper."""
     goal_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, at every step, which object is the task's goal
     from the policy's trunk (training only; its label: --ppo.goal-label; 0: off, the paper)."""
@@ -153,6 +163,7 @@ class PPOConfig:
             {
                 "--ppo.trial-episodes": self.trial_episodes,
                 "--ppo.avoidable-penalty": self.avoidable_penalty,
+                "--ppo.novelty-coef": self.novelty_coef,
                 "--ppo.goal-coef": self.goal_coef,
                 "--ppo.hit-coef": self.hit_coef,
                 "--ppo.path-coef": self.path_coef,
@@ -284,6 +295,8 @@ class RolloutTensors:
         rewards = batch.rewards
         if cfg.avoidable_penalty > 0:  # training only: the record and its logs keep the env's rewards
             rewards = rewards - np.float32(cfg.avoidable_penalty) * batch.avoidable_failures()
+        if cfg.novelty_coef > 0:
+            rewards = rewards + novelty_bonus(batch, cfg.novelty_coef)
         adv, ret = gae(t(rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
         if batch.memory_by_episode:
             reads, visible = [], []
@@ -316,6 +329,15 @@ class RolloutTensors:
             reach_left=None if reach is None or reach[3] is None else t(reach[3]),
             valid=valid,
         )
+
+
+def novelty_bonus(batch: TrialBatch, coef: float) -> np.ndarray:
+    """float32 [T, B]: ``--ppo.novelty-coef``'s training reward, coef at each step that leads to a frame its
+    trial has not shown before, zero elsewhere and from the step of the trial's first success on."""
+    bonus = np.where(batch.arrival_counts() == 0, np.float32(coef), np.float32(0))
+    won = batch.outcome == Outcome.SUCCESS
+    bonus[np.cumsum(won, 0) > 0] = 0.0
+    return bonus
 
 
 def _goal_label(batch: TrialBatch, label: str, t):
