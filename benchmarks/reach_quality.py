@@ -56,7 +56,7 @@ def main():
     from failmem.train import trainer_from_run
 
     trainer = trainer_from_run(args.run_dir, device="cpu")
-    if trainer.net.recovery is None or trainer.net.recovery.reach is None:
+    if trainer.net.recovery.reach is None:
         raise SystemExit(f"{args.run_dir} was trained without the reach head (--ppo.reach-coef 0): nothing to score")
     env = trainer.env
     if not callable(getattr(env, "untried_moves", None)):

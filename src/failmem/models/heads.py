@@ -52,16 +52,16 @@ class RecoveryHeads(nn.Module):
         self.path = nn.Linear(hidden, num_actions) if path_head else None
         if reach_input not in REACH_INPUTS:
             raise ValueError(f"reach_input must be one of {REACH_INPUTS} (got {reach_input!r})")
+        width = hidden if reach_input == "trunk" else frame_dim  # what the reach head and its steps head read
         self.reach = None
         if reach_classes and reach_input == "trunk":
-            self.reach = nn.Linear(hidden, reach_classes * num_actions)
+            self.reach = nn.Linear(width, reach_classes * num_actions)
         elif reach_classes:
             self.reach = nn.Sequential(
-                nn.Linear(frame_dim, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes * num_actions)
+                nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes * num_actions)
             )
         self.reach_steps = None
         if reach_classes and reach_steps:
-            width = hidden if reach_input == "trunk" else frame_dim
             self.reach_steps = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, reach_classes))
         self.reach_classes, self.num_actions, self.reach_input = reach_classes, num_actions, reach_input
 
