@@ -303,19 +303,24 @@ def test_arrival_counts_count_each_frame_over_the_trials_episodes_and_reset_per_
 
 
 def test_the_novelty_bonus_rewards_first_visits_until_the_first_success_in_training_only():
+    """--ppo.novelty-coef: coef on each step onto a frame the trial has not shown, in episodes that end on an
+    object (not in a timeout), none from the trial's first success on; the record keeps the env's rewards."""
     from failmem.algos.ppo import PPOConfig, RolloutTensors, novelty_bonus
 
-    N, S = Outcome.NONE, Outcome.SUCCESS
-    batch = _record(outcome=[[N, N, N, S, N, N]], hit=[[-1, -1, -1, 2, -1, -1]], rewards=[[0, 0, 0, 5, 0, 0]])
-    batch.obs = np.repeat(np.array([1, 2, 3, 2, 3, 4])[:, None, None, None, None], 3, -1).astype(np.uint8)
-    batch.episode_start[0] = batch.episode_start[4] = True
+    N, S, TR, TO = Outcome.NONE, Outcome.SUCCESS, Outcome.TRAP, Outcome.TIMEOUT
+    outcome = [[N, N, TO, N, N, TR, N, N, S, N, N]]
+    batch = _record(outcome=outcome, hit=[[-1] * 5 + [0, -1, -1, 2, -1, -1]], rewards=[[0] * 5 + [-1, 0, 0, 5, 0, 0]])
+    # a timeout over cells 1 2 3, a trap after 1 4 5, the goal after 1 6 2, then the goal found: 1 7 8
+    batch.obs = np.repeat(np.array([1, 2, 3, 1, 4, 5, 1, 6, 2, 1, 7])[:, None, None, None, None], 3, -1)
+    batch.obs = batch.obs.astype(np.uint8)
+    batch.episode_start[[0, 3, 6, 9], 0] = True
     bonus = novelty_bonus(batch, 0.5)[:, 0]
-    assert bonus.tolist() == [0.5, 0.5, 0, 0, 0, 0]  # new, new, seen, then none from the success on
-    batch.extras = {"value": np.zeros((6, 1), np.float32), "logprob": np.zeros((6, 1), np.float32)}
+    assert bonus.tolist() == [0, 0, 0, 0.5, 0.5, 0, 0.5, 0, 0, 0, 0]
+    batch.extras = {"value": np.zeros((11, 1), np.float32), "logprob": np.zeros((11, 1), np.float32)}
     cfg = PPOConfig(novelty_coef=0.5, gamma=1.0, gae_lambda=1.0)
     data = RolloutTensors.from_batch(batch, cfg, "cpu", share_frames=False)
-    assert data.returns[0, 0].item() == 6.0
-    assert batch.rewards[:, 0].tolist() == [0, 0, 0, 5, 0, 0]  # the record keeps the env's rewards
+    assert data.returns[0, 0].item() == 4 + 1.5
+    assert batch.rewards[:, 0].tolist() == [0] * 5 + [-1, 0, 0, 5, 0, 0]
 
 
 class OneLayout:

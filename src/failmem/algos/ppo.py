@@ -74,13 +74,12 @@ class PPOConfig:
     novelty_coef: float = 0.0
     """N > 0 adds N to the training reward of every step that leads to a frame its trial has not shown before
     (:meth:`failmem.trials.TrialBatch.arrival_counts` is 0: every episode of the trial counted, the count
-    reset at the trial's start), until the trial's first success (after it, going back is the optimum): a
+    reset at the trial's start), in the episodes that end on a success or a trap (a timeout earns none, so
+    wandering does not pay) and until the trial's first success (after it, going back is the optimum): a
     cross-episode first-visit bonus, so that a walk where the trial's earlier episodes went earns nothing and
-    one where none went earns N per step (a count bonus N / sqrt(1 + n) would pay a second visit 0.71 N: too
-    little contrast). It counts frames that repeat exactly (the gridworld's cells, a user's discrete env); on a
-    camera's frames, which never repeat, it is a constant N per step. Keep N times the episode's step limit
-    below what ending on an object is worth, or wandering pays more (0.01 on the grid: 0.8 over 80 steps).
-    Training only; 0: off, the paper."""
+    one where none went N per step (a count bonus N / sqrt(1 + n) pays a second visit 0.71 N: too little
+    contrast). It counts frames that repeat exactly (the gridworld's cells, a user's discrete env); on a
+    camera's frames, which never repeat, it is a constant N per step. Training only; 0: off, the paper."""
     goal_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, at every step, which object is the task's goal
     from the policy's trunk (training only; its label: --ppo.goal-label; 0: off, the paper)."""
@@ -333,8 +332,12 @@ class RolloutTensors:
 
 def novelty_bonus(batch: TrialBatch, coef: float) -> np.ndarray:
     """float32 [T, B]: ``--ppo.novelty-coef``'s training reward, coef at each step that leads to a frame its
-    trial has not shown before, zero elsewhere and from the step of the trial's first success on."""
-    bonus = np.where(batch.arrival_counts() == 0, np.float32(coef), np.float32(0))
+    trial has not shown before, in an episode that ended on a success or a trap; zero elsewhere and from the
+    step of the trial's first success on."""
+    ended = np.zeros(batch.outcome.shape, bool)
+    for b, first, last, outcome in batch.episodes():
+        ended[first : last + 1, b] = outcome in (Outcome.SUCCESS, Outcome.TRAP)
+    bonus = np.where((batch.arrival_counts() == 0) & ended, np.float32(coef), np.float32(0))
     won = batch.outcome == Outcome.SUCCESS
     bonus[np.cumsum(won, 0) > 0] = 0.0
     return bonus

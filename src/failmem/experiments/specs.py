@@ -83,7 +83,7 @@ GCSL = (*DRW, "--model.reach-input", "frame")
 #: ... and distilled toward the object not shown to fail that the policy follows most (issue 53).
 UNTRIED = ("--ppo.reach-target", "untried")
 #: A cross-episode first-visit bonus reset per trial, until the trial's first success (issue 53).
-NOVEL = ("--ppo.novelty-coef", "0.01")
+NOVEL = ("--ppo.novelty-coef", "0.02")
 #: ... turned off: the label-free rule before it took the reach head (2026-12-24), what its first runs trained by.
 NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 #: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
@@ -384,10 +384,10 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "near", *TC_TRIAL),
             ),
-            # ... and a cross-episode novelty bonus reset per trial (--ppo.novelty-coef: 0.01 for each step onto a
-            # frame the trial has not shown, until its first success): exploration toward where the trial's
-            # earlier episodes did not go, whatever the policy follows (the distillations above narrowed the
-            # policy, whose walks the reach head then learnt)
+            # ... and a cross-episode novelty bonus reset per trial (--ppo.novelty-coef: 0.02 for each step onto a
+            # frame the trial has not shown, in episodes that end on an object, until the trial's first success):
+            # exploration toward where the trial's earlier episodes did not go, whatever the policy follows (the
+            # distillations above narrowed the policy, whose walks the reach head then learnt)
             Variant("snail-k5-elim-novel", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated", *NOVEL)),
         ),
         recipe="label-free",
