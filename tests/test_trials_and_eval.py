@@ -291,11 +291,10 @@ def test_arrival_counts_count_each_frame_over_the_trials_episodes_and_reset_per_
     its episodes; -1 where the step ends an episode, on the rollout's last step and before padding."""
     N, TR = Outcome.NONE, Outcome.TRAP
     batch = _record(outcome=[[N, TR, N, N, TR, N], [N, N, N, N, N, N]], hit=[[-1, 0, -1, -1, 0, -1]] * 2)
-    cells = np.array([[5, 6, 7, 5, 6, 8], [1, 2, 1, 2, 1, 2]]).T  # [T, B]: trial 0 resets to cell 5 at t = 2
-    batch.obs = np.repeat(cells[..., None, None, None], 3, -1).astype(np.uint8)
+    cells = np.array([[5, 6, 7, 5, 6, 8], [1, 2, 1, 2, 1, 2]]).T  # frame ids [T, B]: trial 0 resets to 5 at t = 2
     batch.episode_start = np.array([[1, 0, 1, 0, 0, 1], [1, 0, 0, 0, 0, 0]], bool).T
     batch.valid = np.array([[1] * 6, [1, 1, 1, 1, 0, 0]], bool).T
-    got = batch.arrival_counts().T.tolist()
+    got = batch.arrival_counts(cells).T.tolist()
     # trial 0: 5->6 (new), 6 ends the episode, 7->5 (seen at t=0), 5->6 (seen at t=1), 6 ends, last step
     assert got[0] == [0, -1, 1, 1, -1, -1]
     # trial 1: 1->2 new, 2->1 seen once, 1->2 seen once, 2->1 seen twice; then padding

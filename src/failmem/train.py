@@ -20,7 +20,7 @@ import torch
 import failmem
 from failmem.algos.agents import NetAgent, agent_spec, banks_for, policy_for, resolve_device
 from failmem.algos.labels import path_labels, reach_labels, reach_weights
-from failmem.algos.ppo import PPO, RolloutTensors, novelty_bonus
+from failmem.algos.ppo import PPO, RolloutTensors
 from failmem.algos.threads import ThreadTuner
 from failmem.config import TrainConfig, eval_context, from_dict, to_dict, train_context, validate
 from failmem.envs.base import val_tasks_of
@@ -217,8 +217,8 @@ class Trainer:
             "env_steps_per_s": steps / (t2 - t0),
             "threads": torch.get_num_threads(),
         }
-        if self.cfg.ppo.novelty_coef > 0:  # the training reward's bonus per trial (--ppo.novelty-coef)
-            row["novelty_return"] = float(novelty_bonus(batch, self.cfg.ppo.novelty_coef).sum(0).mean())
+        if data.novelty is not None:  # the training reward's bonus per trial (--ppo.novelty-coef)
+            row["novelty_return"] = float(data.novelty.sum(0).mean())
         row.update({k: stats[k] for k in PROGRESS_FIELDS if k in stats})
         return row
 

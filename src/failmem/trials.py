@@ -162,17 +162,17 @@ class TrialBatch:
                 out[first : last + 1, b] = np.arange(last - first, -1, -1)
         return out
 
-    def arrival_counts(self) -> np.ndarray:
+    def arrival_counts(self, frame_ids: np.ndarray) -> np.ndarray:
         """int64 [T, B]: for each step t, how many times the trial showed the frame that step led to
         (o_{t+1}) before it: among o_0 .. o_t of the same trial, every episode so far counted (a cross-episode
         count, reset at the trial's start). -1 where step t has no arrival of its own: it ends an episode
-        (o_{t+1} is the next episode's reset), it is the rollout's last step, or o_{t+1} is padding. A frame
-        counts by its bytes: where frames repeat exactly (the gridworld's top view is the agent's cell) this
-        is the visit count of the state; where they never repeat (a camera) every arrival counts 0."""
+        (o_{t+1} is the next episode's reset), it is the rollout's last step, or o_{t+1} is padding.
+        ``frame_ids``: int [T, B], equal where two steps showed the same frame (byte-equal frames:
+        :func:`failmem.models.policy.unique_frames`); where frames repeat exactly (the gridworld's top view is
+        the agent's cell) this is the visit count of the state, where they never repeat (a camera) every
+        arrival counts 0."""
         t_max, b = self.actions.shape
-        flat = np.ascontiguousarray(self.obs.reshape(t_max * b, -1))
-        ids = np.unique(flat.view(np.dtype((np.void, flat.shape[1]))).ravel(), return_inverse=True)[1]
-        ids = ids.reshape(t_max, b)
+        ids = np.asarray(frame_ids, np.int64)
         key = ids + (ids.max() + 1) * np.arange(b)[None]  # frames of different trials never match
         order = np.lexsort((np.arange(t_max)[:, None].repeat(b, 1).ravel(), key.ravel()))
         sorted_key = key.ravel()[order]

@@ -270,6 +270,8 @@ class RolloutTensors:
     reach_weight: torch.Tensor | None = None
     """float32 [T, B], each step's weight in the reach head's loss (``--ppo.reach-discount`` below 1; None:
     every labelled step alike)."""
+    novelty: torch.Tensor | None = None
+    """float32 [T, B], the novelty bonus added to the training reward (``--ppo.novelty-coef``; None: off)."""
     valid: torch.Tensor | None = None
     """bool [T, B], the steps inside the trials where trials end after K episodes (``--ppo.trial-episodes``;
     the loss is over these only, and the trial's end is terminal); None: every step."""
@@ -294,8 +296,9 @@ class RolloutTensors:
         rewards = batch.rewards
         if cfg.avoidable_penalty > 0:  # training only: the record and its logs keep the env's rewards
             rewards = rewards - np.float32(cfg.avoidable_penalty) * batch.avoidable_failures()
-        if cfg.novelty_coef > 0:
-            rewards = rewards + novelty_bonus(batch, cfg.novelty_coef)
+        novelty = novelty_bonus(batch, cfg.novelty_coef) if cfg.novelty_coef > 0 else None
+        if novelty is not None:
+            rewards = rewards + novelty
         adv, ret = gae(t(rewards) * cfg.reward_scale, values, cfg.gamma, cfg.gae_lambda)
         if batch.memory_by_episode:
             reads, visible = [], []
@@ -326,6 +329,7 @@ class RolloutTensors:
             reach_allowed=None if reach is None else t(reach[1]),
             reach_weight=None if reach is None or reach[2] is None else t(reach[2]),
             reach_left=None if reach is None or reach[3] is None else t(reach[3]),
+            novelty=None if novelty is None else t(novelty),
             valid=valid,
         )
 
@@ -337,7 +341,8 @@ def novelty_bonus(batch: TrialBatch, coef: float) -> np.ndarray:
     ended = np.zeros(batch.outcome.shape, bool)
     for b, first, last, outcome in batch.episodes():
         ended[first : last + 1, b] = outcome in (Outcome.SUCCESS, Outcome.TRAP)
-    bonus = np.where((batch.arrival_counts() == 0) & ended, np.float32(coef), np.float32(0))
+    frame_ids = unique_frames(batch.obs.reshape(-1, *batch.obs.shape[2:]))[1].reshape(batch.obs.shape[:2])
+    bonus = np.where((batch.arrival_counts(frame_ids) == 0) & ended, np.float32(coef), np.float32(0))
     won = batch.outcome == Outcome.SUCCESS
     bonus[np.cumsum(won, 0) > 0] = 0.0
     return bonus
