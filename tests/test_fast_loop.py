@@ -16,10 +16,11 @@ import pytest
 import torch
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
-from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
+from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors, minibatch_indices, rollout_normalised
 from failmem.bench import fill_banks, upcoming_tasks
 from failmem.config import preset
 from failmem.envs.gridworld import GridworldBatch, GridworldConfig
+from failmem.errors import ConfigError
 from failmem.models.encoders import KeypointCNN, spatial_softmax, spatial_softmax_reference
 from failmem.models.policy import ModelConfig, unique_frames
 from failmem.models.snail import SNAIL, DenseBlock
@@ -247,9 +248,68 @@ def test_a_minibatch_of_k_episode_trials_runs_over_its_longest_trial_only(agent)
     seen = []
     ppo = PPO(net, cfg)
     loss_fn = ppo.loss
-    ppo.loss = lambda d, i, n=None: seen.append((sorted(i.tolist()), n)) or loss_fn(d, i, n)
+    ppo.loss = lambda d, i, n=None, *rest: seen.append((sorted(i.tolist()), n)) or loss_fn(d, i, n, *rest)
     ppo.update(data, torch.Generator().manual_seed(1))
     assert all(n == int(lengths[i].max()) for i, n in seen) and len(seen) == 2
+
+
+def test_minibatches_by_length_cover_each_trial_once_in_about_equal_shares_of_steps():
+    """--ppo.minibatch-by-length: as many minibatches as random ones, every trial in one of them, each an
+    interval of the trials sorted by length holding about 1/n of the steps, so that less padding is computed
+    (each minibatch runs over its longest trial); without lengths, the random cut of before."""
+    b, mb = 64, 16
+    lengths = torch.cat([torch.randint(20, 90, (56,)), torch.randint(250, 401, (8,))])  # a few long trials
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        groups = minibatch_indices(b, mb, gen, lengths)
+        assert len(groups) == 4 and all(len(g) for g in groups)
+        assert sorted(torch.cat(groups).tolist()) == list(range(b))
+        spans = sorted((int(lengths[g].min()), int(lengths[g].max())) for g in groups)
+        assert all(hi <= lo_next for (_, hi), (lo_next, _) in zip(spans, spans[1:]))  # intervals of the sorted order
+        shares = [int(lengths[g].sum()) for g in groups]
+        assert max(shares) <= lengths.sum() / 4 + lengths.max()
+    computed = lambda groups: sum(int(lengths[g].max()) * len(g) for g in groups)  # noqa: E731
+    random = [computed(minibatch_indices(b, mb, gen)) for _ in range(20)]
+    assert computed(minibatch_indices(b, mb, gen, lengths)) < 0.7 * min(random)
+    a, c = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    order = torch.randperm(b, generator=c)
+    assert all(torch.equal(g, order[k * mb : (k + 1) * mb]) for k, g in enumerate(minibatch_indices(b, mb, a)))
+    assert len(minibatch_indices(5, 4, gen, torch.tensor([9, 1, 1, 1, 1]))) == 2  # one long trial: still 2 groups
+
+
+def test_an_update_by_length_normalises_advantages_over_the_rollout():
+    """With --ppo.minibatch-by-length each minibatch still runs over its own longest trial, the advantages
+    are normalised over the rollout's valid steps (not per minibatch, whose trials are no sample of it), and
+    the option needs trials of K episodes."""
+    torch.manual_seed(0)
+    env = GridworldBatch(
+        GridworldConfig(cell_px=1, size=6, num_train_tasks=40, num_test_tasks=8, max_episode_steps=8), 6
+    )
+    net = make_policy(agent_spec("snail"), env, replace(KEYPOINTS, bf16="off"), 40, 6, 3)
+    gen = torch.Generator().manual_seed(0)
+    batch = run_trials(env, NetAgent(net, 6, 40, gen), np.arange(6), 40, [], max_episodes=2)
+    cfg = PPOConfig(epochs=2, minibatch_trials=3, trial_episodes=2, trial_steps=40, minibatch_by_length=True)
+    data = RolloutTensors.from_batch(batch, cfg, "cpu")
+    normed = rollout_normalised(data).advantages[data.valid]
+    assert abs(float(normed.mean())) < 1e-5 and abs(float(normed.std()) - 1) < 1e-4
+    lengths = data.valid.sum(0)
+    seen = []
+    ppo = PPO(net, cfg)
+    loss_fn = ppo.loss
+
+    def spy(d, i, n=None, norm_adv=None):
+        seen.append(
+            (n == int(lengths[i].max()), norm_adv, torch.equal(d.advantages, rollout_normalised(data).advantages))
+        )
+        return loss_fn(d, i, n, norm_adv)
+
+    ppo.loss = spy
+    before = [p.detach().clone() for p in net.parameters()]
+    ppo.update(data, torch.Generator().manual_seed(1))
+    assert len(seen) == 4 and all(s == (True, False, True) for s in seen)
+    assert any(not torch.equal(p, q) for p, q in zip(before, net.parameters()))
+    with pytest.raises(ConfigError, match="--ppo.minibatch-by-length .* --ppo.trial-episodes"):
+        PPOConfig(minibatch_by_length=True).validate()
 
 
 @pytest.mark.parametrize("agent", ["snail", "rl2"])

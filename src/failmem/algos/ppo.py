@@ -46,6 +46,13 @@ class PPOConfig:
     """Passes over each rollout."""
     minibatch_trials: int = 8
     """Trials per minibatch (whole trials)."""
+    minibatch_by_length: bool = False
+    """Where trials end after K episodes (``--ppo.trial-episodes``): cut each epoch's minibatches from the
+    trials sorted by length (ties in random order), each about an equal share of the rollout's steps, instead
+    of ``minibatch_trials`` random trials each (:func:`minibatch_indices`). A minibatch is computed over its
+    longest trial's steps, and a random one mostly holds one long trial. The number of minibatches (gradient
+    steps) stays the same; advantages are then normalised over the whole rollout, since per minibatch would
+    take out the difference between short trials and long ones."""
     lr: float = 2.5e-4
     """Adam learning rate."""
     anneal_lr: bool = False
@@ -180,6 +187,11 @@ class PPOConfig:
             raise ConfigError(
                 f"--ppo.minibatch-trials ({self.minibatch_trials}) must be at most --ppo.num-trials "
                 f"({self.num_trials}), the trials of one rollout"
+            )
+        if self.minibatch_by_length and self.trial_episodes <= 0:
+            raise ConfigError(
+                "--ppo.minibatch-by-length groups trials of K episodes by their length and needs "
+                "--ppo.trial-episodes K above 0 (trials of --ppo.trial-steps steps all have the same length)"
             )
         if self.distil_coef > 0 and self.path_coef <= 0:
             raise ConfigError(
@@ -459,10 +471,13 @@ class PPO:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
-    def loss(self, data: RolloutTensors, idx: torch.Tensor, steps: int | None = None) -> tuple[torch.Tensor, dict]:
+    def loss(
+        self, data: RolloutTensors, idx: torch.Tensor, steps: int | None = None, norm_adv: bool | None = None
+    ) -> tuple[torch.Tensor, dict]:
         """PPO loss on the trials idx (columns of the [T, B] arrays), over their first ``steps`` steps (None:
         all T). Where trials end after K episodes, ``steps`` = the longest of these trials is the same loss
-        as all T: the rest is padding for all of them, and nothing in the network looks ahead in time."""
+        as all T: the rest is padding for all of them, and nothing in the network looks ahead in time.
+        ``norm_adv``: normalise the advantages over these steps (None: ``--ppo.norm-adv``)."""
         cfg = self.cfg
         ts = slice(None, steps)
         memory = [m.index(idx) for m in data.memory]
@@ -489,7 +504,7 @@ class PPO:
             clip=cfg.clip,
             vf_coef=cfg.vf_coef,
             ent_coef=cfg.ent_coef,
-            norm_adv=cfg.norm_adv,
+            norm_adv=cfg.norm_adv if norm_adv is None else norm_adv,
             mask=mask,
         )
         if aux:
@@ -519,12 +534,14 @@ class PPO:
         before = _snapshot(self.net, self.optimizer)
         rows, finite = [], torch.ones((), dtype=torch.bool, device=data.actions.device)
         lengths = None if data.valid is None else data.valid.sum(0).cpu()  # each trial's steps (a prefix)
+        by_length = cfg.minibatch_by_length and lengths is not None
+        norm_adv = None
+        if by_length and cfg.norm_adv:  # over the rollout: the minibatches are not samples of it
+            data, norm_adv = rollout_normalised(data), False
         for _ in range(cfg.epochs):
-            order = torch.randperm(b, generator=gen)
-            for start in range(0, b, mb):
-                idx = order[start : start + mb]
+            for idx in minibatch_indices(b, mb, gen, lengths if by_length else None):
                 steps = None if lengths is None else int(lengths[idx].max())
-                loss, stats = self.loss(data, idx.to(data.actions.device), steps)
+                loss, stats = self.loss(data, idx.to(data.actions.device), steps, norm_adv)
                 finite &= torch.isfinite(loss)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -552,6 +569,38 @@ class PPO:
         out["first_ratio_dev"] = first[keys.index("ratio_dev")]
         out["explained_variance"] = ev if var_ok else float("nan")
         return out
+
+
+def minibatch_indices(b: int, mb: int, gen: torch.Generator, lengths: torch.Tensor | None = None) -> list[torch.Tensor]:
+    """One epoch's minibatches of the trials 0..b-1: ``ceil(b / mb)`` index tensors that cover each trial once.
+
+    Without ``lengths``: a random permutation cut into ``mb`` trials each (the last may hold fewer). With
+    ``lengths`` (int [b], each trial's steps): the trials sorted by length, ties in random order, cut into as
+    many groups, each holding about an equal share of the steps (at least one trial each), in random order:
+    a group is computed over its longest trial's steps, so that similar lengths compute little padding, and
+    equal shares of steps keep each step's weight in the epoch about that of random minibatches.
+    """
+    order = torch.randperm(b, generator=gen)
+    n = -(-b // mb)
+    if lengths is None:
+        return [order[start : start + mb] for start in range(0, b, mb)]
+    order = order[torch.sort(lengths[order], stable=True).indices]
+    cum = torch.cumsum(lengths[order].double(), 0)
+    targets = cum[-1] * torch.arange(1, n, dtype=torch.float64) / n
+    cuts = (torch.searchsorted(cum, targets) + 1).tolist()  # the first trial of each next group
+    for k in range(n - 1):  # each group keeps at least one trial
+        lo = (cuts[k - 1] if k else 0) + 1
+        cuts[k] = min(max(cuts[k], lo), b - (n - 1 - k))
+    groups = torch.tensor_split(order, cuts)
+    return [groups[i] for i in torch.randperm(n, generator=gen).tolist()]
+
+
+def rollout_normalised(data: RolloutTensors) -> RolloutTensors:
+    """``data`` with its advantages normalised by the mean and deviation of the rollout's steps (the valid ones
+    where trials end after K episodes; the padding, out of every loss, is shifted alike)."""
+    adv = data.advantages
+    inside = adv if data.valid is None else adv[data.valid]
+    return dataclasses.replace(data, advantages=(adv - inside.mean()) / (inside.std() + 1e-8))
 
 
 def _snapshot(net: nn.Module, optimizer: torch.optim.Optimizer):
