@@ -74,6 +74,18 @@ def test_resume_speed_times_a_trained_runs_loop_of_another_commit_beside_this_tr
 
 
 @slow
+def test_minibatch_fill_compares_random_and_by_length_minibatches_on_one_rollout(tmp_path):
+    run_dir = tmp_path / "k"
+    opts = ("--preset", "smoke", "--agent", "snail", "--ppo.trial-episodes", "2", "--run-dir", str(run_dir))
+    run("-m", "failmem.cli", "train", *opts)
+    out = json.loads(run("benchmarks/minibatch_fill.py", str(run_dir), "--repeats", "1").strip().splitlines()[-1])
+    assert out["valid_steps"] > 0 and out["trials"] == 4
+    for way in ("random", "by_length"):
+        assert 0 < out[way]["fill"] <= 1 and len(out[way]["update_s"]) == 1
+    assert out["by_length"]["fill"] >= out["random"]["fill"] and out["update_speedup"] > 0
+
+
+@slow
 def test_contention_trains_alone_and_beside_a_busy_process():
     out = json.loads(
         run("benchmarks/contention.py", "--threads", "1", "--steps", "320", "--extra", "--preset smoke")
