@@ -1,7 +1,7 @@
 """Time to a bar: train a config and stop when its validation curve first meets the bar, then read the test once.
 
     python benchmarks/time_to_bar.py [--every 250000] [--val-tasks 200] [--bar 0.30,0.60,0.85,0.90,0.90]
-        [--end-same 0.05] [--test-tasks 500] [--out FILE] -- FAILMEM TRAIN FLAGS
+        [--end-same 0.05] [--test-tasks 500] [--to-budget] [--out FILE] -- FAILMEM TRAIN FLAGS
 
 trains ``failmem train FLAGS`` (its run directory, its budget as the most it may take), evaluates every
 ``--every`` env steps on the first ``--val-tasks`` tasks of the env's validation split (the test split is
@@ -9,7 +9,10 @@ never read while training), and stops at the first evaluation where success by t
 the bar in every episode and EndSame at or below ``--end-same``. Prints one JSON object: the minutes, env
 steps, PPO rollouts and gradient steps to the bar (training only, and with the evaluations, whose cost it
 reports apart), every evaluation on the way, then the held-out (test) result of the weights that met it, on
-``--test-tasks`` tasks, read once. Run it alone on the machine: its minutes are the figure (issue 55).
+``--test-tasks`` tasks, read once. ``--to-budget`` trains on to the budget instead (the whole ``failmem
+train`` run): ``met`` is then the first evaluation that met the bar, the minutes and steps those of the
+whole run, and the test that of its final weights. Run it alone on the machine: its minutes are the figure
+(issue 55).
 """
 
 from __future__ import annotations
@@ -38,8 +41,11 @@ def gradient_steps(cfg, rollouts: int) -> int:
     return rollouts * per_update
 
 
-def time_to_bar(trainer: Trainer, every: int, val_tasks: int, bar, end_same: float, test_tasks: int) -> dict:
-    """Train ``trainer`` until its validation evaluation meets the bar or its budget ends (see the module)."""
+def time_to_bar(
+    trainer: Trainer, every: int, val_tasks: int, bar, end_same: float, test_tasks: int, to_budget: bool = False
+) -> dict:
+    """Train ``trainer`` until its validation evaluation meets the bar (``to_budget``: on to the end of its
+    budget) or its budget ends (see the module)."""
     cfg = trainer.cfg
     pool = val_tasks_of(trainer.env)
     if not len(pool):
@@ -68,15 +74,18 @@ def time_to_bar(trainer: Trainer, every: int, val_tasks: int, bar, end_same: flo
         }
         evaluations.append(row)
         print(json.dumps(row), flush=True)
-        if meets(summary, bar, end_same):
+        if met is None and meets(summary, bar, end_same):
             met = row
-            break
+            if not to_budget:
+                break
     trainer.save()
     test = trainer.evaluate(test_tasks, cfg.eval.episodes, context, split="test")
     return {
         "config": {"agent": cfg.agent, "recipe": cfg.recipe, "env": cfg.env, "seed": cfg.seed},
         "bar": {"success_by_episode": bar, "EndSame": end_same, "val_tasks": val_tasks, "every": every},
         "met": met is not None,
+        "first_met": met,
+        "to_budget": to_budget,
         "env_steps": trainer.env_steps,
         "rollouts": trainer.rollouts,
         "gradient_steps": gradient_steps(cfg, trainer.rollouts),
@@ -101,12 +110,14 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--bar", default="0.30,0.60,0.85,0.90,0.90", help="success by test episode, comma-separated")
     p.add_argument("--end-same", type=float, default=0.05)
     p.add_argument("--test-tasks", type=int, default=500)
+    p.add_argument("--to-budget", action="store_true", help="train the whole budget, not only to the bar")
     p.add_argument("--out", type=Path, default=None)
     args, train_flags = p.parse_known_args(argv)
     train_flags = [a for a in train_flags if a != "--"]
     cfg = parse_train_config(train_flags)
     bar = [float(x) for x in args.bar.split(",")]
-    result = time_to_bar(Trainer(cfg, quiet=True), args.every, args.val_tasks, bar, args.end_same, args.test_tasks)
+    trainer = Trainer(cfg, quiet=True)
+    result = time_to_bar(trainer, args.every, args.val_tasks, bar, args.end_same, args.test_tasks, args.to_budget)
     emit(result, args.out, indent=2)
     return result
 

@@ -322,6 +322,10 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
     assert easy["test"]["n_tasks"] == 8
     hard = ttb.main([*common, "--bar", "1,1,1", "--end-same", "0", "--", *flags, "--run-dir", str(tmp_path / "b")])
     assert not hard["met"] and hard["env_steps"] == 240 and len(hard["evaluations"]) == 3
+    whole = [*common, "--bar", "0,0,0", "--end-same", "1", "--to-budget"]
+    whole = ttb.main([*whole, "--", *flags, "--run-dir", str(tmp_path / "c")])  # met at 80, trained to 240
+    assert whole["met"] and whole["first_met"]["env_steps"] == 80 and whole["env_steps"] == 240
+    assert len(whole["evaluations"]) == 3
 
 
 def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path):
