@@ -586,8 +586,16 @@ SPEC = EnvSpec(
     settings=GridworldConfig,
     make=GridworldBatch,
     presets={
-        # 16x16x3 pixels (a cell a pixel: the keypoint encoder reads them) on 10,000 training tasks
-        "cpu": {"gridworld.cell_px": 1, "gridworld.num_train_tasks": 10_000},
+        # 16x16x3 pixels (a cell a pixel: the keypoint encoder reads them) on 10,000 training tasks; minibatches
+        # of 4 trials (48 Adam steps a rollout, 16 before 2026-12-25: 4x fewer env steps to the bar, issue 55,
+        # docs/presets.md) and a budget of 2M steps
+        "cpu": {
+            "gridworld.cell_px": 1,
+            "gridworld.num_train_tasks": 10_000,
+            "ppo.minibatch_trials": 4,
+            "total_steps": 2_000_000,
+            "eval_every_steps": 500_000,
+        },
         "paper": {},  # the class's defaults: 64x64x3 pixels, 40,000 training tasks
         "smoke": {
             "gridworld.cell_px": 1,

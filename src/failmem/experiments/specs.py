@@ -7,7 +7,7 @@ the engine). Add a comparison by adding an entry to :data:`SPECS`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -422,3 +422,20 @@ SPECS: dict[str, CompareSpec] = {
         description="a tiny comparison that checks the pipeline in seconds",
     ),
 }
+
+#: The gridworld's cpu preset trained on minibatches of 16 trials until 2026-12-25, when issue 55 made them 4
+#: (docs/presets.md, "The default since 2026-12-25"). The specs measured before keep 16, so that their figures
+#: reproduce as they were run; a spec added since takes the preset's.
+CPU_MINIBATCH_BEFORE_55 = ("--ppo.minibatch-trials", "16")
+MEASURED_BEFORE_55 = (
+    "gridworld-cpu",
+    "gridworld-cpu-speed",
+    "gridworld-8x8",
+    "gridworld-cpu-tested",
+    "gridworld-recovery",
+    "label-free",
+    "piles-of-failures-5",
+    "piles-of-failures-8",
+)
+for _name in MEASURED_BEFORE_55:
+    SPECS[_name] = replace(SPECS[_name], extra_args=(*CPU_MINIBATCH_BEFORE_55, *SPECS[_name].extra_args))
