@@ -68,7 +68,9 @@ def time_to_bar(
         row = {
             "env_steps": trainer.env_steps,
             "rollouts": trainer.rollouts,
+            "gradient_steps": gradient_steps(cfg, trainer.rollouts),
             "train_minutes": round(train_s / 60, 2),
+            "eval_minutes": round(eval_s / 60, 2),  # the evaluations so far, this one included
             "success_by_episode": [round(s, 3) for s in summary["success_by_episode"]],
             "EndSame": summary["error_modes"]["EndSame"],
         }

@@ -325,6 +325,7 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
     whole = [*common, "--bar", "0,0,0", "--end-same", "1", "--to-budget"]
     whole = ttb.main([*whole, "--", *flags, "--run-dir", str(tmp_path / "c")])  # met at 80, trained to 240
     assert whole["met"] and whole["first_met"]["env_steps"] == 80 and whole["env_steps"] == 240
+    assert whole["first_met"]["gradient_steps"] == 4 and whole["first_met"]["eval_minutes"] <= whole["eval_minutes"]
     assert len(whole["evaluations"]) == 3
 
 
