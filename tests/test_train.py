@@ -525,9 +525,13 @@ def test_the_defaults_first_rollouts_are_those_before_the_recipe_became_one_opti
 
 
 def test_trainconfig_and_failmem_train_agree_on_the_default():
+    """failmem train's default is the cpu preset on the grid: TrainConfig's fields plus the few the grid's
+    cpu preset sets over them (its minibatches, budget and evaluations since 2026-12-25, issue 55)."""
     from failmem.config import to_dict
+    from failmem.recovery import with_fields
 
-    assert to_dict(TrainConfig()) == to_dict(parse_train_config([])) == to_dict(preset("cpu"))
+    grid = {"ppo.minibatch_trials": 4, "total_steps": 2_000_000, "eval_every_steps": 500_000}
+    assert to_dict(parse_train_config([])) == to_dict(preset("cpu")) == to_dict(with_fields(TrainConfig(), grid))
     assert TrainConfig().recipe == "recovery" and TrainConfig().ppo.distil_coef == 0.5
 
 
