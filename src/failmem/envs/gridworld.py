@@ -587,8 +587,8 @@ SPEC = EnvSpec(
     make=GridworldBatch,
     presets={
         # 16x16x3 pixels (a cell a pixel: the keypoint encoder reads them) on 10,000 training tasks; minibatches
-        # of 4 trials (48 Adam steps a rollout, 16 before 2026-12-25: 4x fewer env steps to the bar, issue 55,
-        # docs/presets.md) and a budget of 2M steps
+        # of 4 trials (48 Adam steps a rollout; 16 before 2026-12-25, which met the bar at 4M steps or later, these
+        # at 1.5M: issue 55, docs/presets.md) and a budget of 2M steps
         "cpu": {
             "gridworld.cell_px": 1,
             "gridworld.num_train_tasks": 10_000,
