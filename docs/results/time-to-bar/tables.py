@@ -1,0 +1,84 @@
+"""The screening table of docs/results/time-to-bar.md from the files beside it (each lever's result.json, or
+evaluations.jsonl for a run stopped by hand):
+
+    python docs/results/time-to-bar/tables.py
+"""
+
+import json
+import re
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BAR, END_SAME = [0.3, 0.6, 0.85, 0.9, 0.9], 0.05
+ROWS = {
+    "base-s0": ("the default before 2026-12-25 (minibatches of 16 of 64 trials, 3 epochs)", ""),
+    "mb8-s0": ("minibatches of 8", "--ppo.minibatch-trials 8"),
+    "mb4-s0": ("minibatches of 4, the default since", "--ppo.minibatch-trials 4"),
+    "mb2-s0": ("minibatches of 2", "--ppo.minibatch-trials 2"),
+    "mb4-e2-s0": ("minibatches of 4, 2 epochs", "--ppo.minibatch-trials 4 --ppo.epochs 2"),
+    "mb4-lr1e3-s0": ("minibatches of 4, Adam 1e-3", "--ppo.minibatch-trials 4 --ppo.lr 1e-3"),
+    "n32-mb4-s0": ("32 trials a rollout, minibatches of 4", "--ppo.num-trials 32 --ppo.minibatch-trials 4"),
+    "n128-mb4-s0": ("128 trials a rollout, minibatches of 4", "--ppo.num-trials 128 --ppo.minibatch-trials 4"),
+    "n256-mb4-s0": ("256 trials a rollout, minibatches of 4", "--ppo.num-trials 256 --ppo.minibatch-trials 4"),
+}
+
+
+def load(name: str) -> tuple[list[dict], dict | None]:
+    """A run's evaluations, and its result (None: stopped by hand)."""
+    d = HERE / "screen" / name
+    if (d / "result.json").exists():
+        result = json.loads((d / "result.json").read_text())
+        return result["evaluations"], result
+    lines = (d / "evaluations.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.startswith('{"env_steps"')], None
+
+
+def flag(flags: str, name: str, default: int) -> int:
+    found = re.search(rf"--ppo\.{name} (\d+)", flags)
+    return int(found.group(1)) if found else default
+
+
+def main() -> None:
+    print(
+        "| change (flags over the default) | Adam steps per 5,120 env steps | val by the third episode at 0.5M / 1M "
+        "/ 1.5M / 2M | first meets the bar (val) | training minutes per 1M steps (one thread beside one other run) "
+        "| test at the end (500 tasks) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, (label, flags) in ROWS.items():
+        evals, result = load(name)
+        at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
+        points = " / ".join(
+            f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-"
+            for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
+        )
+        met = next(
+            (
+                e
+                for e in evals
+                if all(a >= b for a, b in zip(e["success_by_episode"], BAR)) and e["EndSame"] <= END_SAME
+            ),
+            None,
+        )
+        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else "no"
+        last = evals[-1]
+        per_m = last["train_minutes"] / (last["env_steps"] / 1e6)
+        trials, mb, epochs = (
+            flag(flags, "num-trials", 64),
+            flag(flags, "minibatch-trials", 16),
+            flag(flags, "epochs", 3),
+        )
+        adam = epochs * (trials // mb) * 5120 / (trials * 80)
+        if result:
+            t = result["test"]
+            test = (
+                "/".join(f"{x:.3f}" for x in t["success_by_episode"]) + f", EndSame {t['error_modes']['EndSame']:.3f}"
+            )
+        else:
+            test = f"stopped at {last['env_steps'] / 1e6:.2f}M"
+        shown = f"`{flags}`" if flags else "-"
+        print(f"| {label} ({shown}) | {adam:g} | {points} | {first} | {per_m:.1f} | {test} |")
+
+
+if __name__ == "__main__":
+    main()
