@@ -89,6 +89,8 @@ NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 #: SNAIL's dilations sized for the trial's 400 steps although the memory agent's core sees one episode: how the
 #: label-free spec's memory-k5 runs were built before --model.tc-span (2026-12-24), kept so that its seeds match.
 TC_TRIAL = ("--model.tc-span", "trial")
+#: Minibatches of 4 trials (the grid's cpu preset since issue 55), for specs that pin 16 (MEASURED_BEFORE_55).
+MB4 = ("--ppo.minibatch-trials", "4")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -389,6 +391,10 @@ SPECS: dict[str, CompareSpec] = {
             # exploration toward where the trial's earlier episodes did not go, whatever the policy follows (the
             # distillations above narrowed the policy, whose walks the reach head then learnt)
             Variant("snail-k5-elim-novel", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated", *NOVEL)),
+            # ... and minibatches of 4 trials (48 Adam steps a rollout, not 12: what moved the teacher's recipe in
+            # issue 55, whose supervised heads were starved; this spec pins 16 for the runs above)
+            Variant("snail-k5-elim-mb4", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated", *MB4)),
+            Variant("memory-k5-reach-mb4", "memory", (*K5, *REACH, *TC_TRIAL, *MB4)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
