@@ -1,11 +1,13 @@
 """The screening table of docs/results/time-to-bar.md from the files beside it (each lever's result.json, or
-evaluations.jsonl for a run stopped by hand):
+evaluations.jsonl for a run stopped by hand), and its table of agents under the change (``--agents``):
 
     python docs/results/time-to-bar/tables.py
+    python docs/results/time-to-bar/tables.py --agents
 """
 
 import json
 import re
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -23,9 +25,17 @@ ROWS = {
 }
 
 
-def load(name: str) -> tuple[list[dict], dict | None]:
+#: issue 55 part 5: the agents on minibatches of 4 (folder under HERE, label, trials)
+AGENTS = {
+    "screen/mb4-s0": ("the memory agent (the default: 80-step trials)", "80 steps"),
+    "agents/snail-k5-mb4-s0": ("SNAIL on 5-episode trials (`--agent snail --ppo.trial-episodes 5 --ppo.trial-steps 400`)", "5 episodes"),
+    "agents/rl2-k5-mb4-s0": ("RL² on 5-episode trials (`--agent rl2 --ppo.trial-episodes 5 --ppo.trial-steps 400`)", "5 episodes"),
+}
+
+
+def load(name: str, folder: str = "screen") -> tuple[list[dict], dict | None]:
     """A run's evaluations, and its result (None: stopped by hand)."""
-    d = HERE / "screen" / name
+    d = HERE / folder / name
     if (d / "result.json").exists():
         result = json.loads((d / "result.json").read_text())
         return result["evaluations"], result
@@ -80,5 +90,40 @@ def main() -> None:
         print(f"| {label} ({shown}) | {adam:g} | {points} | {first} | {per_m:.1f} | {test} |")
 
 
+def met_at(evals: list[dict]) -> dict | None:
+    """The first evaluation that meets the bar."""
+    return next(
+        (e for e in evals if all(a >= b for a, b in zip(e["success_by_episode"], BAR)) and e["EndSame"] <= END_SAME),
+        None,
+    )
+
+
+def agents() -> None:
+    print(
+        "| agent (recovery recipe, minibatches of 4 trials, seed 0) | val by the third episode at 0.5M / 1M / 1.5M / 2M "
+        "| first meets the bar (val): env steps, Adam steps, training minutes | rollouts / Adam steps by 2M "
+        "| training minutes per 1M steps (one thread beside one other run) | test at 2M (500 tasks) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, (label, _) in AGENTS.items():
+        folder, run = name.split("/")
+        evals, result = load(run, folder)
+        at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
+        points = " / ".join(
+            f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-"
+            for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
+        )
+        met = met_at(evals)
+        # 64 trials a rollout in minibatches of 4, 3 epochs: 48 Adam steps a rollout (older rows lack the field)
+        adam = met.get("gradient_steps", met["rollouts"] * 48) if met else 0
+        first = f"{met['env_steps'] / 1e6:.2f}M, {adam:,}, {met['train_minutes']:.1f} min" if met else "not by 2M"
+        last = evals[-1]
+        per_m = last["train_minutes"] / (last["env_steps"] / 1e6)
+        rollouts = result["rollouts"]
+        t = result["test"]
+        test = "/".join(f"{x:.3f}" for x in t["success_by_episode"]) + f", EndSame {t['error_modes']['EndSame']:.3f}"
+        print(f"| {label} | {points} | {first} | {rollouts} / {result['gradient_steps']:,} | {per_m:.1f} | {test} |")
+
+
 if __name__ == "__main__":
-    main()
+    agents() if "--agents" in sys.argv[1:] else main()
