@@ -25,11 +25,12 @@ ROWS = {
 }
 
 
-#: issue 55 part 5: the agents on minibatches of 4 (folder under HERE, label, trials)
+#: issue 55 part 5: the agents on minibatches of 4, each as its folder under HERE and its label
+K5 = "--ppo.trial-episodes 5 --ppo.trial-steps 400"
 AGENTS = {
-    "screen/mb4-s0": ("the memory agent (the default: 80-step trials)", "80 steps"),
-    "agents/snail-k5-mb4-s0": ("SNAIL on 5-episode trials (`--agent snail --ppo.trial-episodes 5 --ppo.trial-steps 400`)", "5 episodes"),
-    "agents/rl2-k5-mb4-s0": ("RL² on 5-episode trials (`--agent rl2 --ppo.trial-episodes 5 --ppo.trial-steps 400`)", "5 episodes"),
+    "screen/mb4-s0": "the memory agent (the default: 80-step trials)",
+    "agents/snail-k5-mb4-s0": f"SNAIL on 5-episode trials (`--agent snail {K5}`)",
+    "agents/rl2-k5-mb4-s0": f"RL² on 5-episode trials (`--agent rl2 {K5}`)",
 }
 
 
@@ -105,7 +106,7 @@ def agents() -> None:
         "| training minutes per 1M steps (one thread beside one other run) | test at 2M (500 tasks) |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
-    for name, (label, _) in AGENTS.items():
+    for name, label in AGENTS.items():
         folder, run = name.split("/")
         evals, result = load(run, folder)
         at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
