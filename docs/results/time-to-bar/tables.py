@@ -102,7 +102,8 @@ def met_at(evals: list[dict]) -> dict | None:
 def agents() -> None:
     print(
         "| agent (recovery recipe, minibatches of 4 trials, seed 0) "
-        "| val by the third episode at 0.5M / 1M / 1.5M / 2M | first meets the bar (val): env steps, Adam steps, training minutes | rollouts / Adam steps by 2M "
+        "| val by the third episode at 0.5M / 1M / 1.5M / 2M "
+        "| first meets the bar (val): env steps, Adam steps, training minutes | rollouts / Adam steps by 2M "
         "| training minutes per 1M steps (one thread beside one other run) | test at 2M (500 tasks) |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
