@@ -34,9 +34,9 @@ AGENTS = {
 }
 
 
-def load(name: str, folder: str = "screen") -> tuple[list[dict], dict | None]:
-    """A run's evaluations, and its result (None: stopped by hand)."""
-    d = HERE / folder / name
+def load(folder: str) -> tuple[list[dict], dict | None]:
+    """A run's evaluations, and its result (None: stopped by hand); ``folder`` under HERE."""
+    d = HERE / folder
     if (d / "result.json").exists():
         result = json.loads((d / "result.json").read_text())
         return result["evaluations"], result
@@ -49,46 +49,12 @@ def flag(flags: str, name: str, default: int) -> int:
     return int(found.group(1)) if found else default
 
 
-def main() -> None:
-    print(
-        "| change (flags over the default) | Adam steps per 5,120 env steps | val by the third episode at 0.5M / 1M "
-        "/ 1.5M / 2M | first meets the bar (val) | training minutes per 1M steps (one thread beside one other run) "
-        "| test at the end (500 tasks) |"
+def third_episode(evals: list[dict]) -> str:
+    """Success by the third episode at 0.5M / 1M / 1.5M / 2M env steps ("-" where none was made)."""
+    at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
+    return " / ".join(
+        f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-" for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
     )
-    print("| --- | --- | --- | --- | --- | --- |")
-    for name, (label, flags) in ROWS.items():
-        evals, result = load(name)
-        at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
-        points = " / ".join(
-            f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-"
-            for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
-        )
-        met = next(
-            (
-                e
-                for e in evals
-                if all(a >= b for a, b in zip(e["success_by_episode"], BAR)) and e["EndSame"] <= END_SAME
-            ),
-            None,
-        )
-        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else "no"
-        last = evals[-1]
-        per_m = last["train_minutes"] / (last["env_steps"] / 1e6)
-        trials, mb, epochs = (
-            flag(flags, "num-trials", 64),
-            flag(flags, "minibatch-trials", 16),
-            flag(flags, "epochs", 3),
-        )
-        adam = epochs * (trials // mb) * 5120 / (trials * 80)
-        if result:
-            t = result["test"]
-            test = (
-                "/".join(f"{x:.3f}" for x in t["success_by_episode"]) + f", EndSame {t['error_modes']['EndSame']:.3f}"
-            )
-        else:
-            test = f"stopped at {last['env_steps'] / 1e6:.2f}M"
-        shown = f"`{flags}`" if flags else "-"
-        print(f"| {label} ({shown}) | {adam:g} | {points} | {first} | {per_m:.1f} | {test} |")
 
 
 def met_at(evals: list[dict]) -> dict | None:
@@ -99,6 +65,43 @@ def met_at(evals: list[dict]) -> dict | None:
     )
 
 
+def minutes_per_million(evals: list[dict]) -> float:
+    """Training minutes per 1M env steps, up to the last evaluation."""
+    last = evals[-1]
+    return last["train_minutes"] / (last["env_steps"] / 1e6)
+
+
+def test_line(result: dict) -> str:
+    """The test split's success by episode and EndSame."""
+    t = result["test"]
+    return "/".join(f"{x:.3f}" for x in t["success_by_episode"]) + f", EndSame {t['error_modes']['EndSame']:.3f}"
+
+
+def main() -> None:
+    print(
+        "| change (flags over the default) | Adam steps per 5,120 env steps | val by the third episode at 0.5M / 1M "
+        "/ 1.5M / 2M | first meets the bar (val) | training minutes per 1M steps (one thread beside one other run) "
+        "| test at the end (500 tasks) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, (label, flags) in ROWS.items():
+        evals, result = load(f"screen/{name}")
+        met = met_at(evals)
+        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else "no"
+        trials, mb, epochs = (
+            flag(flags, "num-trials", 64),
+            flag(flags, "minibatch-trials", 16),
+            flag(flags, "epochs", 3),
+        )
+        adam = epochs * (trials // mb) * 5120 / (trials * 80)
+        test = test_line(result) if result else f"stopped at {evals[-1]['env_steps'] / 1e6:.2f}M"
+        shown = f"`{flags}`" if flags else "-"
+        print(
+            f"| {label} ({shown}) | {adam:g} | {third_episode(evals)} | {first} | {minutes_per_million(evals):.1f} "
+            f"| {test} |"
+        )
+
+
 def agents() -> None:
     print(
         "| agent (recovery recipe, minibatches of 4 trials, seed 0) "
@@ -107,24 +110,16 @@ def agents() -> None:
         "| training minutes per 1M steps (one thread beside one other run) | test at 2M (500 tasks) |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
-    for name, label in AGENTS.items():
-        folder, run = name.split("/")
-        evals, result = load(run, folder)
-        at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
-        points = " / ".join(
-            f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-"
-            for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
-        )
+    for folder, label in AGENTS.items():
+        evals, result = load(folder)
         met = met_at(evals)
         # 64 trials a rollout in minibatches of 4, 3 epochs: 48 Adam steps a rollout (older rows lack the field)
         adam = met.get("gradient_steps", met["rollouts"] * 48) if met else 0
         first = f"{met['env_steps'] / 1e6:.2f}M, {adam:,}, {met['train_minutes']:.1f} min" if met else "not by 2M"
-        last = evals[-1]
-        per_m = last["train_minutes"] / (last["env_steps"] / 1e6)
-        rollouts = result["rollouts"]
-        t = result["test"]
-        test = "/".join(f"{x:.3f}" for x in t["success_by_episode"]) + f", EndSame {t['error_modes']['EndSame']:.3f}"
-        print(f"| {label} | {points} | {first} | {rollouts} / {result['gradient_steps']:,} | {per_m:.1f} | {test} |")
+        print(
+            f"| {label} | {third_episode(evals)} | {first} | {result['rollouts']} / {result['gradient_steps']:,} "
+            f"| {minutes_per_million(evals):.1f} | {test_line(result)} |"
+        )
 
 
 if __name__ == "__main__":
