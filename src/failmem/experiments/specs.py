@@ -91,6 +91,8 @@ NOREACH = ("--ppo.reach-coef", "0", "--ppo.reach-distil-coef", "0")
 TC_TRIAL = ("--model.tc-span", "trial")
 #: Minibatches of 4 trials (the grid's cpu preset since issue 55), for specs that pin 16 (MEASURED_BEFORE_55).
 MB4 = ("--ppo.minibatch-trials", "4")
+#: A penalty of 1 on each failure the trial's record shows avoidable (issue 53; from success and hit).
+AVOID = ("--ppo.avoidable-penalty", "1.0")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -395,6 +397,14 @@ SPECS: dict[str, CompareSpec] = {
             # issue 55, whose supervised heads were starved; this spec pins 16 for the runs above)
             Variant("snail-k5-elim-mb4", "snail", (*K5, *REACH, "--ppo.reach-target", "eliminated", *MB4)),
             Variant("memory-k5-reach-mb4", "memory", (*K5, *REACH, *TC_TRIAL, *MB4)),
+            # ... and the avoidable-failure penalty on it: in minibatches of 4 the memory agent still repeated one
+            # trap over all five episodes in 17.5% of the validation tasks (seed 1 at 5M), where its bank names
+            # the trap; the reach distillation and the penalty on timeouts leave "touch nothing" no way out
+            Variant("memory-k5-reach-mb4-avoid", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, *AVOID)),
+            # ... and the reach head distilled at weight 1 (not 0.5): with both traps in its bank seed 0 walked to
+            # the object left in 34% of the validation episodes (episode_breakdown_val.json), where the distillation
+            # already names that object's walk
+            Variant("memory-k5-reach-mb4-d1", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, "--ppo.reach-distil-coef", "1")),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -409,7 +419,8 @@ SPECS: dict[str, CompareSpec] = {
         "shows avoidable (a timeout, a trap shown before, a failure after the goal was found); "
         "snail-k5-reach, memory-k5-reach and rl2-k5-reach the reach head (the move taken at each step of a "
         "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
-        "object not shown to fail",
+        "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
+        "with the avoidable-failure penalty, -mb4-d1 with the reach distillation at weight 1",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
