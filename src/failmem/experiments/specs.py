@@ -405,6 +405,14 @@ SPECS: dict[str, CompareSpec] = {
             # the object left in 34% of the validation episodes (episode_breakdown_val.json), where the distillation
             # already names that object's walk
             Variant("memory-k5-reach-mb4-d1", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, "--ppo.reach-distil-coef", "1")),
+            # ... and the frame head toward the mean of the walks to every object the bank has not shown to fail
+            # (the trunk head's distillation KL stayed at 0.001 through the mb4 runs: it copies the policy; the
+            # probe read each stored trap avoided only half-way)
+            Variant(
+                "memory-k5-untried-mix-mb4",
+                "memory",
+                (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "mix", *TC_TRIAL, *MB4),
+            ),
         ),
         recipe="label-free",
         total_steps=6_000_000,
