@@ -1,8 +1,10 @@
 """The screening table of docs/results/time-to-bar.md from the files beside it (each lever's result.json, or
-evaluations.jsonl for a run stopped by hand), and its table of agents under the change (``--agents``):
+evaluations.jsonl for a run stopped by hand), its table of agents under the change (``--agents``) and its
+table of the room's runs to the room's bar (``--room``):
 
     python docs/results/time-to-bar/tables.py
     python docs/results/time-to-bar/tables.py --agents
+    python docs/results/time-to-bar/tables.py --room
 """
 
 import json
@@ -57,10 +59,10 @@ def third_episode(evals: list[dict]) -> str:
     )
 
 
-def met_at(evals: list[dict]) -> dict | None:
-    """The first evaluation that meets the bar."""
+def met_at(evals: list[dict], bar: list[float] = BAR, end_same: float = END_SAME) -> dict | None:
+    """The first evaluation that meets the bar (the grid's unless given)."""
     return next(
-        (e for e in evals if all(a >= b for a, b in zip(e["success_by_episode"], BAR)) and e["EndSame"] <= END_SAME),
+        (e for e in evals if all(a >= b for a, b in zip(e["success_by_episode"], bar)) and e["EndSame"] <= end_same),
         None,
     )
 
@@ -122,5 +124,40 @@ def agents() -> None:
         )
 
 
+#: issue 55 part 3: the room's runs (``room/NAME``), each with its label
+ROOM_BAR, ROOM_END_SAME = [0.3, 0.55, 0.75, 0.8, 0.8], 0.10
+ROOM = {
+    **{f"room/label-free-s{s}": f"memory, `--recipe label-free` (5-episode trials), seed {s}" for s in range(3)},
+    "room/recovery-k5-s0": f"memory, the recovery recipe on 5-episode trials (`{K5}`), seed 0",
+}
+
+
+def room() -> None:
+    print(
+        "| agent (the room, the cpu preset) | val by the third episode at 125k / 250k / 375k / 500k / 625k "
+        "| first meets the bar (val): env steps, Adam steps, minutes (training + evaluations) | test (500 rooms) "
+        "| test meets the bar |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for folder, label in ROOM.items():
+        if not (HERE / folder).exists():
+            continue
+        evals, result = load(folder)
+        at = {round(e["env_steps"] / 125_000) * 125_000: e for e in evals}
+        curve = " / ".join(
+            f"{at[s]['success_by_episode'][2]:.2f}" if s in at else "-" for s in range(125_000, 750_000, 125_000)
+        )
+        met = met_at(evals, ROOM_BAR, ROOM_END_SAME)
+        first = (
+            f"{met['env_steps'] / 1e6:.3f}M, {met['gradient_steps']:,}, {met['train_minutes']:.1f} + "
+            f"{met['eval_minutes']:.1f} min"
+            if met
+            else f"not by {evals[-1]['env_steps'] / 1e6:.2f}M (stopped)"
+        )
+        test, meets = (test_line(result), "yes" if result["test"]["meets_bar"] else "no") if result else ("-", "-")
+        print(f"| {label} | {curve} | {first} | {test} | {meets} |")
+
+
 if __name__ == "__main__":
-    agents() if "--agents" in sys.argv[1:] else main()
+    args = sys.argv[1:]
+    agents() if "--agents" in args else room() if "--room" in args else main()
