@@ -401,10 +401,6 @@ SPECS: dict[str, CompareSpec] = {
             # trap over all five episodes in 17.5% of the validation tasks (seed 1 at 5M), where its bank names
             # the trap; the reach distillation and the penalty on timeouts leave "touch nothing" no way out
             Variant("memory-k5-reach-mb4-avoid", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, *AVOID)),
-            # ... and the reach head distilled at weight 1 (not 0.5): with both traps in its bank seed 0 walked to
-            # the object left in 34% of the validation episodes (episode_breakdown_val.json), where the distillation
-            # already names that object's walk
-            Variant("memory-k5-reach-mb4-d1", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, "--ppo.reach-distil-coef", "1")),
             # ... and the frame head toward the mean of the walks to every object the bank has not shown to fail
             # (the trunk head's distillation KL stayed at 0.001 through the mb4 runs: it copies the policy; the
             # probe read each stored trap avoided only half-way)
@@ -428,7 +424,8 @@ SPECS: dict[str, CompareSpec] = {
         "snail-k5-reach, memory-k5-reach and rl2-k5-reach the reach head (the move taken at each step of a "
         "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
         "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
-        "with the avoidable-failure penalty, -mb4-d1 with the reach distillation at weight 1",
+        "with the avoidable-failure penalty, memory-k5-untried-mix-mb4 the frame head distilled toward every object "
+        "the bank leaves",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
