@@ -129,6 +129,9 @@ ROOM_BAR, ROOM_END_SAME = [0.3, 0.55, 0.75, 0.8, 0.8], 0.10
 ROOM = {
     **{f"room/label-free-s{s}": f"memory, `--recipe label-free` (5-episode trials), seed {s}" for s in range(3)},
     "room/recovery-k5-s0": f"memory, the recovery recipe on 5-episode trials (`{K5}`), seed 0",
+    "room/recovery-k5-nodistil-s0": f"the same without the distillation (`{K5} --ppo.distil-coef 0`), seed 0",
+    "room/label-free-noreach-s0": "memory, `--recipe label-free` without the reach head "
+    "(`--ppo.reach-coef 0 --ppo.reach-distil-coef 0`), seed 0",
 }
 
 
