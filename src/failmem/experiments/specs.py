@@ -340,8 +340,8 @@ SPECS: dict[str, CompareSpec] = {
             # the goal head on its hindsight label (the object the trial's success ended on) ...
             Variant("snail-k5-goal", "snail", (*K5, *NOREACH, "--ppo.goal-coef", "0.5")),
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
-            Variant("snail-k5-avoid", "snail", (*K5, *NOREACH, "--ppo.avoidable-penalty", "1.0")),
-            Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, *TC_TRIAL, "--ppo.avoidable-penalty", "1.0")),
+            Variant("snail-k5-avoid", "snail", (*K5, *NOREACH, *AVOID)),
+            Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, *TC_TRIAL, *AVOID)),
             # ... and the reach head: each walk relabelled by the object it ended on, distilled into the policy
             # where the record leaves one object (the label-free stand-in for the teacher's path head); the rule
             # itself since 2026-12-24, named here as before.
