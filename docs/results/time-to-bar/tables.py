@@ -51,12 +51,11 @@ def flag(flags: str, name: str, default: int) -> int:
     return int(found.group(1)) if found else default
 
 
-def third_episode(evals: list[dict]) -> str:
-    """Success by the third episode at 0.5M / 1M / 1.5M / 2M env steps ("-" where none was made)."""
-    at = {round(e["env_steps"] / 250_000) * 250_000: e for e in evals}
-    return " / ".join(
-        f"{at[s]['success_by_episode'][2]:.3f}" if s in at else "-" for s in (500_000, 1_000_000, 1_500_000, 2_000_000)
-    )
+def third_episode(evals: list[dict], every: int = 250_000, points=(2, 4, 6, 8), digits: int = 3) -> str:
+    """Success by the third episode at the given multiples of ``every`` env steps (the grid's: 0.5M / 1M /
+    1.5M / 2M), each evaluation rounded to its nearest multiple; "-" where none was made."""
+    at = {round(e["env_steps"] / every): e for e in evals}
+    return " / ".join(f"{at[k]['success_by_episode'][2]:.{digits}f}" if k in at else "-" for k in points)
 
 
 def met_at(evals: list[dict], bar: list[float] = BAR, end_same: float = END_SAME) -> dict | None:
@@ -146,10 +145,7 @@ def room() -> None:
         if not (HERE / folder).exists():
             continue
         evals, result = load(folder)
-        at = {round(e["env_steps"] / 125_000) * 125_000: e for e in evals}
-        curve = " / ".join(
-            f"{at[s]['success_by_episode'][2]:.2f}" if s in at else "-" for s in range(125_000, 750_000, 125_000)
-        )
+        curve = third_episode(evals, every=125_000, points=range(1, 6), digits=2)
         met = met_at(evals, ROOM_BAR, ROOM_END_SAME)
         first = (
             f"{met['env_steps'] / 1e6:.3f}M, {met['gradient_steps']:,}, {met['train_minutes']:.1f} + "
