@@ -93,6 +93,9 @@ TC_TRIAL = ("--model.tc-span", "trial")
 MB4 = ("--ppo.minibatch-trials", "4")
 #: A penalty of 1 on each failure the trial's record shows avoidable (issue 53; from success and hit).
 AVOID = ("--ppo.avoidable-penalty", "1.0")
+#: The goal head on its hindsight label, the object the trial's first success ended on (the label-free rule
+#: sets --ppo.goal-label hindsight; issue 53).
+GOAL_HINDSIGHT = ("--ppo.goal-coef", "0.5")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -409,6 +412,10 @@ SPECS: dict[str, CompareSpec] = {
                 "memory",
                 (*K5, *REACH, *GCSL, *UNTRIED, "--ppo.reach-choice", "mix", *TC_TRIAL, *MB4),
             ),
+            # ... and the goal head on its hindsight label (the object the trial's success ended on) beside the
+            # reach head: a belief "which object is the goal given the bank" for the trunk, the teacher recipe's
+            # goal head without the hidden goal (without the reach head it kept SNAIL from learning to walk)
+            Variant("memory-k5-reach-mb4-goal", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, *GOAL_HINDSIGHT)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -425,7 +432,7 @@ SPECS: dict[str, CompareSpec] = {
         "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
         "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
         "with the avoidable-failure penalty, memory-k5-untried-mix-mb4 the frame head distilled toward every object "
-        "the bank leaves",
+        "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
