@@ -416,6 +416,10 @@ SPECS: dict[str, CompareSpec] = {
             # reach head: a belief "which object is the goal given the bank" for the trunk, the teacher recipe's
             # goal head without the hidden goal (without the reach head it kept SNAIL from learning to walk)
             Variant("memory-k5-reach-mb4-goal", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, *GOAL_HINDSIGHT)),
+            # ... and the rule on the recovery recipe's trial shape (80-step trials, each training task's bank kept
+            # across its visits), where a bank that already names both traps is common in training, not only in
+            # a 5-episode trial's third episode: the grid's default trial shape with nothing from its teacher
+            Variant("memory-reach-mb4", "memory", (*T80, *REACH, *MB4)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -432,7 +436,8 @@ SPECS: dict[str, CompareSpec] = {
         "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
         "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
         "with the avoidable-failure penalty, memory-k5-untried-mix-mb4 the frame head distilled toward every object "
-        "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head",
+        "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head, memory-reach-mb4 "
+        "the rule on 80-step trials",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
