@@ -11,7 +11,7 @@ from torch.nn import functional as F
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
 from failmem.algos.labels import goal_shown as shown_the_goal
 from failmem.algos.labels import path_labels
-from failmem.algos.losses import aux_losses, distil_loss
+from failmem.algos.losses import aux_losses, distil_loss, label_distil_loss
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
 from failmem.config import TrainConfig, preset, validate
 from failmem.envs.gridworld import MOVES, GridworldBatch, GridworldConfig
@@ -203,6 +203,35 @@ def test_the_distillation_is_the_kl_from_the_path_head_to_the_policy_on_the_labe
     assert distil_loss(policy, head, torch.zeros_like(valid)) == 0  # no labelled step: no loss
 
 
+def test_the_label_distillation_is_the_policys_log_probability_of_the_labelled_moves():
+    """--ppo.distil-from label (DAgger): -log of the policy's probability summed over each step's labelled
+    moves, on the labelled steps only; zero for a policy that puts all its mass on them."""
+    gen = torch.Generator().manual_seed(2)
+    policy = torch.randn(2, 3, 4, generator=gen, requires_grad=True)
+    moves = torch.zeros(2, 3, 4, dtype=torch.bool)
+    moves[0, 0, [1, 3]] = True
+    moves[1, 2, 0] = True  # step (0, 1) and others: no label
+    loss = label_distil_loss(policy, moves)
+    p = torch.softmax(policy, -1)
+    expected = -(torch.log(p[0, 0, 1] + p[0, 0, 3]) + torch.log(p[1, 2, 0])) / 2
+    torch.testing.assert_close(loss, expected)
+    loss.backward()
+    valid = moves.any(-1)
+    assert policy.grad[~valid].abs().max() == 0 and policy.grad[valid].abs().max() > 0
+    sure = torch.where(moves, torch.tensor(30.0), torch.tensor(-30.0))
+    torch.testing.assert_close(label_distil_loss(sure, moves), torch.tensor(0.0), atol=1e-6, rtol=0)
+    assert label_distil_loss(policy, torch.zeros_like(moves)) == 0
+
+
+def test_the_label_distillation_needs_a_label_the_agents_inputs_determine():
+    ppo = PPOConfig(path_coef=0.5, distil_coef=0.5, distil_from="label", path_target="goal")
+    with pytest.raises(ConfigError, match="--ppo.distil-from label .* --ppo.path-target untried"):
+        ppo.validate()
+    with pytest.raises(ConfigError, match="--ppo.distil-from"):
+        PPOConfig(distil_from="teacher").validate()
+    PPOConfig(path_coef=0.5, distil_coef=0.5, distil_from="label", path_target="untried").validate()
+
+
 def test_the_ppo_loss_adds_the_weighted_distillation_and_a_run_logs_it(tmp_path):
     """--ppo.distil-coef end to end: the trainer logs the KL, and on one rollout the loss with the weight c is
     the loss without it plus c times the KL (the head is the same teacher either way)."""
@@ -226,6 +255,10 @@ def test_the_ppo_loss_adds_the_weighted_distillation_and_a_run_logs_it(tmp_path)
     without, plain = trainer.ppo.loss(data, idx)
     assert "distil_loss" not in plain
     torch.testing.assert_close(with_it, without + 2.0 * stats["distil_loss"])
+    trainer.ppo.cfg = replace(cfg.ppo, distil_from="label")  # DAgger: the label, not the head, is the target
+    by_label, label_stats = trainer.ppo.loss(data, idx)
+    torch.testing.assert_close(by_label, without + 2.0 * label_stats["distil_loss"])
+    assert not torch.isclose(label_stats["distil_loss"], stats["distil_loss"])
 
 
 def test_act_by_head_makes_the_net_act_by_the_path_head_or_both():

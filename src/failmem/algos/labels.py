@@ -14,6 +14,10 @@ from failmem.errors import ConfigError
 #: teacher, its method :data:`failmem.envs.base.TEACHER_METHOD` (:class:`failmem.envs.base.Teacher`).
 PATH_TARGETS = ("goal", "untried")
 
+#: What the distillation imitates (``--ppo.distil-from``): the path head's distribution, or the path label itself
+#: (DAgger; :func:`failmem.algos.losses.label_distil_loss`).
+DISTIL_FROM = ("head", "label")
+
 #: The goal head's labels (``--ppo.goal-label``): the env's (the task's goal: hidden state) or in hindsight
 #: (the object the trial's success ended on: :meth:`failmem.trials.TrialBatch.found_goal`).
 GOAL_LABELS = ("env", "hindsight")

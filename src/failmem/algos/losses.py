@@ -78,6 +78,20 @@ def distil_loss(logits: torch.Tensor, path_logits: torch.Tensor, valid: torch.Te
     return torch.where(valid, kl, torch.zeros_like(kl)).sum() / valid.sum().clamp(min=1)
 
 
+def label_distil_loss(logits: torch.Tensor, path_moves: torch.Tensor) -> torch.Tensor:
+    """DAgger's loss on the policy itself: -log of the probability the policy puts on the labelled moves, mean
+    over the steps that have a label (the label's moves are equally good, so the policy may take any of them).
+
+    Args:
+        logits: the policy's logits [T, B, A].
+        path_moves: bool [T, B, A], each step's labelled moves (False everywhere on a step without a label)."""
+    logits = logits.float()
+    valid = path_moves.any(-1)  # [T, B]
+    on_path = torch.logsumexp(logits.masked_fill(~path_moves, float("-inf")), -1)
+    nll = torch.where(valid, torch.logsumexp(logits, -1) - on_path, torch.zeros_like(on_path))
+    return nll.sum() / valid.sum().clamp(min=1)
+
+
 def _toward(reach: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
     """The reach head's logits [T, B, A] toward ``objects`` int64 [T, B] from its logits [T, B, X, A] (an
     object of -1 reads object 0: the callers mask those steps out)."""
@@ -182,7 +196,10 @@ def add_recovery_losses(
     (the steps head's label, where it is built)) for the reach head."""
     extra = aux_losses({k: v for k, v in heads.items() if not k.startswith("reach")}, goal, memory, path_moves, mask)
     if ppo.distil_coef > 0:
-        extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
+        if ppo.distil_from == "label":
+            extra["distil_loss"] = label_distil_loss(logits, path_moves)
+        else:
+            extra["distil_loss"] = distil_loss(logits, heads["path"], path_moves.any(-1))
     if ppo.reach_coef > 0:
         actions, ended_on, allowed, weight, left = reach
         extra |= reach_losses(heads["reach"], actions, ended_on, mask, weight)

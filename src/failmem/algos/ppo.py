@@ -17,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from failmem.algos.labels import GOAL_LABELS, PATH_TARGETS, REACH_CHOICES, REACH_TARGETS
+from failmem.algos.labels import DISTIL_FROM, GOAL_LABELS, PATH_TARGETS, REACH_CHOICES, REACH_TARGETS
 from failmem.algos.losses import add_recovery_losses, uses_heads
 from failmem.errors import ConfigError, check_choice, check_non_negative, check_positive
 from failmem.memory.bank import MemoryRead, pool_by_episode
@@ -117,6 +117,13 @@ class PPOConfig:
     (``--ppo.path-coef`` above 0); the head, not the label, is the target, so the policy learns only what
     the agent's own inputs determine. 0: off, the paper."""
 
+    distil_from: str = "head"
+    """What the distillation imitates (``DISTIL_FROM``): ``head``, the path head's distribution (the recipe's,
+    2026-12-18); ``label``, the path label itself, the policy's -log of the probability it puts on the label's
+    moves at every step that has one (DAgger: the teacher's moves on the agent's own states). ``label`` needs
+    ``--ppo.path-target untried``, a label that the agent's inputs determine (``goal`` would teach the policy
+    a move it cannot tell from what it was shown)."""
+
     reach_coef: float = 0.0
     """Weight of the reach head's cross-entropy: at every step of an episode that ended on an object, the
     move the agent took there, given that object as the target (hindsight relabelling of the agent's own
@@ -199,6 +206,12 @@ class PPOConfig:
                 "head: set --ppo.path-coef above 0 (or --ppo.distil-coef 0)"
             )
         check_choice("--ppo.path-target", self.path_target, PATH_TARGETS)
+        check_choice("--ppo.distil-from", self.distil_from, DISTIL_FROM)
+        if self.distil_coef > 0 and self.distil_from == "label" and self.path_target != "untried":
+            raise ConfigError(
+                f"--ppo.distil-from label imitates the path label itself and needs --ppo.path-target untried (got "
+                f"{self.path_target!r}: the walk to the hidden goal is not a move the agent's inputs determine)"
+            )
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
         check_choice("--ppo.reach-choice", self.reach_choice, REACH_CHOICES)
