@@ -436,8 +436,8 @@ SPECS: dict[str, CompareSpec] = {
         "walk, given the object the walk ended on) distilled into the policy where the record leaves one "
         "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
         "with the avoidable-failure penalty, memory-k5-untried-mix-mb4 the frame head distilled toward every object "
-        "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head, memory-reach-mb4 "
-        "the rule on 80-step trials",
+        "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head, "
+        "memory-reach-mb4 the rule on 80-step trials",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},
