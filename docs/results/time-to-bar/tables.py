@@ -1,10 +1,12 @@
 """The screening table of docs/results/time-to-bar.md from the files beside it (each lever's result.json, or
 evaluations.jsonl for a run stopped by hand), its table of agents under the change (``--agents``) and its
-table of the room's runs to the room's bar (``--room``):
+table of the room's runs to the room's bar (``--room``) and the
+levers tried on the default since (``--levers``):
 
     python docs/results/time-to-bar/tables.py
     python docs/results/time-to-bar/tables.py --agents
     python docs/results/time-to-bar/tables.py --room
+    python docs/results/time-to-bar/tables.py --levers
 """
 
 import json
@@ -157,6 +159,45 @@ def room() -> None:
         print(f"| {label} | {curve} | {first} | {test} | {meets} |")
 
 
+#: issue 55 part 2: levers over the default since 2026-12-25 (minibatches of 4), each as its folder under
+#: HERE, its label and how it ran (the default's own rows are the alone runs of the per-seed table)
+DAGGER = "--ppo.distil-from label"
+LEVERS = {
+    "alone-s0": ("the default since 2026-12-25 (-), seed 0", "alone, the first of three runs 04:06-05:12 (an earlier machine)"),
+    "screen/dagger-alone-s0": (f"DAgger, the distillation from the label (`{DAGGER}`), seed 0", "alone, 12:10-12:27"),
+    "screen/dagger-c1.0-s0": (f"DAgger at weight 1 (`{DAGGER} --ppo.distil-coef 1.0`), seed 0", "beside the next, 12:32-12:47"),
+    "screen/dagger-c2.0-s0": (f"DAgger at weight 2 (`{DAGGER} --ppo.distil-coef 2.0`), seed 0", "beside the last, 12:32-12:47"),
+    "screen/anneal-s0": ("Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`), seed 0", "beside the next, 12:47-"),
+    "alone-s2": ("the default since 2026-12-25 (-), seed 2", "alone, the last of three runs 04:06-05:12 (an earlier machine)"),
+    "screen/dagger-s2": (f"DAgger (`{DAGGER}`), seed 2", "beside one run of issue 53, 11:45-12:07"),
+    "screen/anneal-s2": ("Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`), seed 2", "beside the last, 12:47-"),
+}
+
+
+def levers() -> None:
+    print(
+        "| change over the default (seed) | val by the third episode at 0.25M / 0.5M / 0.75M / 1M / 1.25M / 1.5M "
+        "| first meets the bar (val): env steps, training minutes | test at the end (500 tasks) | how it ran (UTC) |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for folder, (label, how) in LEVERS.items():
+        if not (HERE / folder).exists():
+            continue
+        evals, result = load(folder)
+        met = met_at(evals)
+        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else "no"
+        last = evals[-1]["env_steps"] / 1e6
+        test = f"{test_line(result)} (at {last:.2f}M)" if result else f"stopped at {last:.2f}M"
+        print(f"| {label} | {third_episode(evals, points=range(1, 7))} | {first} | {test} | {how} |")
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
-    agents() if "--agents" in args else room() if "--room" in args else main()
+    if "--agents" in args:
+        agents()
+    elif "--room" in args:
+        room()
+    elif "--levers" in args:
+        levers()
+    else:
+        main()

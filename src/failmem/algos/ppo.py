@@ -210,7 +210,8 @@ class PPOConfig:
         if self.distil_coef > 0 and self.distil_from == "label" and self.path_target != "untried":
             raise ConfigError(
                 f"--ppo.distil-from label imitates the path label itself and needs --ppo.path-target untried (got "
-                f"{self.path_target!r}: the walk to the hidden goal is not a move the agent's inputs determine)"
+                f"{self.path_target!r}: the walk to the hidden goal is not a move the agent's inputs determine; or set "
+                "--ppo.distil-from head)"
             )
         check_choice("--ppo.goal-label", self.goal_label, GOAL_LABELS)
         check_choice("--ppo.reach-target", self.reach_target, REACH_TARGETS)
