@@ -162,15 +162,23 @@ def room() -> None:
 #: issue 55 part 2: levers over the default since 2026-12-25 (minibatches of 4), each as its folder under
 #: HERE, its label and how it ran (the default's own rows are the alone runs of the per-seed table)
 DAGGER = "--ppo.distil-from label"
+ANNEAL = "Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`)"
+EARLIER = "three runs 04:06-05:12 (an earlier machine)"
 LEVERS = {
-    "alone-s0": ("the default since 2026-12-25 (-), seed 0", "alone, the first of three runs 04:06-05:12 (an earlier machine)"),
+    "alone-s0": ("the default since 2026-12-25 (-), seed 0", f"alone, the first of {EARLIER}"),
     "screen/dagger-alone-s0": (f"DAgger, the distillation from the label (`{DAGGER}`), seed 0", "alone, 12:10-12:27"),
-    "screen/dagger-c1.0-s0": (f"DAgger at weight 1 (`{DAGGER} --ppo.distil-coef 1.0`), seed 0", "beside the next, 12:32-12:47"),
-    "screen/dagger-c2.0-s0": (f"DAgger at weight 2 (`{DAGGER} --ppo.distil-coef 2.0`), seed 0", "beside the last, 12:32-12:47"),
-    "screen/anneal-s0": ("Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`), seed 0", "beside the next, 12:47-"),
-    "alone-s2": ("the default since 2026-12-25 (-), seed 2", "alone, the last of three runs 04:06-05:12 (an earlier machine)"),
+    "screen/dagger-c1.0-s0": (
+        f"DAgger at weight 1 (`{DAGGER} --ppo.distil-coef 1.0`), seed 0",
+        "beside the next, 12:32-47",
+    ),
+    "screen/dagger-c2.0-s0": (
+        f"DAgger at weight 2 (`{DAGGER} --ppo.distil-coef 2.0`), seed 0",
+        "beside the last, 12:32-47",
+    ),
+    "screen/anneal-s0": (f"{ANNEAL}, seed 0", "beside the next, 12:47-"),
+    "alone-s2": ("the default since 2026-12-25 (-), seed 2", f"alone, the last of {EARLIER}"),
     "screen/dagger-s2": (f"DAgger (`{DAGGER}`), seed 2", "beside one run of issue 53, 11:45-12:07"),
-    "screen/anneal-s2": ("Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`), seed 2", "beside the last, 12:47-"),
+    "screen/anneal-s2": (f"{ANNEAL}, seed 2", "beside the last, 12:47-"),
 }
 
 
