@@ -163,6 +163,7 @@ def room() -> None:
 #: HERE, its label and how it ran (the default's own rows are the alone runs of the per-seed table)
 DAGGER = "--ppo.distil-from label"
 ANNEAL = "Adam's rate decayed to 0 at 1.5M (`--ppo.anneal-lr --total-steps 1500000`)"
+GAMMA = "a shorter horizon, gamma 0.99 (`--ppo.gamma 0.99`; 0.999 the default)"
 EARLIER = "three runs 04:06-05:12 (an earlier machine)"
 LEVERS = {
     "alone-s0": ("the default since 2026-12-25 (-), seed 0", f"alone, the first of {EARLIER}"),
@@ -175,10 +176,12 @@ LEVERS = {
         f"DAgger at weight 2 (`{DAGGER} --ppo.distil-coef 2.0`), seed 0",
         "beside the last, 12:32-47",
     ),
-    "screen/anneal-s0": (f"{ANNEAL}, seed 0", "beside the next, 12:47-"),
+    "screen/anneal-s0": (f"{ANNEAL}, seed 0", "beside the next, 12:47-13:08"),
+    "screen/gamma99-s0": (f"{GAMMA}, seed 0", "beside the next, 13:08-"),
     "alone-s2": ("the default since 2026-12-25 (-), seed 2", f"alone, the last of {EARLIER}"),
     "screen/dagger-s2": (f"DAgger (`{DAGGER}`), seed 2", "beside one run of issue 53, 11:45-12:07"),
-    "screen/anneal-s2": (f"{ANNEAL}, seed 2", "beside the last, 12:47-"),
+    "screen/anneal-s2": (f"{ANNEAL}, seed 2", "beside the last, 12:47-13:08"),
+    "screen/gamma99-s2": (f"{GAMMA}, seed 2", "beside the last, 13:08-"),
 }
 
 
@@ -193,8 +196,8 @@ def levers() -> None:
             continue
         evals, result = load(folder)
         met = met_at(evals)
-        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else "no"
         last = evals[-1]["env_steps"] / 1e6
+        first = f"{met['env_steps'] / 1e6:.2f}M, {met['train_minutes']:.1f} min" if met else f"not by {last:.2f}M"
         test = f"{test_line(result)} (at {last:.2f}M)" if result else f"stopped at {last:.2f}M"
         print(f"| {label} | {third_episode(evals, points=range(1, 7))} | {first} | {test} | {how} |")
 
