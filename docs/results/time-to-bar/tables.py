@@ -177,11 +177,11 @@ LEVERS = {
         "beside the last, 12:32-47",
     ),
     "screen/anneal-s0": (f"{ANNEAL}, seed 0", "beside the next, 12:47-13:08"),
-    "screen/gamma99-s0": (f"{GAMMA}, seed 0", "beside the next, 13:08-"),
+    "screen/gamma99-s0": (f"{GAMMA}, seed 0", "beside the next, 13:08-13:28"),
     "alone-s2": ("the default since 2026-12-25 (-), seed 2", f"alone, the last of {EARLIER}"),
     "screen/dagger-s2": (f"DAgger (`{DAGGER}`), seed 2", "beside one run of issue 53, 11:45-12:07"),
     "screen/anneal-s2": (f"{ANNEAL}, seed 2", "beside the last, 12:47-13:08"),
-    "screen/gamma99-s2": (f"{GAMMA}, seed 2", "beside the last, 13:08-"),
+    "screen/gamma99-s2": (f"{GAMMA}, seed 2", "beside the last, 13:08-13:31"),
 }
 
 
