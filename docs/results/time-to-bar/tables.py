@@ -178,6 +178,15 @@ LEVERS = {
     ),
     "screen/anneal-s0": (f"{ANNEAL}, seed 0", "beside the next, 12:47-13:08"),
     "screen/gamma99-s0": (f"{GAMMA}, seed 0", "beside the next, 13:08-13:28"),
+    "screen/gamma99-budget-s0": (
+        f"{GAMMA}, seed 0, to 1.5M",
+        "beside the next, 13:31-14:02, the test suite beside 13:41-53",
+    ),
+    "alone-s1": ("the default since 2026-12-25 (-), seed 1", f"alone, the second of {EARLIER}"),
+    "screen/gamma99-budget-s1": (
+        f"{GAMMA}, seed 1, to 1.5M",
+        "beside the last, 13:31-14:02, the test suite beside 13:41-53",
+    ),
     "alone-s2": ("the default since 2026-12-25 (-), seed 2", f"alone, the last of {EARLIER}"),
     "screen/dagger-s2": (f"DAgger (`{DAGGER}`), seed 2", "beside one run of issue 53, 11:45-12:07"),
     "screen/anneal-s2": (f"{ANNEAL}, seed 2", "beside the last, 12:47-13:08"),
