@@ -182,6 +182,7 @@ LEVERS = {
         f"{GAMMA}, seed 0, to 1.5M",
         "beside the next, 13:31-14:02, the test suite beside 13:41-53",
     ),
+    "screen/gamma99-alone-s0": (f"{GAMMA}, seed 0, alone (two threads)", "alone, 14:02-14:25"),
     "alone-s1": ("the default since 2026-12-25 (-), seed 1", f"alone, the second of {EARLIER}"),
     "screen/gamma99-budget-s1": (
         f"{GAMMA}, seed 1, to 1.5M",
