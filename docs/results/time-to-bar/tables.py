@@ -1,7 +1,7 @@
 """The screening table of docs/results/time-to-bar.md from the files beside it (each lever's result.json, or
-evaluations.jsonl for a run stopped by hand), its table of agents under the change (``--agents``) and its
-table of the room's runs to the room's bar (``--room``) and the
-levers tried on the default since (``--levers``):
+evaluations.jsonl for a run stopped by hand), its table of agents under the change (``--agents``), its
+table of the room's runs to the room's bar (``--room``) and its table of the levers tried on the default
+since (``--levers``):
 
     python docs/results/time-to-bar/tables.py
     python docs/results/time-to-bar/tables.py --agents

@@ -341,7 +341,7 @@ SPECS: dict[str, CompareSpec] = {
             Variant("memory-k5", "memory", (*K5, *NOREACH, *TC_TRIAL)),
             # candidate signals (issue 53 part 3), each that rule plus one part that needs no label:
             # the goal head on its hindsight label (the object the trial's success ended on) ...
-            Variant("snail-k5-goal", "snail", (*K5, *NOREACH, "--ppo.goal-coef", "0.5")),
+            Variant("snail-k5-goal", "snail", (*K5, *NOREACH, *GOAL_HINDSIGHT)),
             # ... and a penalty on each failure the trial's record shows avoidable (from success and hit).
             Variant("snail-k5-avoid", "snail", (*K5, *NOREACH, *AVOID)),
             Variant("memory-k5-avoid", "memory", (*K5, *NOREACH, *TC_TRIAL, *AVOID)),
