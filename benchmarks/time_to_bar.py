@@ -26,6 +26,7 @@ from run_cli import emit
 
 from failmem.config import parse_train_config
 from failmem.envs.base import val_tasks_of
+from failmem.runs import RunLog
 from failmem.train import Trainer
 
 
@@ -50,15 +51,17 @@ def time_to_bar(
     pool = val_tasks_of(trainer.env)
     if not len(pool):
         raise SystemExit(f"--env {cfg.env} has no validation split: this benchmark reads no test task while training")
-    trainer.prepare_run_dir()
+    resumed = trainer.prepare_run_dir()
+    log = RunLog(trainer.run_dir, cfg, quiet=True, resumed=resumed, start_steps=trainer.env_steps)  # progress.csv
     context = None  # the agent's own rule
     train_s = eval_s = 0.0
     evaluations, met = [], None
     next_eval = every
     while trainer.env_steps < cfg.total_steps:
         t0 = time.perf_counter()
-        trainer.iterate()
+        row = trainer.iterate()
         train_s += time.perf_counter() - t0
+        log.progress(row)
         if trainer.env_steps < next_eval:
             continue
         next_eval += every
@@ -80,6 +83,7 @@ def time_to_bar(
             met = row
             if not to_budget:
                 break
+    log.close()
     trainer.save()
     test = trainer.evaluate(test_tasks, cfg.eval.episodes, context, split="test")
     return {

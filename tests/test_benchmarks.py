@@ -307,7 +307,8 @@ def test_the_view_benchmarks_measure_what_each_camera_draws_and_a_one_frame_prob
 
 def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar(tmp_path, monkeypatch):
     """A bar every agent meets stops at the first evaluation (on the validation tasks), then reads the test
-    once; a bar none meets trains the whole budget. Minutes, env steps and gradient steps are reported."""
+    once; a bar none meets trains the whole budget. Minutes, env steps and gradient steps are reported, and
+    the run directory's progress.csv has a row per rollout."""
     import importlib.util
 
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # its run_cli, as when run as a script
@@ -327,6 +328,8 @@ def test_time_to_bar_stops_at_the_first_validation_evaluation_that_meets_the_bar
     assert whole["met"] and whole["first_met"]["env_steps"] == 80 and whole["env_steps"] == 240
     assert whole["first_met"]["gradient_steps"] == 4 and whole["first_met"]["eval_minutes"] <= whole["eval_minutes"]
     assert len(whole["evaluations"]) == 3
+    progress = (tmp_path / "c" / "progress.csv").read_text().splitlines()  # a row a rollout, as failmem train's
+    assert len(progress) == 1 + whole["rollouts"] and progress[-1].startswith("240,")
 
 
 def test_the_corridor_benchmark_trains_a_teacherless_task_by_each_rule(tmp_path):
