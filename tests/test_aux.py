@@ -9,8 +9,8 @@ import torch
 from torch.nn import functional as F
 
 from failmem.algos.agents import NetAgent, agent_spec, make_banks, make_policy
+from failmem.algos.labels import check_heads, path_labels
 from failmem.algos.labels import goal_shown as shown_the_goal
-from failmem.algos.labels import path_labels
 from failmem.algos.losses import aux_losses, distil_loss, label_distil_loss
 from failmem.algos.ppo import PPO, PPOConfig, RolloutTensors
 from failmem.config import TrainConfig, preset, validate
@@ -781,3 +781,59 @@ def test_a_run_with_the_reach_head_learns_from_its_own_walks(tmp_path, discount,
     assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
     assert any(float(r["reach_loss"]) > 0 for r in rows) and all(r["reach_distil_loss"] != "" for r in rows)
     assert all((r["reach_steps_loss"] != "") == (choice == "near") for r in rows)  # the steps head where built
+
+
+def test_the_shown_label_comes_from_the_record_alone_and_equals_what_the_env_would_say():
+    """``--ppo.shown-coef``'s label, per step and object: nothing, a failure or a success shown (the bank's
+    stored episodes, and the trial's own earlier ones where the context spans the trial); read with the
+    record's own goal (``found_goal``) it is the label the env's hidden goal gives, and needs no goal."""
+    env, net, batch = _rollout("episode")
+    for own in (False, True):
+        want = batch.shown_outcomes(3, own_record=own)  # the env's goal tells success from failure
+        found = batch.found_goal()
+        hidden, batch.goal = batch.goal, None
+        got = batch.shown_outcomes(3, own_record=own, goal=found)
+        batch.goal = hidden
+        np.testing.assert_array_equal(got, want)
+        assert (got == 1).any() and (own == (got == 2).any())  # a bank holds failures only
+    data = RolloutTensors.from_batch(batch, PPOConfig(shown_coef=0.5), "cpu", shown=got)
+    assert data.shown.dtype == torch.int64 and data.shown.tolist() == got.tolist()
+
+
+def test_the_shown_loss_is_a_cross_entropy_per_object_over_the_steps_inside_the_trials():
+    t, b, x = 4, 3, 3
+    g = torch.Generator().manual_seed(2)
+    logits = torch.randn(t, b, x, 3, generator=g)
+    shown = torch.randint(0, 3, (t, b, x), generator=g)
+    mask = torch.ones(t, b, dtype=torch.bool)
+    mask[3, 2] = mask[0, 1] = False
+    out = aux_losses({"shown": logits}, None, [], mask=mask, shown=shown)
+    want = F.cross_entropy(logits[mask].reshape(-1, 3), shown[mask].reshape(-1))
+    torch.testing.assert_close(out["shown_loss"], want)
+    assert out["shown_acc"].item() == (logits[mask].argmax(-1) == shown[mask]).float().mean().item()
+    with pytest.raises(ValueError, match="the shown head needs"):
+        aux_losses({"shown": logits}, None, [], mask=mask)
+
+
+@pytest.mark.parametrize("agent", ["memory", "snail"])
+def test_a_run_with_the_shown_head_logs_it_and_replays_its_first_epoch(tmp_path, agent):
+    """On 3-episode trials by the label-free rule, each agent's shown head learns from its own record (the
+    memory agent's bank, SNAIL's trial); its loss and accuracy are logged, the first epoch replays the rollout
+    exactly, and an env without objects refuses the option by name."""
+    import csv
+    from dataclasses import replace
+
+    from failmem.train import Trainer
+
+    cfg = replace(preset("smoke", agent=agent, recipe="label-free"), agent=agent, threads=1, total_steps=480)
+    cfg = replace(cfg, gridworld=replace(cfg.gridworld, size=5, max_episode_steps=10), run_dir=tmp_path / "run")
+    cfg = replace(cfg, ppo=replace(cfg.ppo, trial_episodes=3, trial_steps=30, shown_coef=0.5))
+    trainer = Trainer(cfg, quiet=True)
+    assert trainer.net.recovery.shown is not None
+    trainer.run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
+    assert all(float(r["first_ratio_dev"]) < 1e-5 for r in rows)
+    assert all(float(r["shown_loss"]) > 0 and 0 <= float(r["shown_acc"]) <= 1 for r in rows)
+    ppo = replace(PPOConfig(), shown_coef=0.5)
+    with pytest.raises(ConfigError, match="--ppo.shown-coef need an env that names the objects"):
+        check_heads(ppo, agent_spec(agent), type("NoObjects", (), {"num_objects": 0})(), agent, "corridor")

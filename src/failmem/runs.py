@@ -49,6 +49,8 @@ PROGRESS_FIELDS = [
     "first_ratio_dev",
     "goal_loss",
     "goal_acc",
+    "shown_loss",
+    "shown_acc",
     "hit_loss",
     "hit_acc",
     "path_loss",

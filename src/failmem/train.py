@@ -176,8 +176,12 @@ class Trainer:
             left = batch.steps_to_end() if discount < 1 or near else None
             weight = reach_weights(left, discount, ended_on) if discount < 1 else None
             reach = (ended_on, allowed, weight, left if near else None)  # the steps head's label where built
+        shown = None
+        if self.cfg.ppo.shown_coef > 0:  # from the bank's hits and the trial's own record: no hidden goal
+            own = self.net.context == "trial"
+            shown = batch.shown_outcomes(self.env.num_objects, own_record=own, goal=batch.found_goal())
         return RolloutTensors.from_batch(
-            batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach
+            batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach, shown=shown
         )
 
     def iterate(self) -> dict:

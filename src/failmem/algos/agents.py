@@ -125,6 +125,7 @@ def policy_for(cfg, spec: AgentSpec, env, context: str) -> TrialPolicy:
         path_head=cfg.ppo.path_coef > 0,
         reach_classes=x if cfg.ppo.reach_coef > 0 else 0,
         reach_steps=cfg.ppo.reach_coef > 0 and cfg.ppo.reach_choice == "near",
+        shown_classes=x if cfg.ppo.shown_coef > 0 else 0,
     )  # fmt: skip
 
 
@@ -156,6 +157,7 @@ def make_policy(
     path_head: bool = False,
     reach_classes: int = 0,
     reach_steps: bool = False,
+    shown_classes: int = 0,
 ) -> TrialPolicy:
     """The agent's network. ``context``: the history core's training context, ``agent`` (the agent's
     training rule), ``trial`` or ``episode`` (``--train-context test`` is resolved by
@@ -179,6 +181,7 @@ def make_policy(
         path_head=path_head,
         reach_classes=reach_classes,
         reach_steps=reach_steps,
+        shown_classes=shown_classes,
     )
 
 

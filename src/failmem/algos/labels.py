@@ -35,10 +35,10 @@ REACH_CHOICES = ("follow", "mix", "near")
 
 def check_heads(ppo, spec, env, agent: str, env_name: str) -> None:
     """ConfigError naming the option whose head ``env`` or the agent ``spec`` cannot label."""
-    if (ppo.goal_coef > 0 or ppo.hit_coef > 0) and not env.num_objects:
+    if (ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.shown_coef > 0) and not env.num_objects:
         raise ConfigError(
-            f"--ppo.goal-coef and --ppo.hit-coef need an env that names the objects an episode can end on "
-            f"(num_objects); {env_name} does not"
+            f"--ppo.goal-coef, --ppo.hit-coef and --ppo.shown-coef need an env that names the objects an episode "
+            f"can end on (num_objects); {env_name} does not"
         )
     if ppo.hit_coef > 0 and not spec.has_reader:
         raise ConfigError(

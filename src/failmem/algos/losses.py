@@ -9,7 +9,12 @@ from torch.nn import functional as F
 
 
 def aux_losses(
-    heads: dict, goal: torch.Tensor | None, memory: list, path_moves: torch.Tensor | None = None, mask=None
+    heads: dict,
+    goal: torch.Tensor | None,
+    memory: list,
+    path_moves: torch.Tensor | None = None,
+    mask=None,
+    shown: torch.Tensor | None = None,
 ) -> dict:
     """The auxiliary cross-entropies and accuracies of the heads' logits (:meth:`RecoveryHeads.forward`).
 
@@ -19,12 +24,15 @@ def aux_losses(
         memory: the snapshots (:class:`failmem.models.policy.MemoryTensors`) the heads read; ``hits`` [B, N]
             labels each slot (-1: none, class X).
         path_moves: bool [T, B, A], the teacher's moves (False everywhere on a step without a label).
-        mask: bool [T, B], the steps inside the trials (None: all); the goal head's loss is over these.
+        mask: bool [T, B], the steps inside the trials (None: all); the goal and shown heads' losses are over
+            these.
+        shown: int64 [T, B, X], what each step's agent was shown about each object (the shown head's label).
 
     Returns ``goal_loss`` / ``goal_acc`` (mean over every step), ``hit_loss`` / ``hit_acc`` (mean over
     the stored episodes; 0 when no bank holds one) and ``path_loss`` / ``path_acc`` (-log of the head's
     probability of the set of the teacher's moves, and how often its top move is one of them, mean over the
-    steps that have a label), for the heads that exist."""
+    steps that have a label) and ``shown_loss`` / ``shown_acc`` (mean over every step and object), for the
+    heads that exist."""
     out = {}
     if "goal" in heads:
         if goal is None:
@@ -38,6 +46,16 @@ def aux_losses(
         n = max(int(target.numel()), 1)
         out["goal_loss"] = F.cross_entropy(logits, target, reduction="sum") / n
         out["goal_acc"] = (logits.argmax(-1) == target).float().sum() / n
+    if "shown" in heads:
+        if shown is None:
+            raise ValueError("the shown head needs what each step was shown (the env reports no hit)")
+        logits = heads["shown"].float()  # [T, B, X, 3]
+        keep = torch.ones(shown.shape[:2], dtype=torch.bool, device=shown.device) if mask is None else mask
+        logits, target = logits[keep], shown[keep]  # [n, X, 3], [n, X]
+        n = max(int(target.numel()), 1)
+        ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), reduction="sum")
+        out["shown_loss"] = ce / n
+        out["shown_acc"] = (logits.argmax(-1) == target).float().sum() / n
     if "hit" in heads:
         losses, right, count = [], [], []
         for logits, mem in zip(heads["hit"], memory):
@@ -182,19 +200,20 @@ def reach_distil_loss(
 
 def uses_heads(ppo) -> bool:
     """Whether a PPOConfig trains any auxiliary head (the forward pass then returns their logits)."""
-    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0 or ppo.reach_coef > 0
+    return ppo.goal_coef > 0 or ppo.hit_coef > 0 or ppo.path_coef > 0 or ppo.reach_coef > 0 or ppo.shown_coef > 0
 
 
 def add_recovery_losses(
-    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None, reach=None
+    ppo, loss: torch.Tensor, logits, heads: dict, goal, memory: list, path_moves, mask=None, reach=None, shown=None
 ) -> tuple[torch.Tensor, dict]:
     """``loss`` plus the recipe's part of it: the heads' losses and the distillations, each weighted by its
     coefficient in ``ppo`` (a PPOConfig: ``goal_coef``, ``hit_coef``, ``path_coef``, ``distil_coef``,
     ``reach_coef``, ``reach_distil_coef``); and each part's statistics, detached. ``reach``: (actions
     [T, B], the object each step's episode ended on [T, B], the objects each step's distillation may walk
     to [T, B, X], each step's weight [T, B] or None, the steps each step's episode still took [T, B] or None
-    (the steps head's label, where it is built)) for the reach head."""
-    extra = aux_losses({k: v for k, v in heads.items() if not k.startswith("reach")}, goal, memory, path_moves, mask)
+    (the steps head's label, where it is built)) for the reach head; ``shown`` [T, B, X] for the shown head."""
+    heads_not_reach = {k: v for k, v in heads.items() if not k.startswith("reach")}
+    extra = aux_losses(heads_not_reach, goal, memory, path_moves, mask, shown)
     if ppo.distil_coef > 0:
         if ppo.distil_from == "label":
             extra["distil_loss"] = label_distil_loss(logits, path_moves)
@@ -211,6 +230,7 @@ def add_recovery_losses(
             )
     for name, coef in (
         ("goal", ppo.goal_coef),
+        ("shown", ppo.shown_coef),
         ("hit", ppo.hit_coef),
         ("path", ppo.path_coef),
         ("distil", ppo.distil_coef),

@@ -95,6 +95,13 @@ class PPOConfig:
     ``hindsight``, the object the trial's first successful episode ended on (its ``hit``: what every env
     with a hit reports, no hidden label), trials that found none giving no label. Predicting it at a step is
     predicting where the goal lies given the trial so far: a belief that what was shown must shape."""
+    shown_coef: float = 0.0
+    """Weight of an auxiliary cross-entropy that predicts, at every step and for every object, what the agent
+    was shown about it (nothing, a failure on it, or a success on it) from the policy's trunk: its bank's
+    stored episodes and, where its history spans the trial, the trial's own earlier episodes
+    (``TrialBatch.shown_outcomes`` with the record's own goal, so from the env's success and ``hit`` alone: no
+    teacher, no hidden label; training only; 0: off, the paper). It asks the trunk, where the policy reads
+    it, to carry what the memory says: the goal head's observable half."""
     hit_coef: float = 0.0
     """Weight of an auxiliary cross-entropy that predicts, from each stored episode's trajectory vector
     v_tau, which object that episode ended on (or none), so that the memory reader learns to read which
@@ -178,6 +185,7 @@ class PPOConfig:
                 "--ppo.avoidable-penalty": self.avoidable_penalty,
                 "--ppo.novelty-coef": self.novelty_coef,
                 "--ppo.goal-coef": self.goal_coef,
+                "--ppo.shown-coef": self.shown_coef,
                 "--ppo.hit-coef": self.hit_coef,
                 "--ppo.path-coef": self.path_coef,
                 "--ppo.distil-coef": self.distil_coef,
@@ -293,6 +301,9 @@ class RolloutTensors:
     reach_left: torch.Tensor | None = None
     """int64 [T, B], the steps after each step until its episode ended (-1: it did not end inside the
     rollout; the steps head's label, ``--ppo.reach-choice near``; None: no steps head)."""
+    shown: torch.Tensor | None = None
+    """int64 [T, B, X], what each step's agent was shown about each object (0 nothing, 1 a failure, 2 a
+    success; the shown head's label, ``--ppo.shown-coef``; None: no shown head)."""
     reach_weight: torch.Tensor | None = None
     """float32 [T, B], each step's weight in the reach head's loss (``--ppo.reach-discount`` below 1; None:
     every labelled step alike)."""
@@ -311,6 +322,7 @@ class RolloutTensors:
         share_frames: bool = True,
         path_moves: np.ndarray | None = None,
         reach: tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None = None,
+        shown: np.ndarray | None = None,
     ) -> RolloutTensors:
         t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
         values = t(batch.extras["value"])
@@ -355,6 +367,7 @@ class RolloutTensors:
             reach_allowed=None if reach is None else t(reach[1]),
             reach_weight=None if reach is None or reach[2] is None else t(reach[2]),
             reach_left=None if reach is None or reach[3] is None else t(reach[3]),
+            shown=None if shown is None else t(shown.astype(np.int64)),
             novelty=None if novelty is None else t(novelty),
             valid=valid,
         )
@@ -529,7 +542,8 @@ class PPO:
                 weight = None if data.reach_weight is None else data.reach_weight[ts, idx]
                 left = None if data.reach_left is None else data.reach_left[ts, idx]
                 reach = (data.actions[ts, idx], data.reach_on[ts, idx], data.reach_allowed[ts, idx], weight, left)
-            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach)
+            shown = None if data.shown is None else data.shown[ts, idx]
+            loss, extra = add_recovery_losses(cfg, loss, logits, out[2], goal, memory, moves, mask, reach, shown)
             stats.update(extra)
         return loss, stats
 

@@ -96,6 +96,8 @@ AVOID = ("--ppo.avoidable-penalty", "1.0")
 #: The goal head on its hindsight label, the object the trial's first success ended on (the label-free rule
 #: sets --ppo.goal-label hindsight; issue 53).
 GOAL_HINDSIGHT = ("--ppo.goal-coef", "0.5")
+#: The shown head: what the agent was shown about each object, from the trunk (issue 53; from success and hit).
+SHOWN = ("--ppo.shown-coef", "0.5")
 
 
 def _piles(blocks: int, episodes: int) -> CompareSpec:
@@ -420,6 +422,10 @@ SPECS: dict[str, CompareSpec] = {
             # across its visits), where a bank that already names both traps is common in training, not only in
             # a 5-episode trial's third episode: the grid's default trial shape with nothing from its teacher
             Variant("memory-reach-mb4", "memory", (*T80, *REACH, *MB4)),
+            # ... and the shown head on the trunk beside the reach head: what the bank shows about each object
+            # (a failure on it or nothing), the goal head's observable half; the probe read each stored trap
+            # avoided only half-way, and nothing dense asked the trunk the policy reads to carry the bank
+            Variant("memory-k5-reach-mb4-shown", "memory", (*K5, *REACH, *TC_TRIAL, *MB4, *SHOWN)),
         ),
         recipe="label-free",
         total_steps=6_000_000,
@@ -437,7 +443,8 @@ SPECS: dict[str, CompareSpec] = {
         "object not shown to fail; the -mb4 variants in minibatches of 4 trials (the rest pin 16), -mb4-avoid "
         "with the avoidable-failure penalty, memory-k5-untried-mix-mb4 the frame head distilled toward every object "
         "the bank leaves, memory-k5-reach-mb4-goal the goal head on its hindsight label beside the reach head, "
-        "memory-reach-mb4 the rule on 80-step trials",
+        "memory-reach-mb4 the rule on 80-step trials, memory-k5-reach-mb4-shown the shown head (what the bank "
+        "shows about each object, from the trunk) beside the reach head",
         claims_against=("snail", "rl2", "snail-k5", "rl2-k5"),
     ),
     **{f"piles-of-failures-{blocks}": _piles(blocks, episodes) for blocks, episodes in ((5, 6), (8, 10))},

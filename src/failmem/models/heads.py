@@ -10,6 +10,9 @@ from torch import nn
 
 #: What the reach head reads (``--model.reach-input``): the trunk, or the current frame's CNN features.
 REACH_INPUTS = ("trunk", "frame")
+#: The shown head's classes per object: nothing shown, shown as a failure (a trap), shown as the goal (the
+#: codes of :meth:`failmem.trials.TrialBatch.shown_outcomes`).
+SHOWN_CLASSES = 3
 
 
 class RecoveryHeads(nn.Module):
@@ -31,6 +34,8 @@ class RecoveryHeads(nn.Module):
         reach_steps: builds beside the reach head, on the same input, the steps head: logits [T, B, X] of
             log(1 + the steps the agent's walk from here to object j took), taught by the same relabelled
             episodes (``--ppo.reach-choice near``: which object not shown to fail is nearest).
+        shown_classes: X > 0 builds the shown head: logits [T, B, X, 3] of what the agent was shown about each
+            object (nothing, a failure on it, a success on it; :data:`SHOWN_CLASSES`), from the trunk h.
     """
 
     def __init__(
@@ -45,9 +50,11 @@ class RecoveryHeads(nn.Module):
         reach_input: str = "trunk",
         frame_dim: int = 0,
         reach_steps: bool = False,
+        shown_classes: int = 0,
     ):
         super().__init__()
         self.goal = nn.Linear(hidden, goal_classes) if goal_classes else None
+        self.shown = nn.Linear(hidden, shown_classes * SHOWN_CLASSES) if shown_classes else None
         self.hit = nn.Linear(embed, hit_classes) if hit_classes else None
         self.path = nn.Linear(hidden, num_actions) if path_head else None
         if reach_input not in REACH_INPUTS:
@@ -67,7 +74,7 @@ class RecoveryHeads(nn.Module):
 
     def forward(self, h: torch.Tensor, trajs: list[torch.Tensor], frame: torch.Tensor | None = None) -> dict:
         """``goal`` [T, B, X], ``hit`` (one [N, B, X + 1] per bank read), ``path`` [T, B, A], ``reach``
-        [T, B, X, A] and ``reach_steps`` [T, B, X], where built,
+        [T, B, X, A], ``reach_steps`` [T, B, X] and ``shown`` [T, B, X, 3], where built,
         from the trunk h [T, B, hidden], the banks' trajectory vectors, each [N, B, E], and (the reach head
         on ``frame``) the steps' CNN features [T, B, frame_dim]."""
         out = {}
@@ -77,6 +84,8 @@ class RecoveryHeads(nn.Module):
             out["hit"] = [self.hit(v) for v in trajs]
         if self.path is not None:
             out["path"] = self.path(h)
+        if self.shown is not None:
+            out["shown"] = self.shown(h).unflatten(-1, (-1, SHOWN_CLASSES))
         if self.reach is not None:
             x = h if self.reach_input == "trunk" else frame
             out["reach"] = self.reach(x).unflatten(-1, (self.reach_classes, self.num_actions))

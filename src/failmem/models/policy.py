@@ -241,7 +241,7 @@ class TrialPolicy(nn.Module):
             stored steps are a prefix of the core's sequence: SNAIL + CAT; one bank) or ``none``
             (:func:`failmem.models.memory_input.memory_input_class`).
         memory_capacity: N, the slots per bank (sizes the prefix of ``concat``).
-        goal_classes, hit_classes, path_head, reach_classes, reach_steps: the recovery recipe's auxiliary heads
+        goal_classes, hit_classes, path_head, reach_classes, reach_steps, shown_classes: the auxiliary heads
             (:class:`failmem.recovery.RecoveryHeads`; training only, ``forward(..., aux=True)``; the hit head
             only where the net reads a bank through memory readers).
     """
@@ -264,6 +264,7 @@ class TrialPolicy(nn.Module):
         path_head: bool = False,
         reach_classes: int = 0,
         reach_steps: bool = False,
+        shown_classes: int = 0,
     ):
         super().__init__()
         if context not in ("trial", "episode"):
@@ -307,7 +308,7 @@ class TrialPolicy(nn.Module):
             self.encoder.out_dim,
             reach_steps,
         )
-        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, *heads)
+        self.recovery = RecoveryHeads(cfg.hidden, e, num_actions, *heads, shown_classes=shown_classes)
         self._orthogonal_init()  # CleanRL's convention; PyTorch's defaults did not learn here (docs/presets.md)
         nn.init.orthogonal_(self.pi.weight, 0.01)
         nn.init.zeros_(self.pi.bias)
