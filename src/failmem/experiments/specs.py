@@ -475,8 +475,6 @@ MEASURED_BEFORE_55 = (
     "gridworld-cpu-tested",
     "gridworld-recovery",
     "label-free",
-    "piles-of-failures-5",
-    "piles-of-failures-8",
-)
+)  # the piles-of-failures specs ran no agent before 2026-12-25: they take the preset's minibatches of 4
 for _name in MEASURED_BEFORE_55:
     SPECS[_name] = replace(SPECS[_name], extra_args=(*CPU_MINIBATCH_BEFORE_55, *SPECS[_name].extra_args))
