@@ -261,7 +261,12 @@ def _sigterm_once_training(proc, run_dir, timeout: float = 180) -> tuple[int, st
     import time
 
     deadline = time.monotonic() + timeout
-    while not (run_dir / "progress.csv").is_file():  # training has begun
+    progress = run_dir / "progress.csv"
+
+    def rows() -> int:  # the header is written before the stop handler is in place; a row only after it
+        return len(progress.read_text().splitlines()) - 1 if progress.is_file() else 0
+
+    while rows() < 1:  # training has begun: its first rollout is logged
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
         time.sleep(0.2)
     child = _pid_of_run(run_dir)
