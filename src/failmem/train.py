@@ -165,9 +165,9 @@ class Trainer:
     def rollout_tensors(self, batch, share_frames: bool = True) -> RolloutTensors:
         """A rollout as the PPO update takes it, with the path head's labels where the run trains one."""
         moves = self.path_labels(batch) if self.cfg.ppo.path_coef > 0 else None
+        own = self.net.context == "trial"  # the agent's record spans the trial, not only its bank
         reach = None
         if self.cfg.ppo.reach_coef > 0:
-            own = self.net.context == "trial"
             ended_on, allowed = reach_labels(
                 batch, self.env.num_objects, own_record=own, target=self.cfg.ppo.reach_target
             )
@@ -178,7 +178,6 @@ class Trainer:
             reach = (ended_on, allowed, weight, left if near else None)  # the steps head's label where built
         shown = None
         if self.cfg.ppo.shown_coef > 0:  # from the bank's hits and the trial's own record: no hidden goal
-            own = self.net.context == "trial"
             shown = batch.shown_outcomes(self.env.num_objects, own_record=own, goal=batch.found_goal())
         return RolloutTensors.from_batch(
             batch, self.cfg.ppo, self.device, share_frames=share_frames, path_moves=moves, reach=reach, shown=shown

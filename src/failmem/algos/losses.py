@@ -49,9 +49,9 @@ def aux_losses(
     if "shown" in heads:
         if shown is None:
             raise ValueError("the shown head needs what each step was shown (the env reports no hit)")
-        logits = heads["shown"].float()  # [T, B, X, 3]
-        keep = torch.ones(shown.shape[:2], dtype=torch.bool, device=shown.device) if mask is None else mask
-        logits, target = logits[keep], shown[keep]  # [n, X, 3], [n, X]
+        logits, target = heads["shown"].float(), shown  # [T, B, X, 3], [T, B, X]
+        if mask is not None:
+            logits, target = logits[mask], target[mask]  # [n, X, 3], [n, X]
         n = max(int(target.numel()), 1)
         ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), reduction="sum")
         out["shown_loss"] = ce / n
